@@ -1,0 +1,577 @@
+"""Embree ray casting through embreex: labelled triangle meshes, static and dynamic scenes.
+
+The pieces:
+
+- :class:`Mesh`: triangles plus one label row per triangle (instance, semantic class, body
+  part, geom id, material). Plain data, no Embree.
+- :class:`EmbreeMesh`: a Mesh built into its own committed Embree scene, optionally placed by
+  a rigid pose (``rotation``, ``translation``: local -> world). Moving the pose is free
+  (:meth:`EmbreeMesh.moved`): rays are taken into the mesh's frame instead of rebuilding it,
+  which is how rigid bodies (cars, balls) cost nothing per frame. :class:`StaticScene` is an
+  EmbreeMesh built once for the world.
+- :func:`cast`: nearest hits of rays against a static scene and any number of dynamic meshes
+  (EmbreeMesh or Mesh, the latter built on the fly). Rays are split over threads (embreex
+  releases the GIL in ``run()``); each dynamic mesh is cast only with the rays that enter its
+  bounding box, and only up to the nearest hit found so far.
+- :class:`RoiSelector` / :func:`cast_roi`: region-of-interest casting for a sensor at one
+  origin: only the rays whose azimuth/elevation fall in the angular box of target boxes
+  (people's AABBs) plus a margin.
+
+Ranges are in metres along unit directions. Embree works in float32, so ranges agree with
+float64 ray casting to about 1e-7 relative (see tests/simlidar/test_raycast.py, checked
+against MuJoCo's ``mj_multiRay``).
+"""
+from __future__ import annotations
+
+import os
+import threading
+import weakref
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+from embreex import mesh_construction as _emc
+from embreex import rtcore_scene as _ers
+
+from simlidar.labels import NO_HIT, NO_PART, Semantic
+
+# Below this many rays a thread's start-up costs more than its share of the work.
+_MIN_RAYS_PER_THREAD = 2048
+# Chunks per thread: a few, so a thread that drew the rays of a dense region does not
+# leave the others idle.
+_CHUNKS_PER_THREAD = 2
+# Embree's tfar for "no limit"; float32 max would overflow in its internal arithmetic.
+_FAR = np.float32(1e30)
+DEFAULT_MATERIAL = "default"
+
+
+@dataclass(frozen=True, eq=False)
+class Mesh:
+    """Triangles with a label row per triangle.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float, metres, in the mesh's frame
+    faces : (F, 3) int, vertex indices, counter-clockwise seen from outside
+    instance : (F,) int32, instance id per triangle (see simlidar.labels)
+    semantic : (F,) int16, Semantic class per triangle
+    part : (F,) int16, body part per triangle, NO_PART where not a person
+    geom : (F,) int32, MuJoCo geom id per triangle, -1 where not a geom
+    material : (F,) int16, index into ``material_names``
+    material_names : tuple of str
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    instance: np.ndarray
+    semantic: np.ndarray
+    part: np.ndarray
+    geom: np.ndarray
+    material: np.ndarray
+    material_names: tuple[str, ...] = (DEFAULT_MATERIAL,)
+
+    def __post_init__(self):
+        v = np.ascontiguousarray(self.vertices, dtype=np.float64)
+        f = np.ascontiguousarray(self.faces, dtype=np.int32)
+        if v.ndim != 2 or v.shape[1] != 3:
+            raise ValueError(f"vertices must be (V, 3), got {v.shape}")
+        if f.ndim != 2 or f.shape[1] != 3:
+            raise ValueError(f"faces must be (F, 3), got {f.shape}")
+        if f.size and (f.min() < 0 or f.max() >= len(v)):
+            raise ValueError(f"faces index vertices outside [0, {len(v)})")
+        object.__setattr__(self, "vertices", v)
+        object.__setattr__(self, "faces", f)
+        for name, dtype in (("instance", np.int32), ("semantic", np.int16), ("part", np.int16),
+                            ("geom", np.int32), ("material", np.int16)):
+            a = np.ascontiguousarray(np.broadcast_to(getattr(self, name), (len(f),)), dtype=dtype)
+            object.__setattr__(self, name, a)
+        if len(f) and (self.material.min() < 0 or self.material.max() >= len(self.material_names)):
+            raise ValueError(f"material indices must be in [0, {len(self.material_names)})")
+
+    @classmethod
+    def person(cls, vertices, faces, instance: int, part, material=0,
+               material_names=("skin",)) -> "Mesh":
+        """A person's mesh: semantic PERSON, no geom.
+
+        Parameters
+        ----------
+        vertices : (V, 3) float, metres, world frame
+        faces : (F, 3) int
+        instance : int, the person's instance id (simlidar.labels.person_instance)
+        part : (F,) int, body part per triangle
+        material : (F,) int or int, index into material_names (e.g. skin / clothing)
+        """
+        return cls(vertices, faces, instance, int(Semantic.PERSON), part, -1, material,
+                   tuple(material_names))
+
+    def with_vertices(self, vertices) -> "Mesh":
+        """The same triangles and labels on new vertex positions (a new pose), (V, 3)."""
+        v = np.asarray(vertices)
+        if v.shape != self.vertices.shape:
+            raise ValueError(f"vertices must be {self.vertices.shape}, got {v.shape}")
+        return Mesh(v, self.faces, self.instance, self.semantic, self.part, self.geom,
+                    self.material, self.material_names)
+
+    @property
+    def triangles(self) -> np.ndarray:
+        """(F, 3, 3) float64, corner positions per triangle."""
+        return self.vertices[self.faces]
+
+    @staticmethod
+    def concatenate(meshes) -> "Mesh":
+        """One Mesh from many; material tables are merged by name."""
+        meshes = list(meshes)
+        names: list[str] = []
+        for m in meshes:
+            names += [n for n in m.material_names if n not in names]
+        names = names or [DEFAULT_MATERIAL]
+        offset, v, f, mat = 0, [], [], []
+        for m in meshes:
+            v.append(m.vertices)
+            f.append(m.faces + offset)
+            offset += len(m.vertices)
+            remap = np.array([names.index(n) for n in m.material_names], dtype=np.int16)
+            mat.append(remap[m.material])
+        cat = (lambda key, dt: np.concatenate([getattr(m, key) for m in meshes]).astype(dt)
+               if meshes else np.zeros(0, dt))
+        return Mesh(np.concatenate(v) if v else np.zeros((0, 3)),
+                    np.concatenate(f) if f else np.zeros((0, 3), np.int32),
+                    cat("instance", np.int32), cat("semantic", np.int16), cat("part", np.int16),
+                    cat("geom", np.int32),
+                    np.concatenate(mat) if mat else np.zeros(0, np.int16), tuple(names))
+
+
+# embreex copies a numeric index array element by element through Python indexing
+# (``indices[i][0]``: a row view, then a numpy scalar, per triangle), which is most of the
+# ~20 ms it takes for a 27k-triangle body. Indexing a 1-D object array of tuples returns the
+# stored tuple directly and is ~3x cheaper; the tuples depend only on the faces, which a
+# body keeps across frames, so they are made once per faces array and cached.
+_FACE_TUPLES: dict[int, tuple] = {}
+_FACE_TUPLES_LOCK = threading.Lock()
+
+
+def _face_tuples(faces: np.ndarray) -> np.ndarray:
+    key = id(faces)
+    with _FACE_TUPLES_LOCK:
+        hit = _FACE_TUPLES.get(key)
+        if hit is not None and hit[0]() is faces:
+            return hit[1]
+    obj = np.empty(len(faces), dtype=object)
+    obj[:] = [tuple(row) for row in faces.tolist()]
+    with _FACE_TUPLES_LOCK:
+        _FACE_TUPLES[key] = (weakref.ref(faces, lambda _r, k=key: _FACE_TUPLES.pop(k, None)), obj)
+    return obj
+
+
+def _build_embree(vertices: np.ndarray, faces: np.ndarray, fast: bool = True):
+    """A committed embreex scene of one triangle mesh; vertices (V, 3), faces (F, 3)."""
+    scene = _ers.EmbreeScene()
+    v32 = np.ascontiguousarray(vertices, dtype=np.float32)
+    if fast:
+        try:
+            _emc.TriangleMesh(scene, v32, _face_tuples(faces))
+        except (TypeError, ValueError):  # a binding that types its buffers: the plain way
+            scene = _ers.EmbreeScene()
+            _emc.TriangleMesh(scene, v32, faces)
+    else:
+        _emc.TriangleMesh(scene, v32, faces)
+    # run() commits (builds the BVH) on its first call; doing it here keeps build cost where
+    # it belongs and stops two threads from committing the same scene at once.
+    scene.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32), dists=0.0)
+    return scene
+
+
+def _as_pose(rotation, translation):
+    r = np.eye(3) if rotation is None else np.asarray(rotation, dtype=np.float64)
+    t = np.zeros(3) if translation is None else np.asarray(translation, dtype=np.float64)
+    if r.shape != (3, 3):
+        raise ValueError(f"rotation must be (3, 3), got {r.shape}")
+    if t.shape != (3,):
+        raise ValueError(f"translation must be (3,), got {t.shape}")
+    return r, t
+
+
+class EmbreeMesh:
+    """A Mesh built into its own Embree scene, placed in the world by a rigid pose.
+
+    Parameters
+    ----------
+    mesh : Mesh, vertices in the local frame
+    rotation : (3, 3) float or None, local -> world rotation (identity when None)
+    translation : (3,) float or None, metres, local origin in the world (zero when None)
+    """
+
+    def __init__(self, mesh: Mesh, rotation=None, translation=None, *, _built=None):
+        if len(mesh.faces) == 0:
+            raise ValueError("mesh has no triangles")
+        self.mesh = mesh
+        self.rotation, self.translation = _as_pose(rotation, translation)
+        self.identity = bool(np.array_equal(self.rotation, np.eye(3))
+                             and not self.translation.any())
+        if _built is None:
+            tri = mesh.triangles
+            n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            length = np.linalg.norm(n, axis=1, keepdims=True)
+            _built = (_build_embree(mesh.vertices, mesh.faces),
+                      (n / np.where(length > 0, length, 1.0)).astype(np.float32),
+                      mesh.vertices.min(axis=0), mesh.vertices.max(axis=0))
+        self._built = _built
+        self.scene, self.normals, self.lo, self.hi = _built
+
+    def moved(self, rotation, translation) -> "EmbreeMesh":
+        """The same built scene under another rigid pose: no rebuild."""
+        return EmbreeMesh(self.mesh, rotation, translation, _built=self._built)
+
+    def world_bounds(self) -> np.ndarray:
+        """(2, 3) float64, metres: the world AABB (min, max) of the posed mesh."""
+        corners = np.array(np.meshgrid(*zip(self.lo, self.hi), indexing="ij")).reshape(3, -1).T
+        w = corners @ self.rotation.T + self.translation
+        return np.stack([w.min(0), w.max(0)])
+
+    def to_local(self, origins, directions):
+        """Rays (R, 3) world -> local frame (R, 3) float64; directions stay unit."""
+        if self.identity:
+            return origins, directions
+        return (origins - self.translation) @ self.rotation, directions @ self.rotation
+
+
+class StaticScene(EmbreeMesh):
+    """The world's fixed geometry, built once per sequence (identity pose)."""
+
+    def __init__(self, mesh: Mesh):
+        super().__init__(mesh)
+
+
+@dataclass
+class Hits:
+    """Nearest hits of R rays.
+
+    Attributes
+    ----------
+    range : (R,) float64, metres along the unit direction; inf where nothing was hit
+    point : (R, 3) float64, metres, world; nan where nothing was hit
+    normal : (R, 3) float32, unit, world, facing the ray (dot(normal, direction) <= 0); nan
+        where nothing was hit
+    incidence : (R,) float32, radians in [0, pi/2]: angle between the ray and the normal; nan
+        where nothing was hit
+    instance : (R,) int32, instance id (simlidar.labels), NO_HIT where nothing was hit
+    semantic : (R,) int16, Semantic class, UNLABELLED where nothing was hit
+    part : (R,) int16, body part, NO_PART where not a person
+    geom : (R,) int32, MuJoCo geom id, -1 where not a geom
+    material : (R,) int16, index into ``material_names``, -1 where nothing was hit
+    material_names : tuple of str
+    source : (R,) int16, -1 no hit, 0 the static scene, k >= 1 the k-th dynamic mesh
+    triangle : (R,) int32, triangle index inside its source mesh, -1 where nothing was hit
+    """
+
+    range: np.ndarray
+    point: np.ndarray
+    normal: np.ndarray
+    incidence: np.ndarray
+    instance: np.ndarray
+    semantic: np.ndarray
+    part: np.ndarray
+    geom: np.ndarray
+    material: np.ndarray
+    material_names: tuple[str, ...]
+    source: np.ndarray
+    triangle: np.ndarray
+
+    @property
+    def hit(self) -> np.ndarray:
+        """(R,) bool, True where something was hit within range."""
+        return self.source >= 0
+
+    def __len__(self) -> int:
+        return len(self.range)
+
+    def take(self, index) -> "Hits":
+        """The hits of a subset of rays (index: (K,) int or (R,) bool)."""
+        keys = ("range", "point", "normal", "incidence", "instance", "semantic", "part",
+                "geom", "material", "source", "triangle")
+        return Hits(**{k: getattr(self, k)[index] for k in keys},
+                    material_names=self.material_names)
+
+
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+
+
+def _pool(threads: int) -> ThreadPoolExecutor:
+    if threads not in _POOLS:
+        _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="simlidar-ray")
+    return _POOLS[threads]
+
+
+def _run(scene, origins32, directions32, tfar32, threads: int):
+    """embreex run() over chunks in threads; returns (tfar (R,) float32, prim (R,) int32)."""
+    n = len(origins32)
+    chunks = max(1, min(threads * _CHUNKS_PER_THREAD, n // _MIN_RAYS_PER_THREAD))
+    if threads <= 1 or chunks <= 1:
+        out = scene.run(origins32, directions32, dists=tfar32, output=1)
+        return out["tfar"], out["primID"]
+    bounds = np.linspace(0, n, chunks + 1).astype(int)
+    tfar = np.empty(n, np.float32)
+    prim = np.empty(n, np.int32)
+
+    def work(k):
+        a, b = bounds[k], bounds[k + 1]
+        out = scene.run(origins32[a:b], directions32[a:b], dists=tfar32[a:b].copy(), output=1)
+        tfar[a:b] = out["tfar"]
+        prim[a:b] = out["primID"]
+
+    list(_pool(threads).map(work, range(chunks)))
+    return tfar, prim
+
+
+def _slab_enter(origins, directions, lo, hi):
+    """Entry distance (R,) of rays into the box [lo, hi] (inf where they miss it)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / directions
+        t0 = (lo - origins) * inv
+        t1 = (hi - origins) * inv
+    # A zero direction component gives nan for rays lying on a slab plane: treat as inside.
+    tmin = np.nanmax(np.where(np.isnan(t0), -np.inf, np.minimum(t0, t1)), axis=1)
+    tmax = np.nanmin(np.where(np.isnan(t0), np.inf, np.maximum(t0, t1)), axis=1)
+    enter = np.maximum(tmin, 0.0)
+    return np.where(tmax >= enter, enter, np.inf)
+
+
+def _check_rays(origins, directions):
+    d = np.asarray(directions, dtype=np.float64)
+    if d.ndim != 2 or d.shape[1] != 3:
+        raise ValueError(f"directions must be (R, 3), got {d.shape}")
+    o = np.asarray(origins, dtype=np.float64)
+    if o.shape == (3,):
+        o = np.broadcast_to(o, d.shape)
+    elif o.shape != d.shape:
+        raise ValueError(f"origins must be (3,) or (R, 3) with R = {len(d)}, got {o.shape}")
+    norm = np.linalg.norm(d, axis=1, keepdims=True)
+    if not np.all(norm > 0) or not np.all(np.isfinite(d)) or not np.all(np.isfinite(o)):
+        raise ValueError("directions must be finite and non-zero, origins finite")
+    # A unit direction makes Embree's t a distance in metres.
+    return o, d / norm
+
+
+def cast(origins, directions, max_range: float, static: StaticScene | None = None,
+         dynamic=(), threads: int | None = None) -> Hits:
+    """Nearest hits of rays against a static scene and dynamic meshes.
+
+    Parameters
+    ----------
+    origins : (3,) or (R, 3) float, metres, world
+    directions : (R, 3) float, world; normalised here
+    max_range : float, metres; hits at or beyond it are misses
+    static : StaticScene or None
+    dynamic : sequence of EmbreeMesh or Mesh (a Mesh is built for this call only)
+    threads : int or None, threads splitting the rays; default os.cpu_count()
+
+    Returns
+    -------
+    Hits, one entry per ray; the nearest of all sources wins (the static scene on a tie).
+    """
+    if not max_range > 0:
+        raise ValueError(f"max_range must be > 0, got {max_range}")
+    threads = int(threads or os.cpu_count() or 1)
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
+    origins, directions = _check_rays(origins, directions)
+    if dynamic is None:
+        dynamic = ()
+    targets = ([static] if static is not None else []) + [
+        t if isinstance(t, EmbreeMesh) else EmbreeMesh(t) for t in dynamic]
+    sources = ([0] if static is not None else []) + list(range(1, len(dynamic) + 1))
+    n = len(directions)
+    best = np.full(n, np.float32(max_range), np.float32)
+    src = np.full(n, -1, np.int16)
+    prim = np.full(n, -1, np.int32)
+    for k, target in zip(sources, targets):
+        o, d = target.to_local(origins, directions)
+        if len(directions) == 0:
+            break
+        if k == 0:
+            sel = None
+            o32, d32 = o.astype(np.float32), d.astype(np.float32)
+            tfar, p = _run(target.scene, o32, d32, best.copy(), threads)
+            won = p >= 0
+        else:
+            # Only rays entering the mesh's box before the nearest hit so far can change.
+            sel = np.flatnonzero(_slab_enter(o, d, target.lo, target.hi) < best)
+            if len(sel) == 0:
+                continue
+            tfar, p = _run(target.scene, o[sel].astype(np.float32), d[sel].astype(np.float32),
+                           best[sel], threads)
+            won = (p >= 0) & (tfar < best[sel])
+        idx = np.flatnonzero(won) if sel is None else sel[won]
+        best[idx] = tfar[won]
+        src[idx] = k
+        prim[idx] = p[won]
+    return _gather(origins, directions, best, src, prim, targets, sources)
+
+
+def _gather(origins, directions, best, src, prim, targets, sources) -> Hits:
+    n = len(best)
+    names: list[str] = []
+    for t in targets:
+        names += [m for m in t.mesh.material_names if m not in names]
+    rng = np.full(n, np.inf)
+    normal = np.full((n, 3), np.nan, np.float32)
+    instance = np.full(n, NO_HIT, np.int32)
+    semantic = np.full(n, int(Semantic.UNLABELLED), np.int16)
+    part = np.full(n, NO_PART, np.int16)
+    geom = np.full(n, -1, np.int32)
+    material = np.full(n, -1, np.int16)
+    for k, t in zip(sources, targets):
+        idx = np.flatnonzero(src == k)
+        if len(idx) == 0:
+            continue
+        p = prim[idx]
+        m = t.mesh
+        nrm = t.normals[p]
+        if not t.identity:
+            nrm = (nrm @ t.rotation.T.astype(np.float32))
+        normal[idx] = nrm
+        instance[idx] = m.instance[p]
+        semantic[idx] = m.semantic[p]
+        part[idx] = m.part[p]
+        geom[idx] = m.geom[p]
+        remap = np.array([names.index(x) for x in m.material_names], np.int16)
+        material[idx] = remap[m.material[p]]
+    hit = src >= 0
+    rng[hit] = best[hit]
+    point = origins + np.where(hit, rng, 0.0)[:, None] * directions
+    point[~hit] = np.nan
+    cos = np.einsum("ij,ij->i", normal, directions.astype(np.float32))
+    # Face the ray: Embree hits both sides, the label of a surface does not depend on it.
+    normal *= np.where(cos > 0, -1.0, 1.0).astype(np.float32)[:, None]
+    incidence = np.arccos(np.clip(np.abs(cos), 0.0, 1.0)).astype(np.float32)
+    return Hits(rng, point, normal, incidence, instance, semantic, part, geom, material,
+                tuple(names or [DEFAULT_MATERIAL]), src, prim)
+
+
+def _azimuth_elevation(directions):
+    d = np.asarray(directions, dtype=np.float64)
+    return (np.arctan2(d[:, 1], d[:, 0]),
+            np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1])))
+
+
+def _wrap(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def angular_box(origin, box, margin: float = 0.0):
+    """The azimuth/elevation interval that holds every direction from origin into box.
+
+    Parameters
+    ----------
+    origin : (3,) float, metres, world
+    box : (2, 3) float, metres, world AABB (min corner, max corner)
+    margin : float, radians, added on every side
+
+    Returns
+    -------
+    (az_centre, az_half, el_lo, el_hi) : floats, radians; az_half >= pi means every azimuth
+    (the origin is above or below the box, or inside it).
+    """
+    o = np.asarray(origin, dtype=np.float64)
+    lo, hi = np.asarray(box, dtype=np.float64) - o
+    # Horizontal distances from the origin to the box's footprint: nearest and farthest.
+    near = np.hypot(np.clip(0.0, lo[0], hi[0]), np.clip(0.0, lo[1], hi[1]))
+    far = np.hypot(max(abs(lo[0]), abs(hi[0])), max(abs(lo[1]), abs(hi[1])))
+    el_hi = np.arctan2(hi[2], near if hi[2] > 0 else far)
+    el_lo = np.arctan2(lo[2], near if lo[2] < 0 else far)
+    if near == 0.0:
+        return 0.0, np.pi, el_lo - margin, el_hi + margin
+    # The footprint is a rectangle off the origin: its azimuths span those of its corners.
+    cx = np.array([lo[0], hi[0], lo[0], hi[0]])
+    cy = np.array([lo[1], lo[1], hi[1], hi[1]])
+    centre = np.arctan2(0.5 * (lo[1] + hi[1]), 0.5 * (lo[0] + hi[0]))
+    rel = _wrap(np.arctan2(cy, cx) - centre)
+    az_lo, az_hi = rel.min(), rel.max()
+    mid = centre + 0.5 * (az_lo + az_hi)
+    return float(_wrap(mid)), float(0.5 * (az_hi - az_lo) + margin), float(el_lo - margin), \
+        float(el_hi + margin)
+
+
+class RoiSelector:
+    """Picks the rays of a fixed direction set that point into target boxes.
+
+    The directions' azimuths are sorted once, so a selection is two binary searches and an
+    elevation test on the few rays in the azimuth interval.
+
+    Parameters
+    ----------
+    directions : (R, 3) float, world (the sensor's rotation applied), any length
+    """
+
+    def __init__(self, directions):
+        d = np.asarray(directions, dtype=np.float64)
+        if d.ndim != 2 or d.shape[1] != 3:
+            raise ValueError(f"directions must be (R, 3), got {d.shape}")
+        az, el = _azimuth_elevation(d)
+        self.order = np.argsort(az, kind="stable")
+        self.az_sorted = az[self.order]
+        self.el = el
+        self.count = len(d)
+
+    def select(self, origin, boxes, margin: float = np.radians(1.0)) -> np.ndarray:
+        """Indices (K,) int64, ascending, of the rays pointing into any box (plus margin).
+
+        Parameters
+        ----------
+        origin : (3,) float, metres, world: the sensor's origin for these rays
+        boxes : (B, 2, 3) or (2, 3) float, metres, world AABBs (min, max)
+        margin : float, radians
+        """
+        boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 2, 3)
+        if margin < 0:
+            raise ValueError(f"margin must be >= 0, got {margin}")
+        picked = []
+        for box in boxes:
+            c, half, el_lo, el_hi = angular_box(origin, box, margin)
+            if half >= np.pi:
+                cand = self.order
+            else:
+                a, b = c - half, c + half
+                spans = [(a, b)]
+                if a < -np.pi:
+                    spans = [(-np.pi, b), (a + 2 * np.pi, np.pi)]
+                elif b > np.pi:
+                    spans = [(a, np.pi), (-np.pi, b - 2 * np.pi)]
+                cand = np.concatenate([
+                    self.order[np.searchsorted(self.az_sorted, s, "left"):
+                               np.searchsorted(self.az_sorted, e, "right")] for s, e in spans])
+            el = self.el[cand]
+            picked.append(cand[(el >= el_lo) & (el <= el_hi)])
+        if not picked:
+            return np.zeros(0, np.int64)
+        return np.unique(np.concatenate(picked)).astype(np.int64)
+
+
+def cast_roi(origin, directions, boxes, max_range: float, static=None, dynamic=(),
+             margin: float = np.radians(1.0), threads: int | None = None,
+             selector: RoiSelector | None = None):
+    """Cast only the rays pointing into the target boxes.
+
+    Parameters
+    ----------
+    origin : (3,) float, metres, world: one origin for all rays
+    directions : (R, 3) float, world
+    boxes : (B, 2, 3) float, world AABBs of the targets (people)
+    max_range, static, dynamic, threads : as in :func:`cast`
+    margin : float, radians around each box's angular extent
+    selector : RoiSelector or None, reuse one made from these directions (faster)
+
+    Returns
+    -------
+    index : (K,) int64, the selected rays
+    hits : Hits of those K rays, equal to ``cast(...)`` of all rays taken at ``index``
+    """
+    o = np.asarray(origin, dtype=np.float64)
+    if o.shape != (3,):
+        raise ValueError(f"origin must be (3,) for region-of-interest casting, got {o.shape}")
+    sel = selector if selector is not None else RoiSelector(directions)
+    if sel.count != len(directions):
+        raise ValueError(f"selector was made for {sel.count} rays, directions has {len(directions)}")
+    index = sel.select(o, boxes, margin)
+    d = np.asarray(directions, dtype=np.float64)[index]
+    return index, cast(o, d.reshape(-1, 3), max_range, static, dynamic, threads)

@@ -1,0 +1,330 @@
+"""The body layer: the one door to SMPL.
+
+Every body, the user's licensed SMPL file or the embedded Anny-derived default, is an SMPL-format
+model loaded into ``smplx.SMPL`` and posed with smplx's own kinematics (``batch_rodrigues``,
+``batch_rigid_transform``), so real SMPL poses (AMASS, LiDARHuman26M) drive both alike.
+
+``Body.forward`` is a lean re-statement of smplx's ``lbs``: it skips the pose-corrective term
+when the model has none (the default body), shapes the template once when a whole batch shares
+its betas, and regresses joints from a compact (24, K) regressor. ``Body.forward_smplx`` runs
+smplx's module unchanged; tests hold the two equal and the benchmark times one against the other.
+"""
+from __future__ import annotations
+
+import contextlib
+import functools
+import io
+import os
+import pathlib
+import pickle
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from simlidar.skeleton import NUM_BETAS, NUM_JOINTS, PARENTS
+
+SMPL_ENV = "SMPL_MODEL_DIR"
+_SMPL_FILENAMES = ("SMPL_NEUTRAL.pkl", "SMPL_NEUTRAL.npz", "basicmodel_neutral_lbs_10_207_0_v1.1.0.pkl",
+                   "basicModel_neutral_lbs_10_207_0_v1.0.0.pkl")
+_REQUIRED_KEYS = ("v_template", "shapedirs", "J_regressor", "weights", "kintree_table", "f")
+
+
+class BodyModelError(ValueError):
+    """An SMPL file that is missing, unreadable or not an SMPL model."""
+
+
+# ----------------------------------------------------------------------------- SMPL files
+
+class _ChumpyStandIn:
+    """Takes the place of any chumpy class while unpickling; keeps only its state."""
+
+    def __init__(self, *args, **kwargs):
+        pass
+
+    def __setstate__(self, state):
+        if isinstance(state, dict):
+            self.__dict__.update(state)
+        elif isinstance(state, tuple) and state and isinstance(state[-1], dict):
+            self.__dict__.update(state[-1])
+
+
+# The only globals an official SMPL pickle needs besides chumpy's: numpy arrays and scipy's
+# sparse regressor. Anything else (os.system, builtins.eval, ...) is refused.
+_SAFE_GLOBALS = {
+    ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
+    ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
+    ("numpy", "ndarray"), ("numpy", "dtype"),
+    ("scipy.sparse.csc", "csc_matrix"), ("scipy.sparse._csc", "csc_matrix"),
+    ("scipy.sparse.csr", "csr_matrix"), ("scipy.sparse._csr", "csr_matrix"),
+    ("copy_reg", "_reconstructor"), ("copyreg", "_reconstructor"),
+    ("__builtin__", "object"), ("builtins", "object"),
+    ("_codecs", "encode"),  # protocol-2 pickles written by Python 3 carry array bytes this way
+}
+
+
+class _SMPLUnpickler(pickle.Unpickler):
+    def find_class(self, module, name):
+        if module == "chumpy" or module.startswith("chumpy."):
+            return _ChumpyStandIn
+        if (module, name) in _SAFE_GLOBALS:
+            if module == "copy_reg":
+                module = "copyreg"
+            if module == "__builtin__":
+                module = "builtins"
+            if module.startswith("scipy.sparse"):
+                import scipy.sparse
+                return getattr(scipy.sparse, name)
+            if module.startswith("numpy"):
+                import numpy.core.multiarray  # noqa: F401  (numpy 1 and 2 both expose it)
+                mod = np.core.multiarray if name in ("_reconstruct", "scalar") else np
+                return getattr(mod, name)
+            import importlib
+            return getattr(importlib.import_module(module), name)
+        raise pickle.UnpicklingError(f"refusing to load {module}.{name}: not part of an SMPL model file")
+
+
+def _to_array(value):
+    if isinstance(value, _ChumpyStandIn):
+        if "x" not in value.__dict__:
+            raise BodyModelError("a chumpy object in the SMPL file holds no array ('x')")
+        return np.asarray(value.__dict__["x"])
+    if hasattr(value, "toarray"):
+        return value.toarray()
+    return value
+
+
+def resolve_smpl_path(path: str | os.PathLike | None) -> pathlib.Path | None:
+    """The SMPL file to use: ``path`` (a file or a folder), else ``$SMPL_MODEL_DIR``, else None."""
+    if path is None:
+        env = os.environ.get(SMPL_ENV)
+        if not env:
+            return None
+        path = env
+    p = pathlib.Path(path).expanduser()
+    if p.is_dir():
+        for name in _SMPL_FILENAMES:
+            if (p / name).exists():
+                return p / name
+        for sub in (p / "smpl", p / "SMPL"):
+            for name in _SMPL_FILENAMES:
+                if (sub / name).exists():
+                    return sub / name
+        raise BodyModelError(f"no SMPL model in folder {p}: expected one of {', '.join(_SMPL_FILENAMES)}")
+    if not p.exists():
+        raise BodyModelError(f"SMPL model file {p} does not exist: expected an official SMPL .pkl or .npz")
+    return p
+
+
+def read_smpl_file(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """Read an official SMPL ``.pkl`` (chumpy inside, loaded without chumpy) or ``.npz``.
+
+    Returns the arrays of smplx's ``data_struct``; raises BodyModelError naming what is wrong.
+    """
+    p = pathlib.Path(path)
+    try:
+        if p.suffix == ".npz":
+            with np.load(p, allow_pickle=False) as z:
+                raw = {k: z[k] for k in z.files}
+        elif p.suffix == ".pkl":
+            with open(p, "rb") as fh:
+                raw = _SMPLUnpickler(io.BytesIO(fh.read()), encoding="latin1").load()
+        else:
+            raise BodyModelError(f"SMPL model {p}: unknown extension {p.suffix!r}, expected .pkl or .npz")
+    except BodyModelError:
+        raise
+    except (pickle.UnpicklingError, EOFError, OSError, ValueError, AttributeError, TypeError) as exc:
+        raise BodyModelError(f"SMPL model {p} is unreadable ({exc}): expected an official SMPL .pkl or .npz") from None
+    if not isinstance(raw, dict):
+        raise BodyModelError(f"SMPL model {p} holds a {type(raw).__name__}, expected a dict of arrays")
+    missing = [k for k in _REQUIRED_KEYS if k not in raw]
+    if missing:
+        raise BodyModelError(f"SMPL model {p} lacks {', '.join(missing)}: expected keys {', '.join(_REQUIRED_KEYS)}")
+    data = {k: _to_array(v) for k, v in raw.items() if k in _REQUIRED_KEYS + ("posedirs",)}
+    nv = np.asarray(data["v_template"]).shape[0]
+    if np.asarray(data["v_template"]).shape != (nv, 3) or np.asarray(data["J_regressor"]).shape != (NUM_JOINTS, nv):
+        raise BodyModelError(f"SMPL model {p}: v_template {np.shape(data['v_template'])} and J_regressor "
+                             f"{np.shape(data['J_regressor'])} do not form a 24-joint SMPL model")
+    return data
+
+
+# ----------------------------------------------------------------------------- the body
+
+@dataclass(frozen=True)
+class BodySource:
+    kind: str  # "default" (Anny-derived) or "smpl"
+    path: str | None
+
+
+class Body:
+    """An SMPL-format body: shapes, skinning and kinematics.
+
+    Attributes
+    ----------
+    faces : (F, 3) int64 numpy
+    part_labels : (V,) int64 numpy, the SMPL joint (0..23) dominating each vertex's skinning
+    num_vertices : V
+    source : where the model came from
+    """
+
+    def __init__(self, data: dict[str, np.ndarray], source: BodySource):
+        import smplx
+        from smplx.utils import Struct
+
+        self.source = source
+        v_template = np.asarray(data["v_template"], np.float32)
+        nv = v_template.shape[0]
+        shapedirs = np.asarray(data["shapedirs"], np.float32)[:, :, :NUM_BETAS]
+        weights = np.asarray(data["weights"], np.float32)
+        posedirs = data.get("posedirs")
+        posedirs = (np.zeros((nv, 3, 9 * (NUM_JOINTS - 1)), np.float32) if posedirs is None
+                    else np.asarray(posedirs, np.float32))
+        j_reg = np.asarray(data["J_regressor"], np.float32)
+        struct = Struct(v_template=v_template, shapedirs=shapedirs, posedirs=posedirs, J_regressor=j_reg,
+                        weights=weights, kintree_table=np.asarray(data["kintree_table"]), f=np.asarray(data["f"]))
+        # smplx's own module, kept as the reference the fast path is held equal to.
+        # smplx prints a notice about having only 10 betas; that is what SMPL has.
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.smplx_model = smplx.SMPL(model_path=None, data_struct=struct, num_betas=NUM_BETAS,
+                                          create_global_orient=False, create_body_pose=False,
+                                          create_betas=False, create_transl=False)
+        self.faces = np.asarray(data["f"], np.int64)
+        self.num_vertices = nv
+        self.part_labels = (np.asarray(data["part_labels"], np.int64) if "part_labels" in data
+                            else weights.argmax(1).astype(np.int64))
+        self._v_template = torch.from_numpy(v_template)
+        self._shapedirs = torch.from_numpy(shapedirs.reshape(nv * 3, NUM_BETAS))  # (V*3, 10)
+        self._weights = torch.from_numpy(weights)  # (V, 24)
+        self._posedirs = (None if not np.any(posedirs)
+                          else torch.from_numpy(posedirs.reshape(nv * 3, -1).T.copy()))  # (207, V*3)
+        # Compact regressor: each joint depends on a few vertices in the default body, and on
+        # a few hundred in SMPL's; gathering those beats a (24, V) dense product.
+        k = int((j_reg != 0).sum(1).max())
+        idx = np.argsort(-np.abs(j_reg), axis=1)[:, :k]
+        self._jreg_idx = torch.from_numpy(idx.astype(np.int64))  # (24, K)
+        self._jreg_w = torch.from_numpy(np.take_along_axis(j_reg, idx, 1))  # (24, K)
+        self._parents = torch.from_numpy(PARENTS.copy())
+
+    # -- helpers -------------------------------------------------------------------------
+
+    @staticmethod
+    def _as_batch(pose, betas, trans):
+        is_numpy = not isinstance(pose, torch.Tensor)
+        pose_t = torch.as_tensor(np.asarray(pose, np.float32) if is_numpy else pose, dtype=torch.float32)
+        if pose_t.ndim == 2 and pose_t.shape[1] == NUM_JOINTS * 3:
+            pose_t = pose_t.reshape(-1, NUM_JOINTS, 3)
+        if pose_t.ndim != 3 or pose_t.shape[1:] != (NUM_JOINTS, 3):
+            raise ValueError(f"pose has shape {tuple(pose_t.shape)}, expected (B, 24, 3) or (B, 72) axis-angle")
+        b = pose_t.shape[0]
+        betas_t = (torch.zeros(b, NUM_BETAS) if betas is None
+                   else torch.as_tensor(np.asarray(betas, np.float32) if is_numpy else betas, dtype=torch.float32))
+        if betas_t.ndim == 1:
+            betas_t = betas_t.expand(b, -1)
+        if betas_t.ndim != 2 or betas_t.shape[0] != b or betas_t.shape[1] > NUM_BETAS:
+            raise ValueError(f"betas has shape {tuple(betas_t.shape)}, expected ({b}, <=10) or (<=10,)")
+        if betas_t.shape[1] < NUM_BETAS:
+            betas_t = torch.nn.functional.pad(betas_t, (0, NUM_BETAS - betas_t.shape[1]))
+        trans_t = (torch.zeros(b, 3) if trans is None
+                   else torch.as_tensor(np.asarray(trans, np.float32) if is_numpy else trans, dtype=torch.float32))
+        if trans_t.shape != (b, 3):
+            raise ValueError(f"trans has shape {tuple(trans_t.shape)}, expected ({b}, 3)")
+        for name, t in (("pose", pose_t), ("betas", betas_t), ("trans", trans_t)):
+            if not torch.isfinite(t).all():
+                raise ValueError(f"{name} holds NaN or infinite values")
+        return is_numpy, pose_t, betas_t, trans_t
+
+    def _shaped(self, betas_B10: torch.Tensor) -> torch.Tensor:
+        """(B, V, 3) the template deformed by betas; computed once when all rows agree."""
+        if betas_B10.shape[0] > 1 and bool((betas_B10 == betas_B10[:1]).all()):
+            one = self._v_template + (self._shapedirs @ betas_B10[0]).view(-1, 3)
+            return one.unsqueeze(0).expand(betas_B10.shape[0], -1, -1)
+        return self._v_template + (betas_B10 @ self._shapedirs.T).view(betas_B10.shape[0], -1, 3)
+
+    def _regress(self, v_BV3: torch.Tensor) -> torch.Tensor:
+        # v[b, idx[j,k]] * w[j,k] -> J[b, j]
+        return torch.einsum("bjkc,jk->bjc", v_BV3[:, self._jreg_idx], self._jreg_w)
+
+    # -- public --------------------------------------------------------------------------
+
+    def forward(self, pose, betas=None, trans=None):
+        """Pose the body.
+
+        Parameters
+        ----------
+        pose : (B, 24, 3) or (B, 72) float, axis-angle radians, global orientation first
+        betas : (B, 10) or (10,) float, or None for zeros
+        trans : (B, 3) float metres, or None for zeros
+
+        Returns
+        -------
+        vertices : (B, V, 3) float32 metres
+        joints : (B, 24, 3) float32 metres
+            numpy when ``pose`` is numpy, torch (differentiable) when it is a tensor.
+        """
+        from smplx.lbs import batch_rigid_transform, batch_rodrigues
+
+        is_numpy, pose_B243, betas_B10, trans_B3 = self._as_batch(pose, betas, trans)
+        B = pose_B243.shape[0]
+        with torch.inference_mode(is_numpy):
+            v_shaped = self._shaped(betas_B10)  # (B, V, 3)
+            if betas_B10.shape[0] > 1 and v_shaped.stride(0) == 0:
+                joints_rest = self._regress(v_shaped[:1]).expand(B, -1, -1)
+            else:
+                joints_rest = self._regress(v_shaped)  # (B, 24, 3)
+            rot = batch_rodrigues(pose_B243.reshape(-1, 3)).view(B, NUM_JOINTS, 3, 3)
+            v_posed = v_shaped
+            if self._posedirs is not None:
+                feat = (rot[:, 1:] - torch.eye(3)).reshape(B, -1)  # (B, 207)
+                v_posed = v_shaped + (feat @ self._posedirs).view(B, -1, 3)
+            joints, rel = batch_rigid_transform(rot, joints_rest.contiguous(), self._parents)
+            # W[v,j] * A[b,j,4,4] -> T[b,v,3,4]: only the top three rows are needed
+            tf = (self._weights @ rel[:, :, :3, :].reshape(B, NUM_JOINTS, 12)).view(B, -1, 3, 4)
+            verts = torch.einsum("bvij,bvj->bvi", tf[..., :3], v_posed) + tf[..., 3]
+            verts = verts + trans_B3[:, None]
+            joints = joints + trans_B3[:, None]
+        if is_numpy:
+            return verts.numpy(), joints.numpy()
+        return verts, joints
+
+    __call__ = forward
+
+    def forward_smplx(self, pose, betas=None, trans=None):
+        """The same as ``forward`` through smplx's ``SMPL.forward`` unchanged (the reference)."""
+        is_numpy, pose_B243, betas_B10, trans_B3 = self._as_batch(pose, betas, trans)
+        with torch.inference_mode(is_numpy):
+            out = self.smplx_model(betas=betas_B10, global_orient=pose_B243[:, 0],
+                                   body_pose=pose_B243[:, 1:].reshape(-1, 69), transl=trans_B3)
+            verts, joints = out.vertices, out.joints[:, :NUM_JOINTS]
+        if is_numpy:
+            return verts.numpy(), joints.numpy()
+        return verts, joints
+
+    def rest_joints(self, betas=None) -> np.ndarray:
+        """(24, 3) float32 joints of the unposed body in the canonical frame (y up, facing +z)."""
+        b = torch.zeros(1, NUM_BETAS) if betas is None else torch.as_tensor(
+            np.asarray(betas, np.float32)).reshape(1, -1)
+        _, _, betas_t, _ = self._as_batch(np.zeros((1, NUM_JOINTS, 3), np.float32), b.numpy(), None)
+        with torch.inference_mode():
+            return self._regress(self._shaped(betas_t))[0].numpy()
+
+    def rest_vertices(self, betas=None) -> np.ndarray:
+        """(V, 3) float32 vertices of the unposed body in the canonical frame."""
+        verts, _ = self.forward(np.zeros((1, NUM_JOINTS, 3), np.float32),
+                                None if betas is None else np.asarray(betas, np.float32).reshape(1, -1))
+        return verts[0]
+
+
+@functools.lru_cache(maxsize=4)
+def _load_cached(path: str | None) -> Body:
+    if path is None:
+        from simlidar import default_body
+        return Body(default_body.load(), BodySource("default", None))
+    return Body(read_smpl_file(path), BodySource("smpl", path))
+
+
+def load_body(smpl_path: str | os.PathLike | None = None) -> Body:
+    """The body to simulate: a licensed SMPL file (``smpl_path``, else ``$SMPL_MODEL_DIR``), else
+    the embedded Anny-derived default (built on first use, then cached). Memoised per process.
+    """
+    p = resolve_smpl_path(smpl_path)
+    return _load_cached(None if p is None else str(p.resolve()))

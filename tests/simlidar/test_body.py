@@ -1,0 +1,216 @@
+"""The body layer: SMPL semantics of the default body, the fast path against smplx, SMPL files."""
+import copyreg
+import pickle
+import sys
+import types
+
+import numpy as np
+import pytest
+import trimesh
+
+from simlidar.body import Body, BodyModelError, BodySource, load_body, read_smpl_file
+from simlidar.skeleton import JOINT_INDEX as J, NUM_JOINTS
+
+
+def _pose(**rotations):
+    pose = np.zeros((1, NUM_JOINTS, 3), np.float32)
+    for name, aa in rotations.items():
+        pose[0, J[name]] = aa
+    return pose
+
+
+def test_documented_shapes(body):
+    v, j = body.forward(np.zeros((5, 24, 3)), np.zeros((5, 10)), np.zeros((5, 3)))
+    assert v.shape == (5, body.num_vertices, 3) and v.dtype == np.float32
+    assert j.shape == (5, 24, 3)
+    assert body.faces.shape[1] == 3 and body.faces.max() < body.num_vertices
+    assert body.part_labels.shape == (body.num_vertices,)
+    assert set(np.unique(body.part_labels)) == set(range(24)), "every SMPL part owns vertices"
+
+
+def test_rest_pose_is_smpl_t_pose(body):
+    v, j = body.rest_vertices(), body.rest_joints()
+    height = v[:, 1].max() - v[:, 1].min()
+    assert 1.55 < height < 1.85
+    # y up: head above pelvis above ankles; left at +x; facing +z (toes ahead of ankles).
+    assert j[J["head"], 1] > j[J["pelvis"], 1] > j[J["left_knee"], 1] > j[J["left_ankle"], 1]
+    assert j[J["left_hip"], 0] > 0 > j[J["right_hip"], 0]
+    assert j[J["left_foot"], 2] > j[J["left_ankle"], 2] + 0.08
+    # T-pose: the arm chain is horizontal and runs along the lateral axis.
+    arm = j[[J["left_shoulder"], J["left_elbow"], J["left_wrist"], J["left_hand"]]]
+    assert np.ptp(arm[:, 1]) < 0.01 and np.ptp(arm[:, 2]) < 0.01
+    assert np.all(np.diff(arm[:, 0]) > 0.05)
+    # Left-right mirror symmetry of the skeleton.
+    from simlidar.skeleton import MIRROR
+    mirrored = j[MIRROR] * np.array([-1, 1, 1])
+    assert np.abs(mirrored - j).max() < 1e-3
+
+
+@pytest.mark.parametrize("betas", [np.zeros(10), np.array([2.0, -2, 1, 0, 0, 0, 0, 0, 0, 0]),
+                                   np.array([-2.0, 2, -1, 1, 0, 0, 0, 0, 0, 0])])
+def test_joints_inside_mesh(body, betas):
+    v = body.rest_vertices(betas)
+    mesh = trimesh.Trimesh(v, body.faces, process=False)
+    assert mesh.is_watertight
+    inside = mesh.contains(body.rest_joints(betas))
+    assert inside.all(), f"joints outside the mesh: {np.flatnonzero(~inside)}"
+
+
+def test_flexed_left_elbow_brings_the_forearm_forward(body):
+    _, rest = body.forward(_pose())
+    _, bent = body.forward(_pose(left_elbow=(0, -np.pi / 2, 0)))
+    fore = bent[0, J["left_wrist"]] - bent[0, J["left_elbow"]]
+    assert fore[2] > 0.2 and abs(fore[0]) < 0.03, "forearm should point forward (+z)"
+    np.testing.assert_allclose(bent[0, J["right_wrist"]], rest[0, J["right_wrist"]], atol=1e-6)
+
+
+def test_raised_right_arm_points_up(body):
+    _, up = body.forward(_pose(right_shoulder=(0, 0, -np.pi / 2)))
+    arm = up[0, J["right_wrist"]] - up[0, J["right_shoulder"]]
+    assert arm[1] > 0.45 and abs(arm[0]) < 0.03
+    vup, _ = body.forward(_pose(right_shoulder=(0, 0, -np.pi / 2)))
+    hand = vup[0, body.part_labels == J["right_hand"]]
+    assert hand[:, 1].min() > up[0, J["head"], 1], "the raised hand is above the head joint"
+
+
+def test_bent_left_knee_sends_the_shin_back(body):
+    _, bent = body.forward(_pose(left_knee=(np.pi / 2, 0, 0)))
+    shin = bent[0, J["left_ankle"]] - bent[0, J["left_knee"]]
+    assert shin[2] < -0.3 and abs(shin[1]) < 0.05, "flexed knee: shin points backward (-z)"
+
+
+def test_betas_change_height_plausibly(body):
+    heights = []
+    for b0 in (-2.0, 0.0, 2.0):
+        v = body.rest_vertices(np.r_[b0, np.zeros(9)])
+        heights.append(np.ptp(v[:, 1]))
+    assert abs(heights[2] - heights[0]) > 0.1, "the first shape direction should move stature"
+    assert all(1.3 < h < 2.15 for h in heights)
+
+
+def test_fast_path_equals_smplx(body, rng):
+    pose = rng.normal(0, 0.4, (6, 24, 3)).astype(np.float32)
+    betas = rng.normal(0, 1, (6, 10)).astype(np.float32)
+    trans = rng.normal(0, 2, (6, 3)).astype(np.float32)
+    for b in (betas, betas[0]):
+        v, j = body.forward(pose, b, trans)
+        bb = b if b.ndim == 2 else np.tile(b, (6, 1))
+        v_ref, j_ref = body.forward_smplx(pose, bb, trans)
+        np.testing.assert_allclose(v, v_ref, atol=2e-5)
+        np.testing.assert_allclose(j, j_ref, atol=2e-5)
+
+
+def test_torch_path_is_differentiable(body):
+    import torch
+    pose = torch.zeros(2, 24, 3, requires_grad=True)
+    v, j = body.forward(pose, torch.zeros(2, 10), torch.zeros(2, 3))
+    assert isinstance(v, torch.Tensor)
+    j[:, J["left_wrist"], 2].sum().backward()
+    assert pose.grad[:, J["left_elbow"]].abs().sum() > 0
+
+
+def test_translation_and_root_rotation_are_rigid(body, rng):
+    pose = rng.normal(0, 0.3, (1, 24, 3)).astype(np.float32)
+    v0, j0 = body.forward(pose)
+    v1, j1 = body.forward(pose, None, np.array([[1.0, 2.0, 3.0]], np.float32))
+    np.testing.assert_allclose(v1 - v0, np.broadcast_to([1, 2, 3], v0.shape), atol=1e-5)
+    # Edge lengths are preserved under a pure root rotation.
+    p2 = pose.copy(); p2[0, 0] = (0.3, -1.2, 0.5)
+    p1 = pose.copy(); p1[0, 0] = 0
+    va, _ = body.forward(p1); vb, _ = body.forward(p2)
+    e = body.faces[:, :2]
+    la = np.linalg.norm(va[0, e[:, 0]] - va[0, e[:, 1]], axis=1)
+    lb = np.linalg.norm(vb[0, e[:, 0]] - vb[0, e[:, 1]], axis=1)
+    np.testing.assert_allclose(la, lb, atol=1e-5)
+
+
+@pytest.mark.parametrize("kwargs,msg", [
+    (dict(pose=np.zeros((2, 23, 3))), "pose has shape"),
+    (dict(pose=np.zeros((2, 24, 3)), betas=np.zeros((3, 10))), "betas has shape"),
+    (dict(pose=np.full((1, 24, 3), np.nan)), "NaN"),
+])
+def test_bad_input(body, kwargs, msg):
+    with pytest.raises(ValueError, match=msg):
+        body.forward(**kwargs)
+
+
+# ----------------------------------------------------------------------------- SMPL files
+
+def _tiny_smpl_arrays(body):
+    """The default body's arrays in official SMPL layout (a stand-in for the licensed file)."""
+    from simlidar import default_body
+    d = default_body.load()
+    nv = d["v_template"].shape[0]
+    rng = np.random.default_rng(0)
+    return dict(v_template=d["v_template"].astype(np.float64), shapedirs=d["shapedirs"].astype(np.float64),
+                posedirs=rng.normal(0, 1e-3, (nv, 3, 207)), J_regressor=d["J_regressor"].astype(np.float64),
+                weights=d["weights"].astype(np.float64), kintree_table=d["kintree_table"], f=d["f"].astype(np.uint32))
+
+
+def test_official_pkl_with_chumpy_loads_without_chumpy(body, tmp_path, monkeypatch):
+    import scipy.sparse
+    arrays = _tiny_smpl_arrays(body)
+
+    # Make a pickle that refers to chumpy.ch.Ch, as the official files do, then remove the
+    # fake module so the loader must cope without chumpy installed.
+    ch_mod = types.ModuleType("chumpy.ch")
+
+    class Ch:
+        def __init__(self, x):
+            self.x = x
+
+        def __reduce__(self):
+            return (copyreg._reconstructor, (Ch, object, None), {"x": self.x})
+
+    Ch.__module__, Ch.__qualname__ = "chumpy.ch", "Ch"
+    ch_mod.Ch = Ch
+    monkeypatch.setitem(sys.modules, "chumpy", types.ModuleType("chumpy"))
+    monkeypatch.setitem(sys.modules, "chumpy.ch", ch_mod)
+    obj = dict(arrays)
+    for k in ("v_template", "shapedirs", "posedirs", "weights"):
+        obj[k] = Ch(arrays[k])
+    obj["J_regressor"] = scipy.sparse.csc_matrix(arrays["J_regressor"])
+    obj["bs_style"] = "lbs"
+    path = tmp_path / "SMPL_NEUTRAL.pkl"
+    path.write_bytes(pickle.dumps(obj, protocol=2))
+    monkeypatch.delitem(sys.modules, "chumpy.ch")
+    monkeypatch.delitem(sys.modules, "chumpy")
+
+    data = read_smpl_file(path)
+    np.testing.assert_allclose(data["posedirs"], arrays["posedirs"])
+    smpl = Body(data, BodySource("smpl", str(path)))
+    pose = np.random.default_rng(1).normal(0, 0.4, (3, 24, 3)).astype(np.float32)
+    v, j = smpl.forward(pose)
+    v_ref, j_ref = smpl.forward_smplx(pose)
+    np.testing.assert_allclose(v, v_ref, atol=2e-5)  # with pose correctives this time
+    assert np.abs(v - body.forward(pose)[0]).max() > 1e-4, "posedirs must take effect"
+
+    monkeypatch.setenv("SMPL_MODEL_DIR", str(tmp_path))
+    assert load_body().source.kind == "smpl"
+
+
+def test_malicious_pickle_is_refused(tmp_path):
+    class Evil:
+        def __reduce__(self):
+            import os
+            return (os.system, ("echo pwned",))
+    path = tmp_path / "evil.pkl"
+    path.write_bytes(pickle.dumps({"v_template": Evil()}))
+    with pytest.raises(BodyModelError, match="refusing"):
+        read_smpl_file(path)
+
+
+def test_npz_and_bad_files(body, tmp_path):
+    arrays = _tiny_smpl_arrays(body)
+    np.savez(tmp_path / "SMPL_NEUTRAL.npz", **arrays)
+    assert read_smpl_file(tmp_path / "SMPL_NEUTRAL.npz")["v_template"].shape == arrays["v_template"].shape
+    np.savez(tmp_path / "wrong.npz", v_template=arrays["v_template"])
+    with pytest.raises(BodyModelError, match="lacks"):
+        read_smpl_file(tmp_path / "wrong.npz")
+    (tmp_path / "broken.pkl").write_bytes(b"not a pickle")
+    with pytest.raises(BodyModelError, match="unreadable"):
+        read_smpl_file(tmp_path / "broken.pkl")
+    with pytest.raises(BodyModelError, match="does not exist"):
+        load_body(tmp_path / "nope.pkl")
+    with pytest.raises(BodyModelError, match="no SMPL model in folder"):
+        load_body(tmp_path / "empty_dir_that_exists" if (tmp_path / "empty_dir_that_exists").mkdir() is None else None)

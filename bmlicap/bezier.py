@@ -392,9 +392,10 @@ def _handle_lengths(G11, G22, G12, g1, g2, fallback1, fallback2, like):
     """Non-negative least-squares minimiser of ``x^T G x - 2 g^T x`` over ``x = (a, b) >= 0``.
 
     ``G = [[G11, G12], [G12, G22]]`` is positive semi-definite. The unconstrained solution is
-    taken when it is feasible; a singular (rank-one) system takes the minimum-norm solution
-    ``pinv(G) g``; otherwise the better of the two one-sided solutions (one length at zero,
-    the other optimal and clamped) is the constrained optimum. Where a handle has no
+    taken when it is feasible; a singular (rank-one) system, whose minimisers form a line,
+    takes the minimiser nearest the fallback lengths; otherwise the better of the two
+    one-sided solutions (one length at zero, the other optimal and clamped) is the
+    constrained optimum. Where a handle has no
     information at all (``G11 == 0``: a still joint, or no samples inside the segment) it
     takes its fallback length. All arguments broadcast; returns ``(a, b)``.
     """
@@ -406,11 +407,14 @@ def _handle_lengths(G11, G22, G12, g1, g2, fallback1, fallback2, like):
     det_s = _where(regular, det, zero + 1, like)
     a_full = (G22 * g1 - G12 * g2) / det_s
     b_full = (G11 * g2 - G12 * g1) / det_s
-    # Rank one: pinv(G) = G / trace(G)^2.
+    # Rank one: of all minimisers take the one nearest the fallback (uniform) lengths,
+    # x = x_u + pinv(G) (g - G x_u), with pinv(G) = G / trace(G)^2.
     tr2 = (G11 + G22) ** 2
     tr2_s = _where(tr2 > 0, tr2, zero + 1, like)
-    a_pinv = (G11 * g1 + G12 * g2) / tr2_s
-    b_pinv = (G12 * g1 + G22 * g2) / tr2_s
+    e1 = g1 - (G11 * fallback1 + G12 * fallback2)
+    e2 = g2 - (G12 * fallback1 + G22 * fallback2)
+    a_pinv = fallback1 + (G11 * e1 + G12 * e2) / tr2_s
+    b_pinv = fallback2 + (G12 * e1 + G22 * e2) / tr2_s
     a_both = _where(regular, a_full, a_pinv, like)
     b_both = _where(regular, b_full, b_pinv, like)
     both_ok = has1 & has2 & (a_both >= 0) & (b_both >= 0)

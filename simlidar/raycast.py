@@ -41,7 +41,13 @@ _MIN_RAYS_PER_THREAD = 2048
 # leave the others idle.
 _CHUNKS_PER_THREAD = 2
 # Embree's tfar for "no limit"; float32 max would overflow in its internal arithmetic.
-_FAR = np.float32(1e30)
+# Directions already unit to this (squared-norm) tolerance are not renormalised: float32 unit
+# vectors from the sensor catalog pass.
+_UNIT_TOLERANCE = 1e-6
+# Stand-in for a zero direction component in the slab test (1 / 0 would give 0 * inf).
+_TINY = 1e-30
+# Angular slack of the culling selection: float rounding of the box's angles, not a margin.
+_CULL_MARGIN = 1e-6
 DEFAULT_MATERIAL = "default"
 
 
@@ -229,10 +235,11 @@ class EmbreeMesh:
         return np.stack([w.min(0), w.max(0)])
 
     def to_local(self, origins, directions):
-        """Rays (R, 3) world -> local frame (R, 3) float64; directions stay unit."""
+        """Rays world -> local frame: origins (3,) or (R, 3), directions (R, 3) stay unit."""
         if self.identity:
             return origins, directions
-        return (origins - self.translation) @ self.rotation, directions @ self.rotation
+        return ((origins - self.translation) @ self.rotation,
+                (directions @ self.rotation.astype(directions.dtype)))
 
 
 class StaticScene(EmbreeMesh):
@@ -248,7 +255,7 @@ class Hits:
 
     Attributes
     ----------
-    range : (R,) float64, metres along the unit direction; inf where nothing was hit
+    range : (R,) float32, metres along the unit direction; inf where nothing was hit
     point : (R, 3) float64, metres, world; nan where nothing was hit
     normal : (R, 3) float32, unit, world, facing the ray (dot(normal, direction) <= 0); nan
         where nothing was hit
@@ -303,67 +310,83 @@ def _pool(threads: int) -> ThreadPoolExecutor:
 
 
 def _run(scene, origins32, directions32, tfar32, threads: int):
-    """embreex run() over chunks in threads; returns (tfar (R,) float32, prim (R,) int32)."""
-    n = len(origins32)
+    """embreex run() over chunks in threads; returns (tfar (R,) float32, prim (R,) int32).
+
+    origins32 may be (3,) (one origin for all rays) or (R, 3); tfar32 (R,) is overwritten.
+    """
+    n = len(directions32)
+    if origins32.ndim == 1:
+        origins32 = np.broadcast_to(origins32, directions32.shape)
     chunks = max(1, min(threads * _CHUNKS_PER_THREAD, n // _MIN_RAYS_PER_THREAD))
     if threads <= 1 or chunks <= 1:
         out = scene.run(origins32, directions32, dists=tfar32, output=1)
         return out["tfar"], out["primID"]
     bounds = np.linspace(0, n, chunks + 1).astype(int)
-    tfar = np.empty(n, np.float32)
     prim = np.empty(n, np.int32)
 
     def work(k):
         a, b = bounds[k], bounds[k + 1]
-        out = scene.run(origins32[a:b], directions32[a:b], dists=tfar32[a:b].copy(), output=1)
-        tfar[a:b] = out["tfar"]
+        out = scene.run(origins32[a:b], directions32[a:b], dists=tfar32[a:b], output=1)
+        tfar32[a:b] = out["tfar"]
         prim[a:b] = out["primID"]
 
     list(_pool(threads).map(work, range(chunks)))
-    return tfar, prim
+    return tfar32, prim
 
 
 def _slab_enter(origins, directions, lo, hi):
-    """Entry distance (R,) of rays into the box [lo, hi] (inf where they miss it)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / directions
-        t0 = (lo - origins) * inv
-        t1 = (hi - origins) * inv
-    # A zero direction component gives nan for rays lying on a slab plane: treat as inside.
-    tmin = np.nanmax(np.where(np.isnan(t0), -np.inf, np.minimum(t0, t1)), axis=1)
-    tmax = np.nanmin(np.where(np.isnan(t0), np.inf, np.maximum(t0, t1)), axis=1)
-    enter = np.maximum(tmin, 0.0)
-    return np.where(tmax >= enter, enter, np.inf)
+    """Entry distance (R,) of rays into the box [lo, hi] (inf where they miss it).
+
+    origins : (3,) or (R, 3); directions : (R, 3) unit
+    """
+    o = np.broadcast_to(origins, directions.shape)
+    tmin = np.zeros(len(directions), np.float64)
+    tmax = np.full(len(directions), np.inf)
+    for k in range(3):
+        dk = directions[:, k].astype(np.float64)
+        # A zero component would give 0 * inf; a tiny one keeps the slab test's answer.
+        dk = np.where(dk == 0.0, _TINY, dk)
+        t0 = (lo[k] - o[:, k]) / dk
+        t1 = (hi[k] - o[:, k]) / dk
+        np.maximum(tmin, np.minimum(t0, t1), out=tmin)
+        np.minimum(tmax, np.maximum(t0, t1), out=tmax)
+    return np.where(tmax >= tmin, tmin, np.inf)
 
 
 def _check_rays(origins, directions):
-    d = np.asarray(directions, dtype=np.float64)
+    d = np.asarray(directions)
     if d.ndim != 2 or d.shape[1] != 3:
         raise ValueError(f"directions must be (R, 3), got {d.shape}")
     o = np.asarray(origins, dtype=np.float64)
-    if o.shape == (3,):
-        o = np.broadcast_to(o, d.shape)
-    elif o.shape != d.shape:
+    if o.shape != (3,) and o.shape != d.shape:
         raise ValueError(f"origins must be (3,) or (R, 3) with R = {len(d)}, got {o.shape}")
-    norm = np.linalg.norm(d, axis=1, keepdims=True)
-    if not np.all(norm > 0) or not np.all(np.isfinite(d)) or not np.all(np.isfinite(o)):
+    n2 = np.einsum("ij,ij->i", d, d)
+    if not (np.all(n2 > 0) and np.all(np.isfinite(n2)) and np.all(np.isfinite(o))):
         raise ValueError("directions must be finite and non-zero, origins finite")
     # A unit direction makes Embree's t a distance in metres.
-    return o, d / norm
+    if len(d) and np.abs(n2 - 1.0).max() > _UNIT_TOLERANCE:
+        d = d / np.sqrt(n2)[:, None]
+    return o, np.ascontiguousarray(d, dtype=np.float32)
 
 
 def cast(origins, directions, max_range: float, static: StaticScene | None = None,
-         dynamic=(), threads: int | None = None) -> Hits:
+         dynamic=(), threads: int | None = None, roi: "RoiSelector | None" = None,
+         roi_rotation=None) -> Hits:
     """Nearest hits of rays against a static scene and dynamic meshes.
 
     Parameters
     ----------
     origins : (3,) or (R, 3) float, metres, world
-    directions : (R, 3) float, world; normalised here
+    directions : (R, 3) float, world; normalised here when not unit already
     max_range : float, metres; hits at or beyond it are misses
     static : StaticScene or None
     dynamic : sequence of EmbreeMesh or Mesh (a Mesh is built for this call only)
     threads : int or None, threads splitting the rays; default os.cpu_count()
+    roi : RoiSelector or None, made from these directions expressed in the frame that
+        ``roi_rotation`` maps to the world (identity: the world directions themselves); with
+        one origin it picks the rays that can reach each dynamic mesh without touching the
+        others (otherwise a box test over all rays, ~1 ms per mesh per 100k rays)
+    roi_rotation : (3, 3) float or None, the selector's frame -> world (the sensor rotation)
 
     Returns
     -------
@@ -371,81 +394,110 @@ def cast(origins, directions, max_range: float, static: StaticScene | None = Non
     """
     if not max_range > 0:
         raise ValueError(f"max_range must be > 0, got {max_range}")
-    threads = int(threads or os.cpu_count() or 1)
+    threads = int(os.cpu_count() or 1) if threads is None else int(threads)
     if threads < 1:
         raise ValueError(f"threads must be >= 1, got {threads}")
-    origins, directions = _check_rays(origins, directions)
-    if dynamic is None:
-        dynamic = ()
+    o, d32 = _check_rays(origins, directions)
+    single = o.ndim == 1
+    if roi is not None and (roi.count != len(d32) or not single):
+        raise ValueError(f"roi must be made from these {len(d32)} directions and used with one "
+                         f"origin (3,); got a selector of {roi.count} rays, origins {o.shape}")
+    dynamic = list(dynamic or ())
     targets = ([static] if static is not None else []) + [
         t if isinstance(t, EmbreeMesh) else EmbreeMesh(t) for t in dynamic]
     sources = ([0] if static is not None else []) + list(range(1, len(dynamic) + 1))
-    n = len(directions)
+    n = len(d32)
     best = np.full(n, np.float32(max_range), np.float32)
     src = np.full(n, -1, np.int16)
     prim = np.full(n, -1, np.int32)
+    o32 = o.astype(np.float32)
     for k, target in zip(sources, targets):
-        o, d = target.to_local(origins, directions)
-        if len(directions) == 0:
+        if n == 0:
             break
-        if k == 0:
-            sel = None
-            o32, d32 = o.astype(np.float32), d.astype(np.float32)
-            tfar, p = _run(target.scene, o32, d32, best.copy(), threads)
-            won = p >= 0
+        if k == 0 and target.identity:
+            # The first source: its answer is the answer so far, no merging needed.
+            best, prim = _run(target.scene, o32, d32, best, threads)
+            src = np.where(prim >= 0, np.int16(0), np.int16(-1))
+            continue
+        if roi is not None:
+            cand = roi.select(o, target.world_bounds(), _CULL_MARGIN, rotation=roi_rotation)
         else:
-            # Only rays entering the mesh's box before the nearest hit so far can change.
-            sel = np.flatnonzero(_slab_enter(o, d, target.lo, target.hi) < best)
-            if len(sel) == 0:
-                continue
-            tfar, p = _run(target.scene, o[sel].astype(np.float32), d[sel].astype(np.float32),
-                           best[sel], threads)
-            won = (p >= 0) & (tfar < best[sel])
-        idx = np.flatnonzero(won) if sel is None else sel[won]
-        best[idx] = tfar[won]
-        src[idx] = k
-        prim[idx] = p[won]
-    return _gather(origins, directions, best, src, prim, targets, sources)
+            cand = None
+        # Only rays entering the mesh's box before the nearest hit so far can change.
+        lo_o, lo_d = target.to_local(o if single else (o if cand is None else o[cand]),
+                                     d32 if cand is None else d32[cand])
+        enter = _slab_enter(lo_o, lo_d, target.lo, target.hi)
+        keep = np.flatnonzero(enter < (best if cand is None else best[cand]))
+        if len(keep) == 0:
+            continue
+        sel = keep if cand is None else cand[keep]
+        lo_o = lo_o if lo_o.ndim == 1 else lo_o[keep]
+        tfar, p = _run(target.scene, np.ascontiguousarray(lo_o, np.float32),
+                       np.ascontiguousarray(lo_d[keep], np.float32), best[sel], threads)
+        won = (p >= 0) & (tfar < best[sel])
+        idx = sel[won]
+        best[idx], src[idx], prim[idx] = tfar[won], k, p[won]
+    return _gather(o, d32, best, src, prim, targets, sources, threads)
 
 
-def _gather(origins, directions, best, src, prim, targets, sources) -> Hits:
+def _gather(origins, d32, best, src, prim, targets, sources, threads=1) -> Hits:
     n = len(best)
     names: list[str] = []
     for t in targets:
         names += [m for m in t.mesh.material_names if m not in names]
-    rng = np.full(n, np.inf)
-    normal = np.full((n, 3), np.nan, np.float32)
-    instance = np.full(n, NO_HIT, np.int32)
-    semantic = np.full(n, int(Semantic.UNLABELLED), np.int16)
-    part = np.full(n, NO_PART, np.int16)
-    geom = np.full(n, -1, np.int32)
-    material = np.full(n, -1, np.int16)
+    # One label table for all sources, row 0 for misses: a ray's row is 1 + its source's
+    # start + its triangle (a miss has triangle -1 and start 0), so every label is one take.
+    tables = {key: [] for key in ("normal", "instance", "semantic", "part", "geom", "material")}
+    miss = {"normal": np.full((1, 3), np.nan, np.float32), "instance": [NO_HIT],
+            "semantic": [int(Semantic.UNLABELLED)], "part": [NO_PART], "geom": [-1],
+            "material": [-1]}
+    dtypes = {"normal": np.float32, "instance": np.int32, "semantic": np.int16,
+              "part": np.int16, "geom": np.int32, "material": np.int16}
+    for key in tables:
+        tables[key].append(np.asarray(miss[key], dtypes[key]))
+    start = np.zeros(max(sources, default=0) + 2, np.int32)  # indexed by source + 1
+    total = 1
     for k, t in zip(sources, targets):
-        idx = np.flatnonzero(src == k)
-        if len(idx) == 0:
-            continue
-        p = prim[idx]
         m = t.mesh
-        nrm = t.normals[p]
-        if not t.identity:
-            nrm = (nrm @ t.rotation.T.astype(np.float32))
-        normal[idx] = nrm
-        instance[idx] = m.instance[p]
-        semantic[idx] = m.semantic[p]
-        part[idx] = m.part[p]
-        geom[idx] = m.geom[p]
+        start[k + 1] = total
+        total += len(m.faces)
+        tables["normal"].append(t.normals if t.identity
+                                else t.normals @ t.rotation.T.astype(np.float32))
+        for key in ("instance", "semantic", "part", "geom"):
+            tables[key].append(getattr(m, key))
         remap = np.array([names.index(x) for x in m.material_names], np.int16)
-        material[idx] = remap[m.material[p]]
-    hit = src >= 0
-    rng[hit] = best[hit]
-    point = origins + np.where(hit, rng, 0.0)[:, None] * directions
-    point[~hit] = np.nan
-    cos = np.einsum("ij,ij->i", normal, directions.astype(np.float32))
-    # Face the ray: Embree hits both sides, the label of a surface does not depend on it.
-    normal *= np.where(cos > 0, -1.0, 1.0).astype(np.float32)[:, None]
-    incidence = np.arccos(np.clip(np.abs(cos), 0.0, 1.0)).astype(np.float32)
-    return Hits(rng, point, normal, incidence, instance, semantic, part, geom, material,
-                tuple(names or [DEFAULT_MATERIAL]), src, prim)
+        tables["material"].append(remap[m.material])
+    tables = {key: np.concatenate(parts) for key, parts in tables.items()}
+    rng = np.empty(n, np.float32)
+    point = np.empty((n, 3), np.float64)
+    incidence = np.empty(n, np.float32)
+    out = {key: np.empty((n,) + t.shape[1:], t.dtype) for key, t in tables.items()}
+
+    def work(a, b):
+        hit = src[a:b] >= 0
+        row = np.take(start, src[a:b] + 1) + prim[a:b]
+        for key, table in tables.items():
+            np.take(table, row, axis=0, out=out[key][a:b])
+        d = d32[a:b]
+        t = best[a:b]
+        rng[a:b] = np.where(hit, t, np.float32(np.inf))
+        o = origins if origins.ndim == 1 else origins[a:b]
+        np.add(o, np.where(hit, t, np.float32(np.nan))[:, None] * d, out=point[a:b])
+        nrm = out["normal"][a:b]
+        cos = nrm[:, 0] * d[:, 0] + nrm[:, 1] * d[:, 1] + nrm[:, 2] * d[:, 2]
+        # Face the ray: Embree hits both sides, the label of a surface does not depend on it.
+        np.negative(nrm, out=nrm, where=(cos > 0)[:, None])
+        np.arccos(np.minimum(np.abs(cos), np.float32(1.0)), out=incidence[a:b])
+
+    chunks = max(1, min(threads * _CHUNKS_PER_THREAD, n // _MIN_RAYS_PER_THREAD))
+    bounds = np.linspace(0, n, chunks + 1).astype(int)
+    if chunks == 1 or threads <= 1:
+        work(0, n)
+    else:
+        list(_pool(threads).map(lambda k: work(bounds[k], bounds[k + 1]), range(chunks)))
+    return Hits(rng, point, out["normal"], incidence, out["instance"], out["semantic"],
+                out["part"], out["geom"], out["material"], tuple(names or [DEFAULT_MATERIAL]),
+                src, prim)
 
 
 def _azimuth_elevation(directions):
@@ -513,7 +565,7 @@ class RoiSelector:
         self.el = el
         self.count = len(d)
 
-    def select(self, origin, boxes, margin: float = np.radians(1.0)) -> np.ndarray:
+    def select(self, origin, boxes, margin: float = np.radians(1.0), rotation=None) -> np.ndarray:
         """Indices (K,) int64, ascending, of the rays pointing into any box (plus margin).
 
         Parameters
@@ -521,10 +573,20 @@ class RoiSelector:
         origin : (3,) float, metres, world: the sensor's origin for these rays
         boxes : (B, 2, 3) or (2, 3) float, metres, world AABBs (min, max)
         margin : float, radians
+        rotation : (3, 3) float or None, the selector directions' frame -> world (a sensor
+            rotation); the boxes are then taken into that frame (the box around their
+            rotated corners, which holds them)
         """
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 2, 3)
         if margin < 0:
             raise ValueError(f"margin must be >= 0, got {margin}")
+        origin = np.asarray(origin, dtype=np.float64)
+        if rotation is not None:
+            r = np.asarray(rotation, dtype=np.float64)
+            corners = np.stack(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij"), -1).reshape(-1, 3)
+            local = (boxes[:, corners, [0, 1, 2]] - origin) @ r  # (B, 8, 3) in the sensor frame
+            boxes = np.stack([local.min(1), local.max(1)], axis=1)
+            origin = np.zeros(3)
         picked = []
         for box in boxes:
             c, half, el_lo, el_hi = angular_box(origin, box, margin)
@@ -549,7 +611,7 @@ class RoiSelector:
 
 def cast_roi(origin, directions, boxes, max_range: float, static=None, dynamic=(),
              margin: float = np.radians(1.0), threads: int | None = None,
-             selector: RoiSelector | None = None):
+             selector: RoiSelector | None = None, rotation=None):
     """Cast only the rays pointing into the target boxes.
 
     Parameters
@@ -559,7 +621,9 @@ def cast_roi(origin, directions, boxes, max_range: float, static=None, dynamic=(
     boxes : (B, 2, 3) float, world AABBs of the targets (people)
     max_range, static, dynamic, threads : as in :func:`cast`
     margin : float, radians around each box's angular extent
-    selector : RoiSelector or None, reuse one made from these directions (faster)
+    selector : RoiSelector or None, reuse one made from these directions (faster), or from
+        them in the frame ``rotation`` maps to the world (the sensor frame)
+    rotation : (3, 3) float or None, the selector's frame -> world
 
     Returns
     -------
@@ -572,6 +636,6 @@ def cast_roi(origin, directions, boxes, max_range: float, static=None, dynamic=(
     sel = selector if selector is not None else RoiSelector(directions)
     if sel.count != len(directions):
         raise ValueError(f"selector was made for {sel.count} rays, directions has {len(directions)}")
-    index = sel.select(o, boxes, margin)
+    index = sel.select(o, boxes, margin, rotation=rotation)
     d = np.asarray(directions, dtype=np.float64)[index]
     return index, cast(o, d.reshape(-1, 3), max_range, static, dynamic, threads)

@@ -355,7 +355,8 @@ def plot_boxes(per_window: dict, reps: tuple[str, ...], path: Path) -> None:
         ax.set_xticks(np.arange(len(RATIO_LABELS)), RATIO_LABELS)
         ax.set_xlabel("control-point ratio")
         ax.set_ylabel("position RMSE per window (mm)")
-        ax.set_yscale("symlog", linthresh=1.0)
+        ax.set_yscale("symlog", linthresh=1.0)  # ratio 1 is exactly 0 mm: no log scale
+        ax.set_ylim(bottom=0.0)
         ax.set_title(f"{fps:g} fps")
         ax.legend(fontsize=8)
     fig.tight_layout()

@@ -1,0 +1,134 @@
+"""End-to-end capture: labels, ground truth in the sensor frame, distortion, region of interest."""
+import numpy as np
+import pytest
+import trimesh
+
+from simlidar import effects as fx
+from simlidar.capture import Actor, Capture, transform_smpl
+from simlidar.labels import Semantic
+from simlidar.motion import Motion
+from simlidar.rotations import rot_z
+from simlidar.scene import load_scene
+from simlidar.sensors import get_sensor
+
+
+def _standing(body, xy, frames=20, fps=20.0, velocity=(0.0, 0.0), yaw=0.0):
+    """A body standing upright on the ground, facing +x turned by yaw, drifting at velocity."""
+    from simlidar.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+    pose = np.zeros((frames, 24, 3))
+    # canonical y-up -> world z-up (AMASS convention), then a turn about z.
+    upright = axis_angle_to_matrix(np.array([np.pi / 2, 0, 0]))
+    pose[:, 0] = matrix_to_axis_angle(rot_z(yaw) @ upright)
+    lowest = -body.rest_vertices()[:, 1].min()
+    t = np.arange(frames) / fps
+    trans = np.zeros((frames, 3))
+    trans[:, 0] = xy[0] + velocity[0] * t
+    trans[:, 1] = xy[1] + velocity[1] * t
+    trans[:, 2] = lowest
+    return Motion(pose=pose, trans=trans, betas=np.zeros(10), fps=fps, name="stand")
+
+
+@pytest.fixture(scope="module")
+def street():
+    return load_scene("street")
+
+
+def _subject_capture(body, street, effects="clean", velocity=(0.0, 0.0), sensor="ouster-os1-128"):
+    centre = street.subject_region.mean(0)
+    actors = [Actor(_standing(body, centre, velocity=velocity), 1)]
+    return Capture(street, get_sensor(sensor), body, actors, effects=fx.effects_preset(effects),
+                   mount="lidar_tripod")
+
+
+def test_transform_smpl_matches_moving_the_mesh(body, rng):
+    pose = rng.normal(0, 0.3, (2, 24, 3))
+    trans = rng.normal(0, 1, (2, 3))
+    r, t = rot_z(0.7) @ np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0.0]]), np.array([3.0, -2, 1])
+    j0 = body.rest_joints()[0]
+    p2, t2 = transform_smpl(pose, trans, j0, r, t)
+    v1, _ = body.forward(pose.astype(np.float32), None, trans.astype(np.float32))
+    v2, _ = body.forward(p2.astype(np.float32), None, t2.astype(np.float32))
+    np.testing.assert_allclose(v2, v1 @ r.T + t, atol=2e-5)
+
+
+def test_subject_points_lie_on_the_ground_truth_mesh(body, street):
+    cap = _subject_capture(body, street)
+    scan = cap.capture(0, np.random.default_rng(0))
+    subj = scan.instance == 1
+    assert subj.sum() > 30
+    assert np.all(scan.semantic[subj] == Semantic.PERSON)
+    assert np.all((scan.part[subj] >= 0) & (scan.part[subj] < 24))
+    truth = scan.people[0]
+    v, j = body.forward(truth.pose[None], truth.betas[None], truth.trans[None])
+    np.testing.assert_allclose(j[0], truth.joints, atol=1e-4)
+    mesh = trimesh.Trimesh(v[0], body.faces, process=False)
+    pts = scan.points[subj].astype(np.float64)
+    dirs = pts / np.linalg.norm(pts, axis=1, keepdims=True)
+    locs, ray_idx, _ = mesh.ray.intersects_location(np.zeros_like(pts), dirs, multiple_hits=False)
+    assert len(ray_idx) == len(pts), "every subject return must see the ground-truth mesh"
+    first = np.linalg.norm(locs, axis=1)
+    np.testing.assert_allclose(first, np.linalg.norm(pts[ray_idx], axis=1), atol=2e-3,
+                               err_msg="clean returns lie on the posed mesh, in the sensor frame")
+    # Ranges agree with the points; the sensor frame's x axis looks at the subject.
+    np.testing.assert_allclose(np.linalg.norm(scan.points, axis=1), scan.range, rtol=1e-5)
+    assert scan.points[subj, 0].mean() > 5
+
+
+def test_background_is_labelled(body, street):
+    scan = _subject_capture(body, street).capture(0, np.random.default_rng(0))
+    present = set(np.unique(scan.semantic).tolist())
+    assert {int(Semantic.GROUND), int(Semantic.BUILDING), int(Semantic.PERSON)} <= present
+    assert int(Semantic.UNLABELLED) not in present
+    bg = scan.semantic != Semantic.PERSON
+    assert np.all(scan.instance[bg & (scan.semantic != Semantic.CLUTTER)] >= 1000)
+
+
+def test_region_of_interest_equals_full_sweep(body, street):
+    cap = _subject_capture(body, street)
+    full = cap.capture(0, np.random.default_rng(0))
+    roi = cap.capture(0, np.random.default_rng(0), roi_only=True)
+    assert roi.rays_cast < full.rays_cast / 20
+    key = lambda s, m: {(int(r), int(c)): p for r, c, p in zip(s.ring[m], s.column[m], s.points[m])}
+    a, b = key(full, full.instance == 1), key(roi, roi.instance == 1)
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
+
+
+def test_distortion_smears_a_moving_subject_and_not_a_still_one(body, street):
+    still = _subject_capture(body, street, "clean")
+    still_sec = Capture(still.scene, still.sensor, body, still.actors,
+                        effects=fx.EffectsConfig(distortion=fx.DistortionConfig(enabled=True, n_sectors=8)),
+                        mount="lidar_tripod")
+    a = still.capture(0, np.random.default_rng(0))
+    b = still_sec.capture(0, np.random.default_rng(0))
+    sa, sb = a.instance == 1, b.instance == 1
+    np.testing.assert_allclose(np.sort(a.points[sa], axis=0), np.sort(b.points[sb], axis=0), atol=1e-5)
+    # A fast subject to the sensor's left, fired at about a quarter of the sweep: with sectors,
+    # its returns show it where it was when they were fired, not where it is mid-sweep.
+    street.step_to(0.0)
+    r, o = street.sensor_pose("lidar_tripod")
+    place, speed = o[:2] + 8.0 * r[:2, 1], 6.0
+    vel = speed * r[:2, 0] / np.linalg.norm(r[:2, 0])
+    actors = [Actor(_standing(body, place, velocity=vel), 1)]
+    sensor = get_sensor("ouster-os1-128")
+    frozen = Capture(street, sensor, body, actors, effects=fx.effects_preset("clean"), mount="lidar_tripod")
+    swept = Capture(street, sensor, body, actors, mount="lidar_tripod",
+                    effects=fx.EffectsConfig(distortion=fx.DistortionConfig(enabled=True, n_sectors=32)))
+    fa, fb = frozen.capture(0, np.random.default_rng(0)), swept.capture(0, np.random.default_rng(0))
+    ma, mb = fa.instance == 1, fb.instance == 1
+    assert ma.sum() > 30 and mb.sum() > 30
+    dt = fb.time_offset[mb].mean() - sensor.frame_period / 2  # firing time minus the frozen time
+    assert abs(dt) > 0.015
+    shift = (fb.points[mb].mean(0) - fa.points[ma].mean(0))[:2]
+    expected = speed * dt * np.array([1.0, 0.0])  # along the sensor's x axis
+    np.testing.assert_allclose(shift, expected, atol=0.35 * abs(speed * dt))
+
+
+def test_effects_are_seeded(body, street):
+    cap = _subject_capture(body, street, "realistic")
+    a = cap.capture(0, np.random.default_rng(7), roi_only=True)
+    b = cap.capture(0, np.random.default_rng(7), roi_only=True)
+    c = cap.capture(0, np.random.default_rng(8), roi_only=True)
+    np.testing.assert_array_equal(a.points, b.points)
+    assert len(a.points) != len(c.points) or not np.array_equal(a.points, c.points)

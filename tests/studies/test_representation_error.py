@@ -99,3 +99,24 @@ def test_cli_bad_input_one_line_exit_2(tmp_path, capsys):
     assert code == 2 and len(err) == 1 and err[0].startswith("error: window: was 8")
     code = study.main(["--amass", str(tmp_path / "missing"), "--source", "synthetic"])
     assert code == 2 and "amass" in capsys.readouterr().err
+
+
+@pytest.mark.slow  # needs the default body (built once per machine, then cached)
+def test_study_reads_amass_folders_in_both_key_layouts(tmp_path):
+    rng = np.random.default_rng(3)
+    T, fps = 241, 60.0  # 4 s
+    folder = tmp_path / "amass" / "sub"
+    folder.mkdir(parents=True)
+    pose = np.zeros((T, 156))
+    pose[:, 0] = np.pi / 2  # upright in the z-up world
+    pose[:, 3:66] = 0.2 * np.sin(np.linspace(0, 6, T))[:, None] * rng.uniform(-1, 1, 63)
+    trans = np.stack([np.linspace(0, 4, T), np.zeros(T), np.full(T, 0.9)], 1)
+    np.savez(folder / "a_poses.npz", poses=pose, trans=trans, betas=np.zeros(16),
+             mocap_framerate=fps, gender="neutral")
+    np.savez(folder / "b_split.npz", root_orient=pose[:, :3], pose_body=pose[:, 3:66],
+             pose_hand=np.zeros((T, 90)), trans=trans, betas=np.zeros(16), mocap_frame_rate=fps)
+    np.savez(folder / "shape.npz", betas=np.zeros(16))  # not a motion: skipped
+    res = study.run(small_config(tmp_path, fps=(10.0,), amass=str(tmp_path / "amass")))
+    assert res["source"] == "synthetic+amass"
+    # 8 synthetic motions of 3.2 s (2 windows each) plus 2 AMASS files of 4 s (2 windows each).
+    assert res["counts"][10.0] == 8 * 2 + 2 * 2

@@ -613,25 +613,29 @@ def subray_directions(directions: np.ndarray, divergence: float, n_sub: int,
         # Off: the central ray itself, bit for bit.
         return np.repeat(np.asarray(directions, dtype=np.float32)[:, None, :], n_sub, axis=1)
     d = d / np.linalg.norm(d, axis=1, keepdims=True)  # float32 inputs are unit to ~1e-7 only
+    # An orthonormal frame (d, u, v) per beam: u = d x z, or d x x where d is near vertical.
+    near_z = np.abs(d[:, 2]) >= 0.9
+    u = np.where(near_z[:, None], np.stack([np.zeros(n_rays), d[:, 2], -d[:, 1]], axis=1),
+                 np.stack([d[:, 1], -d[:, 0], np.zeros(n_rays)], axis=1))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = np.cross(d, u)
+    basis = np.stack([d, u, v], axis=1)  # (R, 3 axes, 3 xyz)
     if pattern == "ring":
         alpha = np.full(n_sub, half)
         alpha[0] = 0.0
         phi = 2.0 * np.pi * np.arange(n_sub) / max(n_sub - 1, 1)
-        alpha, phi = np.broadcast_to(alpha, (n_rays, n_sub)), np.broadcast_to(phi, (n_rays, n_sub))
+        coef = np.stack([np.cos(alpha), np.sin(alpha) * np.cos(phi),
+                         np.sin(alpha) * np.sin(phi)], axis=1)  # (S, 3 axes)
+        out = np.matmul(coef, basis)  # (S, 3) @ (R, 3, 3) -> (R, S, 3)
     else:
         if rng is None:
             raise ValueError("subray_directions: pattern 'jitter' needs rng, a numpy Generator")
         # sqrt: uniform over the disc's area, not crowded at its centre
         alpha = half * np.sqrt(rng.random((n_rays, n_sub)))
         phi = 2.0 * np.pi * rng.random((n_rays, n_sub))
-    # An orthonormal frame (d, u, v) per beam; the helper axis avoids being parallel to d.
-    helper = np.where(np.abs(d[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
-    u = np.cross(d, helper)
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    v = np.cross(d, u)
-    ca, sa = np.cos(alpha)[..., None], np.sin(alpha)[..., None]  # (R, S, 1)
-    out = (ca * d[:, None, :]
-           + sa * (np.cos(phi)[..., None] * u[:, None, :] + np.sin(phi)[..., None] * v[:, None, :]))
+        coef = np.stack([np.cos(alpha), np.sin(alpha) * np.cos(phi),
+                         np.sin(alpha) * np.sin(phi)], axis=2)  # (R, S, 3 axes)
+        out = np.matmul(coef, basis)  # (R, S, 3) @ (R, 3, 3) -> (R, S, 3)
     return out.astype(np.float32)  # (R, S, 3)
 
 
@@ -733,23 +737,26 @@ def combine_returns(ranges: np.ndarray, intensities: np.ndarray, *ids: np.ndarra
     dom = np.zeros((n_sub, n_beams), dtype=np.int64)  # sorted position of the strongest
     cols = np.arange(n_beams)
     for k in range(int(n_echoes.max(initial=0))):
-        m = label == k  # (S, R)
-        energy[k] = (e_s * m).sum(axis=0)
-        cover[k] = (w_s * m).sum(axis=0)
+        # Most beams hold one echo: later echoes only visit the beams that have them.
+        c = slice(None) if k == 0 else np.flatnonzero(n_echoes > k)
+        m = label[:, c] == k  # (S, C)
+        e_k, w_k, r_k = e_s[:, c] * m, w_s[:, c] * m, r_fin[:, c]
+        energy[k, c] = e_k.sum(axis=0)
+        cover[k, c] = w_k.sum(axis=0)
         # Where an echo's intensities are all zero (intensity off), its footprint weighs.
-        wt = np.where(energy[k] > 0, e_s, w_s) * m
-        tot = wt.sum(axis=0)
+        wt = np.where(energy[k, c] > 0, e_k, w_k)
         # argmax takes the first maximum, the nearest sub-ray, on ties.
-        dom[k] = np.argmax(np.where(m, wt, -1.0), axis=0)
+        dom[k, c] = np.argmax(np.where(m, wt, -1.0), axis=0)
         if mixed_pixel:
-            value = (wt * r_fin).sum(axis=0) / np.where(tot > 0, tot, 1.0)
+            tot = wt.sum(axis=0)
+            value = (wt * r_k).sum(axis=0) / np.where(tot > 0, tot, 1.0)
         else:
-            value = r_s[dom[k], cols]
-        any_k = k < n_echoes
-        e_range[k] = np.where(any_k, value, np.inf)
-        near = np.min(np.where(m, r_s, np.inf), axis=0)
-        far = np.max(np.where(m, r_fin, -np.inf), axis=0)
-        spread[k] = np.where(any_k, far - near, 0.0)
+            value = np.take_along_axis(r_k, dom[k, c][None], axis=0)[0]
+        any_k = k < n_echoes[c]
+        e_range[k, c] = np.where(any_k, value, np.inf)
+        near = np.min(np.where(m, r_k, np.inf), axis=0)
+        far = np.max(np.where(m, r_k, -np.inf), axis=0)
+        spread[k, c] = np.where(any_k, far - near, 0.0)
 
     has = n_echoes > 0
     if mode == "first":

@@ -445,8 +445,8 @@ def _gather(origins, d32, best, src, prim, targets, sources, threads=1) -> Hits:
     names: list[str] = []
     for t in targets:
         names += [m for m in t.mesh.material_names if m not in names]
-    # One label table for all sources, row 0 for misses: a ray's row is 1 + its source's
-    # start + its triangle (a miss has triangle -1 and start 0), so every label is one take.
+    # One label table for all sources, row 0 for misses: a ray's row is its source's start
+    # plus its triangle, so every label is one take over the rays.
     tables = {key: [] for key in ("normal", "instance", "semantic", "part", "geom", "material")}
     miss = {"normal": np.full((1, 3), np.nan, np.float32), "instance": [NO_HIT],
             "semantic": [int(Semantic.UNLABELLED)], "part": [NO_PART], "geom": [-1],
@@ -456,6 +456,7 @@ def _gather(origins, d32, best, src, prim, targets, sources, threads=1) -> Hits:
     for key in tables:
         tables[key].append(np.asarray(miss[key], dtypes[key]))
     start = np.zeros(max(sources, default=0) + 2, np.int32)  # indexed by source + 1
+    start[0] = 1  # a miss: source -1, triangle -1 -> row 0
     total = 1
     for k, t in zip(sources, targets):
         m = t.mesh

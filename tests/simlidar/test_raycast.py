@@ -1,0 +1,289 @@
+"""simlidar.raycast: MuJoCo's mj_multiRay as the oracle, threading, merging, ROI equality."""
+import mujoco
+import numpy as np
+import pytest
+import trimesh
+
+from simlidar.labels import GEOM_INSTANCE_OFFSET, NO_HIT, SUBJECT, Semantic
+from simlidar.raycast import (EmbreeMesh, Mesh, RoiSelector, StaticScene, _build_embree,
+                              angular_box, cast, cast_roi)
+from simlidar.scene import Scene, geom_triangles, load_scene
+
+PRIMITIVES = """
+<mujoco>
+  <compiler angle="degree"/>
+  <worldbody>
+    <geom name="ground_plane" type="plane" size="20 20 0.1"/>
+    <geom name="clutter_box" type="box" pos="3 0 1" size="0.5 0.7 1" euler="0 0 30"/>
+    <geom name="clutter_box_tilted" type="box" pos="-1 -4 1.2" size="0.4 0.3 0.5" euler="25 10 40"/>
+    <geom name="clutter_sphere" type="sphere" pos="-3 1 1" size="0.8"/>
+    <geom name="clutter_capsule" type="capsule" pos="0 3 1.2" size="0.4 0.6" euler="30 0 0"/>
+    <geom name="clutter_cylinder" type="cylinder" pos="1 -3 0.9" size="0.5 0.8" euler="20 0 15"/>
+  </worldbody>
+</mujoco>
+"""
+
+
+def fibonacci_directions(n):
+    k = np.arange(n) + 0.5
+    z = 1 - 2 * k / n
+    phi = np.pi * (1 + 5 ** 0.5) * k
+    r = np.sqrt(1 - z * z)
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], 1)
+
+
+def surface_distance(kind, size, p):
+    """Signed distance of points p (N, 3), geom frame, to the true primitive surface."""
+    if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+        return np.linalg.norm(p, axis=1) - size[0]
+    if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        z = np.clip(p[:, 2], -size[1], size[1])
+        return np.linalg.norm(p - np.stack([0 * z, 0 * z, z], 1), axis=1) - size[0]
+    if kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
+        return np.maximum(np.hypot(p[:, 0], p[:, 1]) - size[0], np.abs(p[:, 2]) - size[1])
+    raise AssertionError(kind)
+
+
+def tessellation_sagitta(model, gid, segments):
+    """Largest distance from the geom's triangles to its true surface (sampled densely)."""
+    v, f = geom_triangles(model, gid, segments)
+    w = np.array([(a, b, 8 - a - b) for a in range(9) for b in range(9 - a)], float) / 8
+    pts = np.einsum("sk,fkd->fsd", w, v[f]).reshape(-1, 3)
+    return np.abs(surface_distance(model.geom_type[gid], model.geom_size[gid], pts)).max()
+
+
+@pytest.fixture(scope="module")
+def primitives():
+    model = mujoco.MjModel.from_xml_string(PRIMITIVES)
+    return Scene(model, name="primitives")
+
+
+@pytest.mark.parametrize("origin", [(0.0, 0.0, 1.5), (1.0, -1.0, 2.6), (-5.0, 4.0, 0.7)])
+def test_ranges_agree_with_mujoco_mj_multiray(primitives, origin):
+    m, d = primitives.model, primitives.data
+    origin = np.array(origin)
+    dirs = fibonacci_directions(20000)
+    geomid = np.zeros(len(dirs), np.int32)
+    dist = np.zeros(len(dirs))
+    normal = np.zeros(3 * len(dirs))
+    mujoco.mj_multiRay(m, d, origin, dirs.ravel(), None, 1, -1, geomid, dist, normal,
+                       len(dirs), 1e6)
+    normal = normal.reshape(-1, 3)
+    hits = cast(origin, dirs, 1e3, primitives.static_scene(), threads=2)
+    mj_hit = geomid >= 0
+    assert mj_hit.sum() > 5000
+    cos_mj = np.abs(np.einsum("ij,ij->i", normal, dirs))
+    clear = mj_hit & (cos_mj > np.cos(np.radians(60)))
+    curved = ~np.isin(m.geom_type[np.maximum(geomid, 0)],
+                      [mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_BOX])
+    # Every ray MuJoCo sees hitting a surface squarely hits the same geom here, except rays
+    # through the sliver between a curved edge (a cylinder's rim) and its polygon, which go
+    # past it: they hit later or not at all.
+    other = clear & (hits.geom != geomid)
+    assert np.all(curved[other]) and other.sum() <= 0.002 * clear.sum()
+    assert np.all(hits.range[other] > dist[other])
+    ok = clear & ~other
+    assert np.array_equal(hits.instance[ok], GEOM_INSTANCE_OFFSET + geomid[ok])
+    # Misses agree both ways away from silhouettes (a ray MuJoCo misses is a miss here too:
+    # the tessellation lies inside the true surfaces).
+    assert not hits.hit[~mj_hit].any()
+    same = clear & (hits.geom == geomid)
+    err = hits.range[same] - dist[same]
+    kinds = m.geom_type[geomid[same]]
+    flat = np.isin(kinds, [mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_BOX])
+    # Flat faces: float32 precision (Embree intersects in float32: ~1e-7 relative, a few
+    # ulps of the range plus the float32 rounding of origin and vertices).
+    assert np.all(np.abs(err[flat]) <= 2e-6 * dist[same][flat] + 2e-6)
+    # Curved primitives: the triangles lie inside the true surface, so a hit comes at most
+    # sagitta / cos(incidence) later, and never earlier.
+    for gid in np.unique(geomid[same][~flat]):
+        sel = geomid[same] == gid
+        s = tessellation_sagitta(m, gid, primitives.segments)
+        # 32 segments: an edge's midpoint is r (1 - cos(pi/32)) = 0.0048 r inside a circle;
+        # faces of spheres and capsule caps bulge a little more (0.0055 r, 0.0060 r).
+        assert s < 0.0065 * m.geom_size[gid][0]
+        bound = 1.05 * s / cos_mj[same][sel] + 2e-6 * dist[same][sel] + 2e-6
+        e = err[sel]
+        assert np.all(e <= bound), (gid, e.max(), bound.min())
+        assert np.all(e >= -2e-6 * dist[same][sel] - 2e-6), (gid, e.min())
+
+
+def test_hfield_agrees_with_mujoco_mj_ray():
+    scene = load_scene("slope")
+    m, d = scene.model, scene.data
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(-19.5, 19.5, size=(300, 2))
+    hfield = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "ground_terrain")
+    ours = scene.ground_height(xy[:, 0], xy[:, 1])
+    top = 50.0
+    group = np.zeros(6, np.uint8)
+    group[m.geom_group[hfield]] = 1
+    for (x, y), z in zip(xy, ours):
+        gid = np.array([-1], np.int32)
+        dist = mujoco.mj_ray(m, d, np.array([x, y, top]), np.array([0.0, 0.0, -1.0]), group, 1, -1, gid)
+        if gid[0] != hfield:
+            continue  # a tree or a rock above the ground
+        # Same triangulation as MuJoCo's: float32 precision of a ~50 m ray.
+        assert abs((top - dist) - z) < 2e-5, (x, y, top - dist, z)
+
+
+def sweep(n_rings=128, n_cols=1024):
+    try:
+        from simlidar.sensors import get_sensor
+        return get_sensor("ouster-os1-128").pattern(0).directions.astype(np.float64)
+    except ImportError:  # before the sensor catalog exists: OS1-128-like rays
+        el = np.radians(np.linspace(22.5, -22.5, n_rings))
+        az = np.linspace(np.pi, -np.pi, n_cols, endpoint=False)
+        a, e = np.meshgrid(az, el, indexing="ij")
+        return np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], -1).reshape(-1, 3)
+
+
+def stand_in_body(centre, instance=SUBJECT, count=(60, 60)):
+    """A capsule person (0.25 m radius, 1.7 m tall) with two 'parts' (upper/lower half)."""
+    cap = trimesh.creation.capsule(height=1.2, radius=0.25, count=list(count))
+    v = cap.vertices + np.array([0, 0, 0.85]) + centre
+    part = (v[cap.faces].mean(1)[:, 2] > centre[2] + 0.85).astype(np.int16)
+    return Mesh.person(v, cap.faces, instance, part, material=part, material_names=("skin", "cloth"))
+
+
+@pytest.fixture(scope="module")
+def street():
+    return load_scene("street")
+
+
+def test_threads_give_identical_hits(street):
+    r, o = street.sensor_pose("lidar_tripod")
+    dirs = sweep() @ r.T
+    body = EmbreeMesh(stand_in_body(np.array([0.0, 6.0, 0.15])))
+    one = cast(o, dirs, 120.0, street.static_scene(), street.dynamic_targets() + [body], threads=1)
+    two = cast(o, dirs, 120.0, street.static_scene(), street.dynamic_targets() + [body], threads=2)
+    for key in ("range", "instance", "semantic", "part", "geom", "material", "triangle", "source"):
+        assert np.array_equal(getattr(one, key), getattr(two, key)), key
+    assert np.array_equal(one.point, two.point, equal_nan=True)
+    # The person is seen, labelled by part and material.
+    person = one.instance == SUBJECT
+    assert person.sum() > 100
+    assert set(np.unique(one.part[person])) == {0, 1}
+    assert np.all(one.semantic[person] == Semantic.PERSON)
+    assert set(np.unique(np.array(one.material_names)[one.material[person]])) == {"skin", "cloth"}
+
+
+def test_hit_geometry_is_consistent(street):
+    r, o = street.sensor_pose("lidar_tripod")
+    dirs = sweep() @ r.T
+    h = cast(o, dirs, 120.0, street.static_scene(), street.dynamic_targets())
+    hit = h.hit
+    assert 0.5 < hit.mean() < 1.0
+    np.testing.assert_allclose(h.point[hit], o + h.range[hit, None] * dirs[hit], atol=1e-4)
+    assert np.all(np.isinf(h.range[~hit])) and np.all(h.instance[~hit] == NO_HIT)
+    assert np.all(h.semantic[~hit] == Semantic.UNLABELLED)
+    cos = np.einsum("ij,ij->i", h.normal[hit], dirs[hit])
+    assert np.all(cos <= 1e-6)  # normals face the ray
+    np.testing.assert_allclose(np.linalg.norm(h.normal[hit], axis=1), 1.0, atol=1e-5)
+    np.testing.assert_allclose(h.incidence[hit], np.arccos(np.clip(-cos, 0, 1)), atol=1e-3)
+    # Downward rays on the open road meet the ground at the height of the road (z = 0).
+    road = h.geom == mujoco.mj_name2id(street.model, mujoco.mjtObj.mjOBJ_GEOM, "ground_road")
+    np.testing.assert_allclose(h.point[road][:, 2], 0.0, atol=1e-4)
+    assert np.all(h.semantic[road] == Semantic.GROUND)
+    assert np.all(h.range[hit] < 120.0)
+
+
+def test_nearer_source_wins_and_rigid_pose_equals_rebuilt_mesh():
+    box = trimesh.creation.box(extents=[1, 1, 1])
+    wall = Mesh(box.vertices * [0.2, 10, 10] + [10, 0, 0], box.faces, 1000, 2, -1, 0, 0)
+    static = StaticScene(wall)
+    local = Mesh(box.vertices, box.faces, 2, int(Semantic.PERSON), 3, -1, 0)
+    rot = trimesh.transformations.rotation_matrix(0.7, [0.3, 0.2, 1.0])[:3, :3]
+    moved = EmbreeMesh(local).moved(rot, [5.0, 0.2, 0.1])
+    rebuilt = local.with_vertices(local.vertices @ rot.T + [5.0, 0.2, 0.1])
+    dirs = fibonacci_directions(4000)
+    dirs = dirs[dirs[:, 0] > 0.3]
+    a = cast(np.zeros(3), dirs, 50.0, static, [moved])
+    b = cast(np.zeros(3), dirs, 50.0, static, [rebuilt])
+    np.testing.assert_allclose(a.range, b.range, rtol=1e-5)
+    assert np.array_equal(a.instance, b.instance)
+    np.testing.assert_allclose(a.normal[a.hit], b.normal[b.hit], atol=1e-5)
+    assert (a.instance == 2).sum() > 10 and (a.instance == 1000).sum() > 10
+    # Where the cube is hit it is in front of the wall: the wall is 10 m away.
+    assert np.all(a.range[a.instance == 2] < 10.0)
+    assert np.all(a.part[a.instance == 2] == 3) and np.all(a.part[a.instance == 1000] == -1)
+    # Only the cube: the same hits where it is nearest.
+    c = cast(np.zeros(3), dirs, 50.0, None, [moved])
+    np.testing.assert_allclose(c.range[a.instance == 2], a.range[a.instance == 2])
+    # max_range cuts hits off.
+    d = cast(np.zeros(3), dirs, 7.0, static, [moved])
+    assert not (d.instance == 1000).any() and np.all(d.range[d.hit] < 7.0)
+
+
+def test_fast_mesh_construction_matches_plain_construction():
+    mesh = stand_in_body(np.zeros(3), count=(40, 40))
+    dirs = fibonacci_directions(5000)
+    origin = np.array([0.8, 0.2, 1.0], np.float32)
+    fast = _build_embree(mesh.vertices, mesh.faces, fast=True)
+    plain = _build_embree(mesh.vertices, mesh.faces, fast=False)
+    o = np.broadcast_to(origin, dirs.shape).astype(np.float32)
+    a = fast.run(o, dirs.astype(np.float32), output=1)
+    b = plain.run(o, dirs.astype(np.float32), output=1)
+    assert np.array_equal(a["primID"], b["primID"]) and np.array_equal(a["tfar"], b["tfar"])
+    assert (a["primID"] >= 0).sum() > 100
+
+
+def test_roi_cast_equals_full_sweep_and_misses_nothing(street):
+    r, o = street.sensor_pose("lidar_tripod")
+    dirs_sensor = sweep()
+    dirs = dirs_sensor @ r.T
+    people = [stand_in_body(np.array([0.5, 6.0, 0.15])),
+              stand_in_body(np.array([-2.0, 5.0, 0.15]), instance=2)]
+    targets = [EmbreeMesh(p) for p in people]
+    dyn = street.dynamic_targets() + targets
+    full = cast(o, dirs, 120.0, street.static_scene(), dyn)
+    boxes = np.stack([t.world_bounds() for t in targets])
+    for selector, rotation in ((None, None), (RoiSelector(dirs_sensor), r)):
+        index, roi = cast_roi(o, dirs, boxes, 120.0, street.static_scene(), dyn,
+                              margin=np.radians(0.5), selector=selector, rotation=rotation)
+        assert 0 < len(index) < 0.05 * len(dirs)
+        sub = full.take(index)
+        for key in ("range", "instance", "semantic", "part", "geom", "material", "triangle"):
+            assert np.array_equal(getattr(roi, key), getattr(sub, key)), key
+        assert np.array_equal(roi.point, sub.point, equal_nan=True)
+        outside = np.ones(len(dirs), bool)
+        outside[index] = False
+        assert not np.isin(full.instance[outside], [1, 2]).any()
+        assert np.isin(full.instance[index], [1, 2]).sum() > 100
+    # The same culling inside cast: a selector changes nothing.
+    culled = cast(o, dirs, 120.0, street.static_scene(), dyn, roi=RoiSelector(dirs_sensor),
+                  roi_rotation=r)
+    assert np.array_equal(culled.range, full.range) and np.array_equal(culled.instance, full.instance)
+
+
+def test_angular_box_wraps_behind_the_sensor_and_overhead():
+    dirs = sweep()
+    box = np.array([[-8.0, -0.5, -1.0], [-7.0, 0.5, 1.0]])  # straddles azimuth +-pi
+    mesh = Mesh(trimesh.creation.box(bounds=box).vertices, trimesh.creation.box(bounds=box).faces,
+                1, int(Semantic.PERSON), 0, -1, 0)
+    index = RoiSelector(dirs).select(np.zeros(3), box, margin=1e-4)
+    full = cast(np.zeros(3), dirs, 50.0, None, [mesh])
+    assert full.hit.sum() > 50
+    assert set(np.flatnonzero(full.hit)) <= set(index.tolist())
+    az = np.arctan2(dirs[index, 1], dirs[index, 0])
+    assert np.all(np.abs(az) > np.pi / 2)
+    _, half, _, _ = angular_box(np.array([0.0, 0.0, 5.0]), np.array([[-1, -1, 0], [1, 1, 1.0]]))
+    assert half >= np.pi  # above the box: every azimuth
+
+
+def test_bad_input():
+    mesh = stand_in_body(np.zeros(3), count=(8, 8))
+    with pytest.raises(ValueError, match="directions"):
+        cast(np.zeros(3), np.zeros((4, 2)), 10.0, None, [mesh])
+    with pytest.raises(ValueError, match="origins"):
+        cast(np.zeros((3, 3)), np.ones((4, 3)), 10.0, None, [mesh])
+    with pytest.raises(ValueError, match="max_range"):
+        cast(np.zeros(3), np.ones((4, 3)), 0.0, None, [mesh])
+    with pytest.raises(ValueError, match="threads"):
+        cast(np.zeros(3), np.ones((4, 3)), 1.0, None, [mesh], threads=0)
+    with pytest.raises(ValueError, match="non-zero"):
+        cast(np.zeros(3), np.zeros((4, 3)), 1.0, None, [mesh])
+    with pytest.raises(ValueError, match="faces"):
+        Mesh(np.zeros((3, 3)), [[0, 1, 5]], 1, 1, 1, 1, 0)
+    with pytest.raises(ValueError, match="roi"):
+        cast(np.zeros(3), np.ones((4, 3)), 1.0, None, [mesh], roi=RoiSelector(np.ones((5, 3))))

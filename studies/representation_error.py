@@ -253,12 +253,16 @@ def _atomic_write(path: Path, write) -> None:
         raise
 
 
-def _winners(rows: list[dict], metric: str) -> dict:
-    best = {}
+def _winners(rows: list[dict], metric: str, tie_mm: float = 1e-6) -> dict:
+    """{(fps, ratio, budget): (names, value)}: the lowest ``metric``; names joined by "="
+    when several are within ``tie_mm`` of it (e.g. all exact at ratio 1)."""
+    groups: dict = {}
     for r in rows:
-        key = (r["fps"], r["ratio"], r["budget"])
-        if key not in best or r[metric] < best[key][1]:
-            best[key] = (r["representation"], r[metric])
+        groups.setdefault((r["fps"], r["ratio"], r["budget"]), []).append((r[metric], r["representation"]))
+    best = {}
+    for key, vals in groups.items():
+        low = min(v for v, _ in vals)
+        best[key] = ("=".join(n for v, n in vals if v <= low + tie_mm), low)
     return best
 
 
@@ -299,7 +303,7 @@ def markdown(rows: list[dict], cfg: Config, source: str, counts: dict) -> str:
     return out.getvalue()
 
 
-def plot_example(J: np.ndarray, fps: float, path: Path, joint: int = EXAMPLE_JOINT) -> None:
+def plot_example(J: np.ndarray, fps: float, name: str, path: Path, joint: int = EXAMPLE_JOINT) -> None:
     """Fig. 2a: one joint's trajectory and its Bezier-TAD degradations at several ratios."""
     import matplotlib
     matplotlib.use("Agg")
@@ -326,7 +330,7 @@ def plot_example(J: np.ndarray, fps: float, path: Path, joint: int = EXAMPLE_JOI
         ax.set_ylabel(f"{'xyz'[c]} (m)")
     axes[-1].set_xlabel("time (s)")
     axes[0].legend(fontsize=7, loc="best")
-    fig.suptitle(f"Bezier + TAD degradation of the right wrist, T={T} at {fps:g} fps")
+    fig.suptitle(f"Bezier + TAD degradation of the right wrist ({name}), T={T} at {fps:g} fps")
     fig.tight_layout()
     _atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110))
     plt.close(fig)
@@ -376,7 +380,7 @@ def run(cfg: Config) -> dict:
         print(f"[{time.perf_counter() - t0:6.1f}s] {fps:g} fps: making motions ...", flush=True)
         seqs, source = load_sequences(cfg, fps)
         sources.add(source)
-        J, _ = windows(seqs, cfg.window)
+        J, names = windows(seqs, cfg.window)
         counts[fps] = len(J)
         print(f"[{time.perf_counter() - t0:6.1f}s] {fps:g} fps: {len(seqs)} sequences, {len(J)} windows; "
               f"scoring {len(cfg.representations)} representations x {len(RATIOS)} ratios x 2 budgets", flush=True)
@@ -384,7 +388,10 @@ def run(cfg: Config) -> dict:
         rows += r
         per_window[fps] = pw
         if example is None:
-            example = (J[0], fps)
+            # A window that moves: the 90th percentile of the wrist's path length.
+            path_len = np.linalg.norm(np.diff(J[:, :, EXAMPLE_JOINT], axis=1), axis=-1).sum(1)
+            k = int(np.argsort(path_len)[int(0.9 * (len(J) - 1))])
+            example = (J[k], fps, names[k])
     source = "+".join(sorted(sources))
     fields = list(rows[0])
 
@@ -432,8 +439,8 @@ def config_from_args(args: argparse.Namespace) -> Config:
     quick = args.quick
     return Config(
         seed=args.seed, fps=tuple(args.fps), window=args.window,
-        duration=args.duration if args.duration is not None else (6.4 if quick else Config.duration),
-        repeats=args.repeats if args.repeats is not None else (1 if quick else Config.repeats),
+        duration=args.duration if args.duration is not None else (9.6 if quick else Config.duration),
+        repeats=args.repeats if args.repeats is not None else (2 if quick else Config.repeats),
         actions=tuple(args.actions), amass=args.amass,
         amass_limit=args.amass_limit or (5 if quick and args.amass else 0),
         quick=quick, source=args.source, out=args.out)

@@ -33,7 +33,7 @@ from simlidar import rotations as rot
 from simlidar.body import Body
 from simlidar.labels import NO_HIT, Semantic
 from simlidar.motion import Motion
-from simlidar.raycast import Mesh, _slab_enter, cast
+from simlidar.raycast import Mesh, RoiSelector, cast
 from simlidar.scene import Path, Scene
 from simlidar.sensors import Sensor
 from simlidar.skeleton import JOINT_INDEX, NUM_JOINTS
@@ -44,6 +44,9 @@ PERSON_MATERIALS = ("skin", "clothing")
 # A person's box is grown by this much before testing whether a sector's rays can reach it,
 # so that mixed-pixel sub-rays at the silhouette are not cut off.
 _BOX_MARGIN = 0.05
+# Angular margin (radians) when picking the rays that point at a person's box: half a column
+# of a 2048-column sensor, so a ray grazing the box edge is never left out.
+_ANGLE_MARGIN = np.radians(0.1)
 
 
 # ----------------------------------------------------------------------------- placing bodies
@@ -215,9 +218,13 @@ class Capture:
         self.threads = threads or os.cpu_count() or 1
         self._static = scene.static_scene()
         self._pelvis_rest = np.stack([body.rest_joints(b)[0] for b in self.betas]) if self.actors else np.zeros((0, 3))
-        faces = body.faces
+        # int32 and contiguous once, so every person Mesh shares this very array and the
+        # ray caster's per-faces conversion cache is hit rather than redone per frame.
+        self._faces = np.ascontiguousarray(body.faces, dtype=np.int32)
+        faces = self._faces
         self._tri_part = body.part_labels[faces[:, 0]].astype(np.int16)
         self._tri_material = np.where(np.isin(self._tri_part, SKIN_PARTS), 0, 1).astype(np.int16)
+        self._selector_cache = (None, None, None)
         self._bias = (fx.ring_bias(sensor.n_rings, self.effects.noise.bias_sigma, self.effects.noise.bias_seed)
                       if self.effects.noise.enabled else None)
 
@@ -242,8 +249,15 @@ class Capture:
                                  trans.reshape(p * n, 3).astype(np.float32))
         return v.reshape(p, n, -1, 3), j.reshape(p, n, NUM_JOINTS, 3)
 
+    def _selector(self, pattern) -> RoiSelector:
+        """Azimuth-sorted rays of a pattern, made once per pattern (spinning sensors: once)."""
+        key = id(pattern.directions)
+        if self._selector_cache[0] != key:
+            self._selector_cache = (key, RoiSelector(pattern.directions), pattern.directions)
+        return self._selector_cache[1]
+
     def _person_mesh(self, k: int, vertices) -> Mesh:
-        return Mesh.person(vertices, self.body.faces, self.actors[k].instance, self._tri_part,
+        return Mesh.person(vertices, self._faces, self.actors[k].instance, self._tri_part,
                            self._tri_material, PERSON_MATERIALS)
 
     # -- frames --------------------------------------------------------------------------
@@ -252,11 +266,14 @@ class Capture:
         """Scene time (s) at which frame ``frame_index`` starts."""
         return self.start_time + frame_index / self.sensor.frame_rate
 
-    def capture(self, frame_index: int, rng: np.random.Generator, roi_only: bool = False) -> Scan:
+    def capture(self, frame_index: int, rng: np.random.Generator, roi_only: bool = False,
+                roi_actors=None) -> Scan:
         """Frame ``frame_index``: cast, combine, apply effects, label.
 
         roi_only : cast only the rays pointing at people (their boxes plus a margin); the points
             returned are exactly those a full sweep returns for those rays
+        roi_actors : indices of the actors whose boxes make the region of interest (None: all);
+            whatever stands in front of them is still hit
         """
         cfg = self.effects
         sensor = self.sensor
@@ -274,6 +291,7 @@ class Capture:
         n_sub = cfg.divergence.sub_rays
         divergence = sensor.divergence if cfg.divergence.divergence is None else cfg.divergence.divergence
         sub_rng, clutter_rng, effect_rng = rng.spawn(3)
+        selector = self._selector(pattern)
 
         n_rays = pattern.n_rays
         rng_sub = np.full((n_rays, n_sub), np.inf)
@@ -291,17 +309,25 @@ class Capture:
             if s == n_sec:
                 r_gt, o_gt = r_s, o_s
                 continue
-            rays = np.flatnonzero(sector == s)
-            d_world = pattern.directions[rays].astype(np.float64) @ r_s.T
-            boxes = [(verts[k, s].min(0) - _BOX_MARGIN, verts[k, s].max(0) + _BOX_MARGIN)
-                     for k in range(len(self.actors))]
+            # Rays of this sector that point at each person (its box seen from the sensor,
+            # widened by the beam's half-divergence): a person nobody's ray reaches is not built.
+            person_rays = []
+            for k in range(len(self.actors)):
+                lo, hi = verts[k, s].min(0) - _BOX_MARGIN, verts[k, s].max(0) + _BOX_MARGIN
+                corners = np.stack(np.meshgrid(*zip(lo, hi), indexing="ij"), -1).reshape(-1, 3)
+                local = (corners - o_s) @ r_s  # world -> sensor frame
+                idx = selector.select(np.zeros(3), np.stack([local.min(0), local.max(0)]),
+                                      margin=divergence / 2 + _ANGLE_MARGIN)
+                person_rays.append(idx[sector[idx] == s])
             if roi_only:
-                keep = np.zeros(len(rays), bool)
-                for lo, hi in boxes:
-                    keep |= np.isfinite(_slab_enter(np.broadcast_to(o_s, d_world.shape), d_world, lo, hi))
-                rays, d_world = rays[keep], d_world[keep]
+                chosen = range(len(self.actors)) if roi_actors is None else roi_actors
+                rays = np.unique(np.concatenate([person_rays[k] for k in chosen] + [np.zeros(0, np.int64)]))
+                person_rays = [np.intersect1d(r, rays, assume_unique=True) for r in person_rays]
+            else:
+                rays = np.flatnonzero(sector == s)
             if len(rays) == 0:
                 continue
+            d_world = pattern.directions[rays].astype(np.float64) @ r_s.T
             cast_mask[rays] = True
             if n_sub > 1:
                 d_cast = fx.subray_directions(d_world, divergence, n_sub, cfg.divergence.pattern,
@@ -309,17 +335,15 @@ class Capture:
             else:
                 d_cast = d_world
             origins = np.broadcast_to(o_s, d_cast.shape)
-            people = [self._person_mesh(k, verts[k, s]) for k, (lo, hi) in enumerate(boxes)
-                      if np.any(np.isfinite(_slab_enter(origins, d_cast, lo, hi)))]
+            people = [self._person_mesh(k, verts[k, s]) for k in range(len(self.actors)) if len(person_rays[k])]
             hits = cast(o_s, d_cast, sensor.max_range, self._static,
                         list(self.scene.dynamic_targets()) + people, threads=self.threads)
             rays_cast += len(d_cast)
             shape = (len(rays), n_sub)
             rng_sub[rays] = hits.range.reshape(shape)
             inc_sub[rays] = hits.incidence.reshape(shape)
-            names = np.array(hits.material_names + ("default",))
-            mats = names[hits.material]  # -1 (no hit) takes "default"
-            refl_sub[rays] = _reflectivity(mats).reshape(shape)
+            table = _reflectivity(hits.material_names)
+            refl_sub[rays] = np.where(hits.material >= 0, table[np.maximum(hits.material, 0)], 0.0).reshape(shape)
             for k in ids:
                 ids[k][rays] = getattr(hits, k).reshape(shape)
 
@@ -374,12 +398,10 @@ class Capture:
         return out
 
 
-def _reflectivity(material_names: np.ndarray) -> np.ndarray:
-    """(N,) reflectivity for (N,) material names; unknown names take concrete's."""
-    uniq, inv = np.unique(material_names, return_inverse=True)
+def _reflectivity(material_names) -> np.ndarray:
+    """(M,) float32 reflectivity of each material name; names we do not know take concrete's."""
     default = fx.material_reflectivity("concrete")
-    vals = np.array([fx.MATERIALS.get(str(u), default) for u in uniq], np.float32)
-    return vals[inv]
+    return np.array([fx.MATERIALS.get(str(n), default) for n in material_names], np.float32)
 
 
 def _add_clutter(scan: Scan, config: fx.ClutterConfig, rng: np.random.Generator) -> Scan:

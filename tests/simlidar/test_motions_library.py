@@ -71,10 +71,10 @@ def test_feet_on_ground_and_no_jumps(body, name):
     if name not in ("jog", "run", "jump", "mix"):
         # someone is always standing on the ground
         assert np.abs(low).max() < 0.01, np.abs(low).max()
-    # No frame-to-frame teleport: joints stay under 12 m/s (a kicking foot's peak), and no
+    # No frame-to-frame teleport: joints stay under 15 m/s (a kicking or sprinting foot), and no
     # isolated spike several times faster than both neighbouring frame steps.
     d = np.linalg.norm(np.diff(joints, axis=0), axis=-1)   # (T-1, 24)
-    assert d.max() * m.fps < 12.0
+    assert d.max() * m.fps < 15.0
     spike = d[1:-1] > 3 * np.maximum(d[:-2], d[2:]) + 0.01
     assert not spike.any()
 

@@ -489,11 +489,9 @@ def _degrade(chain, M: int, method: str, subsamples: int):
             Y = chain[..., 0, :]  # (..., T, 3) every frame
         else:
             Y = _evaluate(chain, lay["grid"], np.arange(T, dtype=np.float64))[0]  # (..., G, 3)
-        S = _const(lay["S"], chain)  # (2(M-1), G)
-        if _is_torch(chain):
-            s = torch.tensordot(Y, S, dims=([-2], [1]))  # (..., 3, 2(M-1))
-        else:
-            s = np.tensordot(Y, S, axes=([-2], [1]))  # (..., 3, 2(M-1))
+        # Many tiny products rather than one big GEMM: a big one goes multi-threaded in
+        # BLAS and, on a shared machine, its spinning threads cost more than they give.
+        s = _const(lay["S"], chain) @ Y  # (2(M-1), G) @ (..., G, 3) -> (..., 2(M-1), 3)
         d0, d1 = d[..., :-1, :], d[..., 1:, :]  # (..., M-1, 3)
         m0 = moving[..., :-1]
         m1 = moving[..., 1:]
@@ -502,8 +500,8 @@ def _degrade(chain, M: int, method: str, subsamples: int):
         G11 = _const(lay["G11"], chain) * m0
         G22 = _const(lay["G22"], chain) * m1
         G12 = -_const(lay["G12"], chain) * _dot(d0, d1)
-        g1 = _dot(d0, s[..., : M - 1], "...ic,...ci->...i")
-        g2 = -_dot(d1, s[..., M - 1:], "...ic,...ci->...i")
+        g1 = _dot(d0, s[..., : M - 1, :])
+        g2 = -_dot(d1, s[..., M - 1:, :])
         if _is_torch(chain):
             len2, len1 = _handle_lengths(G11, G22, G12, g1, g2, len2_u, len1_u, chain)
         else:

@@ -474,7 +474,8 @@ def _degrade(chain, M: int, method: str, subsamples: int):
     T = chain.shape[-3]
     lay = _tad_layout(T, M, subsamples)
     knots = _index(lay["knots"], chain)
-    at = chain[..., knots, :, :]  # (..., M, 3, 3) the finest chain at the new anchors
+    at = (torch.index_select(chain, -3, knots) if _is_torch(chain)
+          else np.take(chain, knots, axis=-3))  # (..., M, 3, 3) the finest chain at the anchors
     A = at[..., 0, :]  # (..., M, 3) anchors
     D = 3.0 * (at[..., 2, :] - A)  # (..., M, 3) finest derivative per frame
     d, moving = _unit_tangent(D)

@@ -1,0 +1,135 @@
+"""LiDARHuman26M readers: the HDF5 LiDARCap packs, and the raw ply/json release layout.
+
+HDF5 (``lidarcap_train.hdf5``, ``lidarcap_test.hdf5``), flat per-frame arrays, N frames:
+``pose`` (N, 72), ``shape`` (N, 10), ``trans`` (N, 3), ``full_joints`` (N, 24, 3) (SMPL joints
+*without* the translation), ``point_clouds`` (N, 512, 3) or ``masked_point_clouds`` (preferred
+when present), ``points_num`` (N,); optional ``rotmats``, ``lidar_to_mocap_RT``, ``body_label``,
+``backgrounds``. Some preprocessing wrote (S, 16, ...) arrays: they are flattened to (S*16, ...).
+All in the LiDAR frame.
+
+Raw layout: ``<root>/labels/3d/segment/<seq>/NNNNNN.ply`` (human points) and
+``<root>/labels/3d/pose/<seq>/NNNNNN.json`` (``beta``, ``pose``, ``trans``), matched by frame id.
+
+Capture rate: 10 Hz (*unverified*: LiveHPS's jitter metric assumes it).
+"""
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+
+import numpy as np
+
+from bmlicap.readers.base import DatasetFormatError, Sequence, clean_points
+
+__all__ = ["FPS", "read_lidarcap_hdf5", "read_lidarhuman26m_raw", "is_lidarcap_hdf5"]
+
+FPS = 10.0  # unverified, see the module docstring
+_OPTIONAL = ("rotmats", "lidar_to_mocap_RT", "body_label", "backgrounds")
+
+
+def is_lidarcap_hdf5(keys) -> bool:
+    keys = set(keys)
+    return "pose" in keys and "trans" in keys and ("point_clouds" in keys or "masked_point_clouds" in keys)
+
+
+def _flat(arr: np.ndarray, n_lead: int) -> np.ndarray:
+    return arr.reshape((-1,) + arr.shape[n_lead:]) if n_lead == 2 else arr
+
+
+def read_lidarcap_hdf5(path: str | os.PathLike, name: str | None = None) -> Sequence:
+    """Read a LiDARCap-packed HDF5 into one :class:`Sequence` (the whole flat array, in order).
+
+    ``points_num[t]`` real points are taken from the front of frame ``t``'s 512 (the rest is the
+    packer's repetition padding; taking the front is *unverified* for every packer, and harmless
+    when wrong: the padding repeats real points). NaN points are dropped. Joints are
+    ``full_joints + trans``, the frame of the points.
+    """
+    import h5py
+
+    path = pathlib.Path(path)
+    try:
+        f = h5py.File(path, "r")
+    except (OSError, ValueError) as e:
+        raise DatasetFormatError(f"{path}: not a readable HDF5 file ({e})") from e
+    with f:
+        if not is_lidarcap_hdf5(f.keys()):
+            raise DatasetFormatError(f"{path}: not a LiDARCap HDF5 (keys {sorted(f.keys())}; expected pose, "
+                                     "shape, trans, full_joints, point_clouds or masked_point_clouds, points_num)")
+        try:
+            pose = np.asarray(f["pose"][()])
+            n_lead = 2 if pose.ndim == 3 else 1  # (S, 16, 72) from some preprocessing scripts
+            read = lambda k: _flat(np.asarray(f[k][()]), n_lead)  # noqa: E731
+            pose = _flat(pose, n_lead)
+            trans = read("trans")
+            betas = read("shape") if "shape" in f else np.zeros((len(pose), 10), np.float32)
+            key = "masked_point_clouds" if "masked_point_clouds" in f else "point_clouds"
+            clouds = read(key)
+            num = read("points_num").astype(np.int64) if "points_num" in f else np.full(len(pose), clouds.shape[1])
+            joints = read("full_joints") if "full_joints" in f else None
+            extras = {k: read(k) for k in _OPTIONAL if k in f}
+        except (KeyError, OSError, ValueError, TypeError) as e:
+            raise DatasetFormatError(f"{path}: corrupt LiDARCap HDF5 ({type(e).__name__}: {e})") from e
+    n = len(pose)
+    if pose.shape != (n, 72) or clouds.ndim != 3 or clouds.shape[0] != n or clouds.shape[2] != 3:
+        raise DatasetFormatError(f"{path}: pose has shape {pose.shape} and {key} {clouds.shape}; "
+                                 "expected (N, 72) and (N, P, 3)")
+    if num.shape != (n,):
+        raise DatasetFormatError(f"{path}: points_num has shape {num.shape}, expected ({n},)")
+    points = [clean_points(clouds[t, :max(0, min(int(num[t]), clouds.shape[1]))]) for t in range(n)]
+    if joints is not None:
+        if joints.shape != (n, 24, 3):
+            raise DatasetFormatError(f"{path}: full_joints has shape {joints.shape}, expected ({n}, 24, 3)")
+        joints = joints + trans.reshape(n, 1, 3)
+    return Sequence(name or path.stem, "lidarhuman26m", FPS, pose, betas, trans, points, joints, extras)
+
+
+def _read_ply_points(path: pathlib.Path) -> np.ndarray:
+    import trimesh
+
+    try:
+        geom = trimesh.load(path, file_type="ply", process=False)
+    except Exception as e:  # noqa: BLE001  (trimesh raises many types on a bad file)
+        raise DatasetFormatError(f"{path}: not a readable PLY ({type(e).__name__}: {e})") from e
+    verts = getattr(geom, "vertices", None)
+    if verts is None:
+        raise DatasetFormatError(f"{path}: PLY holds no vertex element")
+    return clean_points(verts)
+
+
+def _read_pose_json(path: pathlib.Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    try:
+        d = json.loads(path.read_text())
+        pose = np.asarray(d["pose"], np.float32).reshape(72)
+        beta = np.asarray(d["beta"], np.float32).reshape(-1)
+        trans = np.asarray(d["trans"], np.float32).reshape(3)
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise DatasetFormatError(f"{path}: not a LiDARHuman26M pose json with beta (10), pose (72), "
+                                 f"trans (3) ({type(e).__name__}: {e})") from e
+    return pose, beta, trans
+
+
+def read_lidarhuman26m_raw(root: str | os.PathLike, seq: str | int) -> Sequence:
+    """Read one sequence of the raw release layout.
+
+    Frames are those with a pose json, in frame-id order; a frame whose ply is missing has no
+    points (a frame the human left). Joints are not in the files (``joints`` is None).
+    """
+    root = pathlib.Path(root)
+    seq = str(seq)
+    pose_dir = root / "labels" / "3d" / "pose" / seq
+    seg_dir = root / "labels" / "3d" / "segment" / seq
+    if not pose_dir.is_dir():
+        raise DatasetFormatError(f"{pose_dir}: no such folder (expected <root>/labels/3d/pose/<seq>/NNNNNN.json)")
+    jsons = sorted(pose_dir.glob("*.json"), key=lambda p: (len(p.stem), p.stem))
+    if not jsons:
+        raise DatasetFormatError(f"{pose_dir}: holds no NNNNNN.json pose files")
+    poses, betas, trans, points = [], [], [], []
+    for j in jsons:
+        p, b, t = _read_pose_json(j)
+        poses.append(p), betas.append(b), trans.append(t)
+        ply = seg_dir / f"{j.stem}.ply"
+        points.append(_read_ply_points(ply) if ply.exists() else np.zeros((0, 3), np.float32))
+    frames = np.array([int(j.stem) if j.stem.isdigit() else i for i, j in enumerate(jsons)])
+    return Sequence(seq, "lidarhuman26m", FPS, np.stack(poses), np.stack(betas), np.stack(trans), points,
+                    None, {"frame_id": frames})

@@ -46,7 +46,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rounds", type=int, default=7, help="A B rounds (at least 5)")
     p.add_argument("--batch", type=int, default=256)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--torch-threads", type=int, default=0,
+                   help="torch intra-op threads (0: torch's default); on a shared machine 1 "
+                        "avoids threads spinning while another process holds a core")
     args = p.parse_args(argv)
+    if args.torch_threads > 0:
+        torch.set_num_threads(args.torch_threads)
     if args.rounds < 5 or args.batch < 1:
         print(f"error: rounds/batch: were {args.rounds}/{args.batch}, expected >= 5 / >= 1", file=sys.stderr)
         return 2

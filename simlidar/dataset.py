@@ -175,37 +175,256 @@ class SequenceInfo:
     length: int = 0
 
 
+# ----------------------------------------------------------------------------- small helpers
+
 def parse_shard(text: str) -> tuple[int, int]:
     """"K/N" -> (K, N) with 0 <= K < N; ValueError naming the text otherwise."""
-    raise NotImplementedError
+    try:
+        k_text, n_text = str(text).split("/")
+        k, n = int(k_text), int(n_text)
+    except ValueError:
+        raise ValueError(f"shard: got {text!r}, expected 'K/N' with integers 0 <= K < N") from None
+    if n < 1 or not 0 <= k < n:
+        raise ValueError(f"shard: got {text!r}, expected 'K/N' with integers 0 <= K < N")
+    return k, n
+
+
+def _check_shard(shard) -> tuple[int, int]:
+    if isinstance(shard, str):
+        return parse_shard(shard)
+    try:
+        k, n = (int(v) for v in shard)
+    except (TypeError, ValueError):
+        raise ValueError(f"shard: got {shard!r}, expected (K, N) or 'K/N' with 0 <= K < N") from None
+    if n < 1 or not 0 <= k < n:
+        raise ValueError(f"shard: got {shard!r}, expected (K, N) or 'K/N' with 0 <= K < N")
+    return k, n
 
 
 def shard_indices(num_sequences: int, shard: tuple[int, int] = (0, 1)) -> list[int]:
     """The sequence indices a shard (K, N) owns: those in range(num_sequences) with i % N == K."""
-    raise NotImplementedError
+    k, n = _check_shard(shard)
+    if int(num_sequences) < 0:
+        raise ValueError(f"num_sequences: got {num_sequences}, expected >= 0")
+    return list(range(k, int(num_sequences), n))
 
 
 def default_path(out_dir: str | os.PathLike, shard: tuple[int, int] = (0, 1)) -> Path:
     """``out_dir/dataset.h5`` for N == 1, else ``out_dir/shard-K-of-N.h5``."""
-    raise NotImplementedError
+    k, n = _check_shard(shard)
+    return Path(out_dir) / ("dataset.h5" if n == 1 else f"shard-{k}-of-{n}.h5")
+
+
+def _jsonable(value, where="config"):
+    """Plain JSON types from dataclasses, numpy values, paths, tuples, sets and enums."""
+    import dataclasses
+    import enum
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        value = {f.name: getattr(value, f.name) for f in dataclasses.fields(value)}
+    if isinstance(value, Mapping):
+        out = {}
+        for key, v in value.items():
+            if not isinstance(key, str):
+                raise DatasetError(f"{where}: key {key!r} is a {type(key).__name__}, expected str")
+            out[key] = _jsonable(v, f"{where}.{key}")
+        return out
+    if isinstance(value, enum.Enum):
+        return _jsonable(value.value, where)
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, (set, frozenset)):
+        return sorted(_jsonable(v, where) for v in value)
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist(), where)
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    raise DatasetError(f"{where}: a {type(value).__name__} is not JSON-serialisable; expected "
+                       "dicts, lists, numbers, strings, paths or numpy values")
+
+
+def _canonical(obj) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=True)
 
 
 def config_hash(config: Mapping, *, seed: int, points: int, full_scans: bool,
                 generator_version: str) -> str:
     """sha256 hex of everything that decides a file's content; the config's top-level
     ``shard`` key is left out so that shards of one run share the hash."""
-    raise NotImplementedError
+    cfg = {k: v for k, v in _jsonable(config).items() if k != "shard"}
+    blob = {"config": cfg, "seed": int(seed), "points": int(points),
+            "full_scans": bool(full_scans), "generator_version": str(generator_version),
+            "format_version": FORMAT_VERSION}
+    return hashlib.sha256(_canonical(blob).encode()).hexdigest()
 
 
 def placeholder_crop(points: int = DEFAULT_POINTS) -> dict[str, np.ndarray]:
     """The crop of a wholly hidden frame: point_clouds (P, 3) zeros, body_label (P,) 0,
     body_part (P,) -1, points_num 0."""
-    raise NotImplementedError
+    return {"point_clouds": np.zeros((points, 3), np.float32),
+            "body_label": np.zeros(points, np.uint8),
+            "body_part": np.full(points, -1, np.int8),
+            "points_num": np.int32(0)}
 
 
 def stack_frames(frames: Sequence[Mapping[str, Any]]) -> dict[str, np.ndarray]:
     """A list of T per-frame dicts -> one dict of (T, ...) arrays (same keys)."""
-    raise NotImplementedError
+    if len(frames) == 0:
+        raise ValueError("frames: got an empty list, expected at least one frame dict")
+    keys = set(frames[0])
+    for i, f in enumerate(frames):
+        if set(f) != keys:
+            raise ValueError(f"frames[{i}]: keys {sorted(set(f) ^ keys)} differ from frames[0]'s")
+    return {k: np.stack([np.asarray(f[k]) for f in frames]) for k in frames[0]}
+
+
+def _package_version() -> str:
+    try:
+        from importlib.metadata import version
+        return version("simlidar-bmlicap")
+    except Exception:  # not installed: still write a file, say so
+        return "unknown"
+
+
+def _tail(spec: tuple, points: int) -> tuple:
+    return tuple(points if d == "P" else d for d in spec)
+
+
+def _cast(name: str, value, tail: tuple, dtype: np.dtype, rows: int | None, where: str
+          ) -> np.ndarray:
+    """Check shape (rows, *tail) and convert to dtype without silent wrapping or NaNs."""
+    a = np.asarray(value)
+    if a.ndim != 1 + len(tail) or a.shape[1:] != tail or (rows is not None and len(a) != rows):
+        want = ("T" if rows is None else str(rows),) + tuple(str(d) for d in tail)
+        raise DatasetError(f"{where}: {name} has shape {a.shape}, expected ({', '.join(want)})")
+    if a.dtype.kind not in "biuf":
+        raise DatasetError(f"{where}: {name} has dtype {a.dtype}, expected numbers ({dtype})")
+    if dtype.kind == "f":
+        out = a.astype(dtype)
+        if a.dtype.kind == "f" and not np.isfinite(out).all():
+            raise DatasetError(f"{where}: {name} holds NaN or inf values, expected finite numbers")
+        return out
+    if a.dtype.kind == "f":
+        if not np.array_equal(a, np.round(a)):
+            raise DatasetError(f"{where}: {name} holds non-integer values, expected {dtype}")
+    if a.size:
+        info = np.iinfo(dtype)
+        lo, hi = a.min(), a.max()
+        if lo < info.min or hi > info.max:
+            raise DatasetError(f"{where}: {name} spans [{lo}, {hi}], expected values in "
+                               f"[{info.min}, {info.max}] ({dtype})")
+    return a.astype(dtype)
+
+
+def _commit(tmp: Path, final: Path) -> None:
+    """Make tmp durable, then give it the final name in one step."""
+    fd = os.open(tmp, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    os.replace(tmp, final)
+
+
+# ----------------------------------------------------------------------------- writing
+
+class _MemorySource:
+    """One sequence held in memory, as write_sequence validated it."""
+
+    def __init__(self, info: SequenceInfo, frames: dict, scans: dict | None, offsets):
+        self.info, self.frames, self.scans, self.offsets = info, frames, scans, offsets
+
+    def __len__(self):
+        return len(self.frames["timestamp"])
+
+    def frame_array(self, name):
+        return self.frames[name]
+
+    def scan_array(self, name):
+        return self.scans[name]
+
+
+class _FileSource:
+    """Sequence ``pos`` of an open Dataset, read slice by slice."""
+
+    def __init__(self, ds: "Dataset", pos: int):
+        self.ds, self.info = ds, ds.sequences[pos]
+        a, b = self.info.start, self.info.start + self.info.length
+        self._rows = slice(a, b)
+        if ds.has_full_scans:
+            off = ds._read("scans/offsets", slice(a, b + 1)).astype(np.int64)
+            self._points = slice(int(off[0]), int(off[-1]))
+            self.offsets = off - off[0]
+        else:
+            self.offsets = None
+
+    def __len__(self):
+        return self.info.length
+
+    def frame_array(self, name):
+        return self.ds._read(name, self._rows)
+
+    def scan_array(self, name):
+        return self.ds._read(f"scans/{name}", self._points)
+
+
+def _create(group, name: str, shape: tuple, dtype, compression: str | None):
+    kw = {}
+    if compression and all(shape):
+        # ~256 KiB chunks along the row axis so one frame or one sweep reads few chunks
+        row_bytes = int(np.prod(shape[1:], dtype=np.int64)) * np.dtype(dtype).itemsize
+        rows = int(min(shape[0], max(1, (1 << 18) // max(row_bytes, 1))))
+        kw = {"chunks": (rows,) + tuple(shape[1:]), "compression": compression, "shuffle": True}
+        if compression == "gzip":
+            kw["compression_opts"] = 1  # level 1: most of the gain, little of the time
+    return group.create_dataset(name, shape=shape, dtype=dtype, **kw)
+
+
+def _write_file(tmp: Path, attrs: dict, sources: list, points: int, full_scans: bool,
+                compression: str | None) -> None:
+    """Write sources (ordered) into a new file tmp: flat arrays, table, sweeps, attributes."""
+    import h5py
+    lengths = [len(s) for s in sources]
+    n = int(sum(lengths))
+    starts = np.concatenate([[0], np.cumsum(lengths, dtype=np.int64)])[:-1].astype(np.int64)
+    with h5py.File(tmp, "w", libver="earliest") as f:
+        for key, value in attrs.items():
+            f.attrs[key] = value
+        for name, (spec, dtype) in FRAME_KEYS.items():
+            dset = _create(f, name, (n,) + _tail(spec, points), dtype, compression)
+            for s, a in zip(sources, starts):
+                if len(s):
+                    dset[a:a + len(s)] = s.frame_array(name)
+        g = f.create_group("sequences")
+        infos = [s.info for s in sources]
+        g.create_dataset("index", data=np.array([i.index for i in infos], np.int32).reshape(-1))
+        g.create_dataset("start", data=starts.reshape(-1))
+        g.create_dataset("length", data=np.array(lengths, np.int64).reshape(-1))
+        g.create_dataset("fps", data=np.array([i.fps for i in infos], np.float64).reshape(-1))
+        g.create_dataset("seed", data=np.array([i.seed for i in infos], np.int64).reshape(-1))
+        for field in ("scene", "sensor", "motion"):
+            g.create_dataset(field, data=np.array([getattr(i, field) for i in infos], dtype=object),
+                             dtype=h5py.string_dtype())
+        if full_scans:
+            s_counts = [int(s.offsets[-1]) for s in sources]
+            m = int(sum(s_counts))
+            sg = f.create_group("scans")
+            offsets = [np.zeros(1, np.int64)]
+            base = 0
+            for s, c in zip(sources, s_counts):
+                offsets.append(s.offsets[1:] + base)
+                base += c
+            sg.create_dataset("offsets", data=np.concatenate(offsets))
+            for name, (spec, dtype) in SCAN_KEYS.items():
+                dset = _create(sg, name, (m,) + spec, dtype, compression)
+                base = 0
+                for s, c in zip(sources, s_counts):
+                    if c:
+                        dset[base:base + c] = s.scan_array(name)
+                    base += c
 
 
 class DatasetWriter:
@@ -214,101 +433,633 @@ class DatasetWriter:
     Parameters
     ----------
     path : the final file
-    config : the whole configuration (JSON-serialisable after numpy/Path/tuple conversion)
+    config : the whole configuration (a dict or dataclass; JSON-serialisable after
+        numpy/Path/tuple/enum conversion)
     seed : the run seed
     points : P, points per crop
-    shard : (K, N) this file's shard
+    shard : (K, N) or "K/N", this file's shard
     full_scans : whether ``write_sequence`` receives and stores full sweeps
     generator_version : recorded in the file; defaults to the installed package's version
     overwrite : replace an existing final file (only once the new one is complete), and
         discard an unfinished run's parts unless ``resume``
     resume : keep the parts of an unfinished run with the same config hash; ``done`` says
         which sequence indices they hold
-    compression : h5py filter of the final file ("gzip", "lzf" or None)
+    compression : h5py filter of the final file ("gzip", "lzf" or None); parts are raw
+
+    One writer per final file at a time: the parts folder is its own.
 
     Attributes
     ----------
+    path, parts_dir : Path; config : dict (as stored); config_hash : str; shard : (K, N)
     done : set[int], sequence indices already written as parts
-    discarded : list[Path], parts dropped on resume (other config, unreadable)
+    discarded : list[Path], parts dropped on resume (other config or shard, unreadable)
     """
 
     def __init__(self, path, *, config: Mapping, seed: int, points: int = DEFAULT_POINTS,
                  shard: tuple[int, int] = (0, 1), full_scans: bool = False,
                  generator_version: str | None = None, overwrite: bool = False,
                  resume: bool = False, compression: str | None = "gzip"):
-        raise NotImplementedError
+        self.path = Path(path)
+        self.parts_dir = self.path.parent / f".{self.path.name}.parts"
+        if int(points) < 1:
+            raise DatasetError(f"points: got {points}, expected a positive number of crop points")
+        if not 0 <= int(seed) < 2 ** 63:
+            raise DatasetError(f"seed: got {seed}, expected an integer in [0, 2**63)")
+        if compression not in (None, "gzip", "lzf"):
+            raise DatasetError(f"compression: got {compression!r}, expected 'gzip', 'lzf' or None")
+        self.points, self.seed, self.full_scans = int(points), int(seed), bool(full_scans)
+        self.shard = _check_shard(shard)
+        self.compression = compression
+        self.config = _jsonable(config)
+        self.generator_version = generator_version or _package_version()
+        self.config_hash = config_hash(self.config, seed=self.seed, points=self.points,
+                                       full_scans=self.full_scans,
+                                       generator_version=self.generator_version)
+        self.overwrite = bool(overwrite)
+        self.done: set[int] = set()
+        self.discarded: list[Path] = []
+        self._finalized = False
+
+        if self.path.is_dir():
+            raise DatasetError(f"{self.path}: is a folder, expected the path of a .h5 file")
+        if self.path.exists() and not overwrite:
+            raise DatasetError(f"{self.path}: already exists; pass overwrite=True (--overwrite) "
+                               "to replace it")
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise DatasetError(f"{self.path.parent}: cannot create the output folder ({e.strerror})"
+                               ) from None
+        if not os.access(self.path.parent, os.W_OK | os.X_OK):
+            raise DatasetError(f"{self.path.parent}: the output folder is not writable")
+        if self.parts_dir.exists():
+            if resume:
+                self._scan_parts()
+            elif overwrite:
+                shutil.rmtree(self.parts_dir)
+            else:
+                raise DatasetError(f"{self.path}: an unfinished run left parts in {self.parts_dir}; "
+                                   "pass resume=True (--resume) to continue it or overwrite=True "
+                                   "(--overwrite) to start again")
+
+    # attributes every file (part or final) of this writer carries
+    def _attrs(self, shard_text: str | None = None) -> dict:
+        k, n = self.shard
+        return {"format": FORMAT, "format_version": FORMAT_VERSION,
+                "generator_version": self.generator_version,
+                "config": _canonical(self.config), "config_hash": self.config_hash,
+                "seed": self.seed, "shard": shard_text or f"{k}/{n}", "points": self.points,
+                "full_scans": self.full_scans}
+
+    def _part_path(self, index: int) -> Path:
+        return self.parts_dir / f"seq-{index:08d}.h5"
+
+    def _scan_parts(self) -> None:
+        for p in sorted(self.parts_dir.iterdir()):
+            if p.name.endswith(".h5") and p.name.startswith("seq-"):
+                try:
+                    with open_dataset(p) as ds:
+                        ok = (ds.attrs.get("config_hash") == self.config_hash
+                              and ds.shard == "%d/%d" % self.shard and len(ds.sequences) == 1
+                              and p == self._part_path(ds.sequences[0].index))
+                        index = ds.sequences[0].index if ok else None
+                except DatasetError:
+                    ok = False
+                if ok:
+                    self.done.add(index)
+                    continue
+            # a temp file of a killed write, or a part of another configuration
+            self.discarded.append(p)
+            if p.is_dir():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
+
+    def _check_open(self):
+        if self._finalized:
+            raise DatasetError(f"{self.path}: the writer was finalized; make a new one")
 
     def write_sequence(self, info: SequenceInfo, frames: Mapping[str, Any],
                        scans: Sequence[Any] | None = None) -> Path:
-        """Validate one sequence's T frames and write them atomically as a part; returns it."""
-        raise NotImplementedError
+        """Validate one sequence's T frames and write them atomically as a part; returns it.
+
+        frames : {name: (T, ...) array} for every ``FRAME_KEYS`` name (``frame_index`` and
+            ``sequence_index`` optional); values are cast to the stored dtypes, and
+            out-of-range integers, NaNs or wrong shapes raise DatasetError
+        scans : with ``full_scans`` only, T sweeps (mappings or objects) with ``SCAN_KEYS``
+            arrays of M_i rows each; other keys/attributes are ignored
+        """
+        self._check_open()
+        where = f"{self.path}: sequence {getattr(info, 'index', info)!r}"
+        info = self._check_info(info, where)
+        if info.index in self.done:
+            raise DatasetError(f"{where}: already written (it is in writer.done)")
+        k, n = self.shard
+        if info.index % n != k:
+            raise DatasetError(f"{where}: index {info.index} is not in shard {k}/{n} "
+                               f"(expected index % {n} == {k})")
+        if not isinstance(frames, Mapping):
+            raise DatasetError(f"{where}: frames is a {type(frames).__name__}, expected a dict of "
+                               "(T, ...) arrays (stack_frames turns a list of dicts into one)")
+        unknown = sorted(set(frames) - set(FRAME_KEYS))
+        if unknown:
+            raise DatasetError(f"{where}: unknown frame keys {unknown}, expected among "
+                               f"{list(FRAME_KEYS)}")
+        optional = {"frame_index", "sequence_index"}
+        missing = [key for key in FRAME_KEYS if key not in frames and key not in optional]
+        if missing:
+            raise DatasetError(f"{where}: frames lack {missing}")
+        t = len(np.asarray(frames["timestamp"]).reshape(-1))
+        if t < 1:
+            raise DatasetError(f"{where}: has no frames, expected at least one")
+        arrays = {}
+        for name, (spec, dtype) in FRAME_KEYS.items():
+            if name == "frame_index" and name not in frames:
+                value = np.arange(t)
+            elif name == "sequence_index" and name not in frames:
+                value = np.full(t, info.index)
+            else:
+                value = frames[name]
+            arrays[name] = _cast(name, value, _tail(spec, self.points), dtype, t, where)
+        self._check_frames(arrays, info, where)
+        scan_arrays, offsets = self._check_scans(scans, t, where)
+        part = self._part_path(info.index)
+        try:
+            self.parts_dir.mkdir(parents=True, exist_ok=True)
+            tmp = part.with_name(part.name + f".tmp-{os.getpid()}")
+            _write_file(tmp, self._attrs(), [_MemorySource(info, arrays, scan_arrays, offsets)],
+                        self.points, self.full_scans, compression=None)
+            _commit(tmp, part)
+        except OSError as e:
+            raise DatasetError(f"{part}: cannot write the sequence part ({e})") from None
+        self.done.add(info.index)
+        return part
+
+    @staticmethod
+    def _check_info(info, where) -> SequenceInfo:
+        if not isinstance(info, SequenceInfo):
+            raise DatasetError(f"{where}: info is a {type(info).__name__}, expected SequenceInfo")
+        if int(info.index) < 0 or int(info.index) >= 2 ** 31:
+            raise DatasetError(f"{where}: index must be in [0, 2**31)")
+        if not (np.isfinite(info.fps) and info.fps > 0):
+            raise DatasetError(f"{where}: fps is {info.fps}, expected a positive frame rate (Hz)")
+        if not 0 <= int(info.seed) < 2 ** 63:
+            raise DatasetError(f"{where}: seed is {info.seed}, expected an integer in [0, 2**63)")
+        for field in ("scene", "sensor", "motion"):
+            if not isinstance(getattr(info, field), str):
+                raise DatasetError(f"{where}: {field} is {getattr(info, field)!r}, expected a str")
+        return SequenceInfo(int(info.index), info.scene, info.sensor, info.motion,
+                            float(info.fps), int(info.seed))
+
+    def _check_frames(self, a: dict, info: SequenceInfo, where: str) -> None:
+        if (a["sequence_index"] != info.index).any():
+            raise DatasetError(f"{where}: sequence_index differs from info.index {info.index}")
+        if (a["points_num"] < 0).any():
+            raise DatasetError(f"{where}: points_num has negative values, expected >= 0")
+        if ((a["body_part"] < -1) | (a["body_part"] >= NUM_JOINTS)).any():
+            raise DatasetError(f"{where}: body_part outside [-1, {NUM_JOINTS - 1}]")
+        if (a["body_label"] > 1).any():
+            raise DatasetError(f"{where}: body_label holds values other than 0 and 1")
+        for name in ("visible_share", "joint_visibility"):
+            if ((a[name] < 0) | (a[name] > 1)).any():
+                raise DatasetError(f"{where}: {name} outside [0, 1]")
+        if np.any(np.diff(a["timestamp"]) <= 0):
+            raise DatasetError(f"{where}: timestamp is not strictly increasing")
+        hidden = a["points_num"] == 0
+        if hidden.any() and (a["point_clouds"][hidden].any() or a["body_label"][hidden].any()
+                             or (a["body_part"][hidden] != -1).any()):
+            raise DatasetError(f"{where}: frames with points_num 0 must hold the placeholder crop "
+                               "(point_clouds zeros, body_label 0, body_part -1; placeholder_crop)")
+
+    def _check_scans(self, scans, t: int, where: str):
+        if not self.full_scans:
+            if scans is not None:
+                raise DatasetError(f"{where}: scans given but the writer has full_scans=False")
+            return None, None
+        if scans is None or len(scans) != t:
+            got = "none" if scans is None else len(scans)
+            raise DatasetError(f"{where}: full_scans=True needs one sweep per frame: got {got}, "
+                               f"expected {t}")
+        per_key = {name: [] for name in SCAN_KEYS}
+        counts = np.zeros(t + 1, np.int64)
+        for i, sweep in enumerate(scans):
+            m = None
+            for name, (spec, dtype) in SCAN_KEYS.items():
+                if isinstance(sweep, Mapping):
+                    if name not in sweep:
+                        raise DatasetError(f"{where}: scans[{i}] lacks {name!r}")
+                    value = sweep[name]
+                elif hasattr(sweep, name):
+                    value = getattr(sweep, name)
+                else:
+                    raise DatasetError(f"{where}: scans[{i}] has no attribute {name!r}")
+                arr = _cast(name, value, spec, dtype, m, f"{where}: scans[{i}]")
+                m = len(arr)
+                per_key[name].append(arr)
+            counts[i + 1] = m
+        arrays = {name: np.concatenate(v) for name, v in per_key.items()}
+        return arrays, np.cumsum(counts)
 
     def finalize(self, expected: Iterable[int] | None = None) -> Path:
         """Assemble the parts (ascending sequence index) into the final file, atomically, and
-        remove the parts folder. ``expected``: the indices that must be present."""
-        raise NotImplementedError
+        remove the parts folder. ``expected``: the indices that must be present (and the only
+        ones). Returns the final path."""
+        self._check_open()
+        if expected is not None:
+            expected = {int(i) for i in expected}
+            missing, extra = sorted(expected - self.done), sorted(self.done - expected)
+            if missing:
+                raise DatasetError(f"{self.path}: cannot finalize, sequences {_few(missing)} are "
+                                   "not written")
+            if extra:
+                raise DatasetError(f"{self.path}: cannot finalize, parts hold sequences "
+                                   f"{_few(extra)} that were not expected")
+        if self.path.exists() and not self.overwrite:
+            raise DatasetError(f"{self.path}: appeared while writing; pass overwrite=True to "
+                               "replace it")
+        tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
+        opened = []
+        try:
+            for index in sorted(self.done):
+                opened.append(open_dataset(self._part_path(index)))
+            _write_file(tmp, self._attrs(), [_FileSource(ds, 0) for ds in opened],
+                        self.points, self.full_scans, self.compression)
+            _commit(tmp, self.path)
+        except OSError as e:
+            raise DatasetError(f"{self.path}: cannot write the dataset ({e})") from None
+        finally:
+            for ds in opened:
+                ds.close()
+            if tmp.exists():
+                tmp.unlink()
+        shutil.rmtree(self.parts_dir, ignore_errors=True)
+        self._finalized = True
+        return self.path
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False  # parts stay for --resume; finalize is explicit
+
+
+def _few(items, k=8) -> str:
+    items = list(items)
+    return ", ".join(map(str, items[:k])) + (f" and {len(items) - k} more" if len(items) > k else "")
+
+
+# ----------------------------------------------------------------------------- merging
+
+def _parse_shard_attr(text: str, path) -> tuple[set[int], int]:
+    """"K/N" or "K1,K2/N" -> ({K..}, N); "0/1" of a complete merge is ({0}, 1)."""
+    try:
+        ks, n = str(text).split("/")
+        n = int(n)
+        ks = {int(k) for k in ks.split(",")}
+        if n < 1 or not all(0 <= k < n for k in ks):
+            raise ValueError
+    except ValueError:
+        raise DatasetError(f"{path}: shard attribute {text!r}, expected 'K/N' or 'K1,K2/N'"
+                           ) from None
+    return ks, n
 
 
 def merge(paths: Sequence[str | os.PathLike], out: str | os.PathLike, *,
           overwrite: bool = False, compression: str | None = "gzip") -> Path:
     """Join shard files into ``out`` ordered by sequence index. The inputs must share the
-    config hash and shard count and hold disjoint sequences; DatasetError otherwise."""
-    raise NotImplementedError
+    config hash and shard count and hold disjoint shards and sequences; DatasetError otherwise.
+    The result's shard is "0/1" when all N shards are joined, else "K1,K2,../N"; its config's
+    ``shard`` key (when there is one) is set to that too."""
+    out = Path(out)
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise DatasetError("merge: no input files given, expected at least one")
+    if any(out.resolve() == p.resolve() for p in paths):
+        raise DatasetError(f"{out}: is also an input; expected a new output path")
+    if out.exists() and not overwrite:
+        raise DatasetError(f"{out}: already exists; pass overwrite=True (--overwrite) to replace it")
+    if compression not in (None, "gzip", "lzf"):
+        raise DatasetError(f"compression: got {compression!r}, expected 'gzip', 'lzf' or None")
+    opened = []
+    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    try:
+        for p in paths:
+            opened.append(open_dataset(p))
+        first = opened[0]
+        shards, count = set(), None
+        owner: dict[int, Path] = {}
+        for ds in opened:
+            if ds.attrs["config_hash"] != first.attrs["config_hash"]:
+                raise DatasetError(f"{ds.path}: its configuration (hash {ds.attrs['config_hash'][:12]}) "
+                                   f"differs from {first.path}'s ({first.attrs['config_hash'][:12]}); "
+                                   "expected shards of one run")
+            ks, n = _parse_shard_attr(ds.shard, ds.path)
+            if count is not None and n != count:
+                raise DatasetError(f"{ds.path}: shard {ds.shard} is of {n} shards, {first.path} "
+                                   f"of {count}; expected one shard count")
+            count = n
+            if shards & ks:
+                raise DatasetError(f"{ds.path}: shard {ds.shard} overlaps another input's shards")
+            shards |= ks
+            for s in ds.sequences:
+                if s.index in owner:
+                    raise DatasetError(f"{ds.path}: sequence {s.index} is also in {owner[s.index]}; "
+                                       "expected disjoint sequences")
+                owner[s.index] = ds.path
+        shard_text = "0/1" if len(shards) == count else f"{','.join(map(str, sorted(shards)))}/{count}"
+        sources = sorted((_FileSource(ds, pos) for ds in opened for pos in range(len(ds.sequences))),
+                         key=lambda s: s.info.index)
+        config = dict(first.config)
+        if "shard" in config:
+            config["shard"] = shard_text
+        attrs = {key: first.attrs[key] for key in
+                 ("format", "format_version", "generator_version", "config_hash", "seed",
+                  "points", "full_scans")}
+        attrs.update(config=_canonical(config), shard=shard_text)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        _write_file(tmp, attrs, sources, first.points, first.has_full_scans, compression)
+        _commit(tmp, out)
+    except OSError as e:
+        raise DatasetError(f"{out}: cannot write the merged dataset ({e})") from None
+    finally:
+        for ds in opened:
+            ds.close()
+        if tmp.exists():
+            tmp.unlink()
+    return out
 
+
+# ----------------------------------------------------------------------------- reading
 
 class Dataset:
     """A dataset file open for reading (``open_dataset``). See the module doc for the keys.
 
-    len(ds) : N frames; ``sequences`` : list[SequenceInfo] in file order; ``config`` : dict;
-    ``seed``, ``shard``, ``points``, ``generator_version``, ``has_full_scans``, ``attrs``.
+    len(ds) : N frames; ``sequences`` : list[SequenceInfo] in file order (ascending index);
+    ``config`` : dict; ``seed`` : int; ``shard`` : str; ``points`` : P;
+    ``generator_version`` : str; ``has_full_scans`` : bool; ``attrs`` : all root attributes.
+    Use as a context manager, or ``close()``.
     """
 
+    def __init__(self, path: Path, h5file):
+        self.path, self._f = path, h5file
+        self.attrs = {k: (v.item() if isinstance(v, np.generic) else v)
+                      for k, v in h5file.attrs.items()}
+        for k, v in list(self.attrs.items()):
+            if isinstance(v, bytes):
+                self.attrs[k] = v.decode()
+        self._validate()
+        self.config = json.loads(self.attrs["config"])
+        self.seed = int(self.attrs["seed"])
+        self.shard = str(self.attrs["shard"])
+        self.points = int(self.attrs["points"])
+        self.generator_version = str(self.attrs["generator_version"])
+        self.has_full_scans = bool(self.attrs["full_scans"])
+
+    def _fail(self, what: str):
+        raise DatasetError(f"{self.path}: {what}")
+
+    def _read(self, name: str, rows=slice(None)) -> np.ndarray:
+        try:
+            return self._f[name][rows]
+        except (OSError, KeyError, ValueError) as e:
+            raise DatasetError(f"{self.path}: cannot read {name!r} ({e}); the file is damaged"
+                               ) from None
+
+    def _validate(self) -> None:
+        f, a = self._f, self.attrs
+        if a.get("format") != FORMAT:
+            self._fail(f"not a simlidar dataset (attribute 'format' is {a.get('format')!r}, "
+                       f"expected {FORMAT!r})")
+        if int(a.get("format_version", -1)) != FORMAT_VERSION:
+            self._fail(f"format_version {a.get('format_version')!r}, this reader reads "
+                       f"{FORMAT_VERSION}")
+        for key in ("generator_version", "config", "config_hash", "seed", "shard", "points",
+                    "full_scans"):
+            if key not in a:
+                self._fail(f"lacks the attribute {key!r}")
+        try:
+            json.loads(a["config"])
+        except (TypeError, ValueError):
+            self._fail("attribute 'config' is not valid JSON")
+        p = int(a["points"])
+        missing = [k for k in FRAME_KEYS if k not in f]
+        missing += [f"sequences/{k}" for k in _TABLE_KEYS if f"sequences/{k}" not in f]
+        if a["full_scans"]:
+            missing += [f"scans/{k}" for k in ("offsets", *SCAN_KEYS) if f"scans/{k}" not in f]
+        if missing:
+            self._fail(f"lacks the keys {missing}")
+        n = f["timestamp"].shape[0] if f["timestamp"].ndim else -1
+        for name, (spec, _) in FRAME_KEYS.items():
+            want = (n,) + _tail(spec, p)
+            if f[name].shape != want:
+                self._fail(f"{name!r} has shape {f[name].shape}, expected {want} "
+                           "(inconsistent lengths)")
+        s = f["sequences/index"].shape
+        for k in _TABLE_KEYS:
+            if f[f"sequences/{k}"].shape != s or len(s) != 1:
+                self._fail(f"'sequences/{k}' has shape {f[f'sequences/{k}'].shape}, expected {s}")
+        index = self._read("sequences/index").astype(np.int64)
+        start = self._read("sequences/start").astype(np.int64)
+        length = self._read("sequences/length").astype(np.int64)
+        if (length < 0).any() or not np.array_equal(start, np.cumsum(length) - length) \
+                or int(length.sum()) != n:
+            self._fail(f"sequence table (start, length) does not tile the {n} frames")
+        if np.any(np.diff(index) <= 0):
+            self._fail("sequences/index is not strictly increasing")
+        if not np.array_equal(self._read("sequence_index"), np.repeat(index, length)):
+            self._fail("sequence_index does not match the sequence table")
+        if a["full_scans"]:
+            off = self._read("scans/offsets").astype(np.int64)
+            m = f["scans/points"].shape[0]
+            if off.shape != (n + 1,) or off[0] != 0 or np.any(np.diff(off) < 0) or off[-1] != m:
+                self._fail(f"scans/offsets (shape {off.shape}) does not index the {m} sweep points")
+            for name, (spec, _) in SCAN_KEYS.items():
+                if f[f"scans/{name}"].shape != (m,) + spec:
+                    self._fail(f"'scans/{name}' has shape {f[f'scans/{name}'].shape}, expected "
+                               f"{(m,) + spec} (inconsistent lengths)")
+            self._offsets = off
+        fps, seed = self._read("sequences/fps"), self._read("sequences/seed")
+        names = {k: [x.decode() if isinstance(x, bytes) else str(x)
+                     for x in self._read(f"sequences/{k}")] for k in ("scene", "sensor", "motion")}
+        self.sequences = [SequenceInfo(int(index[j]), names["scene"][j], names["sensor"][j],
+                                       names["motion"][j], float(fps[j]), int(seed[j]),
+                                       int(start[j]), int(length[j])) for j in range(len(index))]
+        self._n = n
+
     def __len__(self) -> int:
-        raise NotImplementedError
+        return self._n
+
+    def keys(self) -> list[str]:
+        """Names of the per-frame arrays."""
+        return list(FRAME_KEYS)
 
     def array(self, name: str) -> np.ndarray:
         """The whole flat array ``name`` (N, ...)."""
-        raise NotImplementedError
+        if name not in FRAME_KEYS:
+            raise DatasetError(f"{self.path}: no per-frame array {name!r}; expected one of "
+                               f"{list(FRAME_KEYS)}")
+        return self._read(name)
+
+    def _frame_slice(self, rows) -> dict[str, np.ndarray]:
+        return {name: self._read(name, rows) for name in FRAME_KEYS}
+
+    def _check_frame(self, i: int) -> int:
+        if not -self._n <= int(i) < self._n:
+            raise IndexError(f"{self.path}: frame {i} out of range for {self._n} frames")
+        return int(i) % self._n
 
     def frame(self, i: int) -> dict[str, np.ndarray]:
         """Frame i's per-frame arrays (``FRAME_KEYS`` shapes without the N axis)."""
-        raise NotImplementedError
+        return self._frame_slice(self._check_frame(i))
 
     def sequence(self, k: int) -> dict[str, np.ndarray]:
         """The k-th sequence *in file order* (``sequences[k]``, global index
         ``sequences[k].index``): per-frame arrays (T, ...)."""
-        raise NotImplementedError
+        s = self.sequences[k]
+        return self._frame_slice(slice(s.start, s.start + s.length))
+
+    def position(self, index: int) -> int:
+        """File position of the sequence with global index ``index`` (KeyError if absent)."""
+        for pos, s in enumerate(self.sequences):
+            if s.index == index:
+                return pos
+        raise KeyError(f"{self.path}: no sequence with index {index}")
 
     def windows(self, T: int = 16, stride: int = 16, arrays: bool = False
                 ) -> Iterator[tuple[int, int]] | Iterator[dict[str, np.ndarray]]:
         """Windows of T frames inside single sequences, starts every ``stride`` frames from
         each sequence's start; a sequence's tail shorter than T is dropped. Yields flat
         (start, stop) rows, or with ``arrays`` the dict of (T, ...) arrays."""
-        raise NotImplementedError
+        if int(T) < 1 or int(stride) < 1:
+            raise ValueError(f"windows: T={T}, stride={stride}, expected both >= 1")
+        for s in self.sequences:
+            for a in range(s.start, s.start + s.length - T + 1, stride):
+                yield self._frame_slice(slice(a, a + T)) if arrays else (a, a + T)
 
     def full_scan(self, i: int) -> dict[str, np.ndarray]:
         """Frame i's whole labelled sweep (``SCAN_KEYS``, (M_i, ...)); DatasetError if the file
         has no sweeps."""
-        raise NotImplementedError
+        if not self.has_full_scans:
+            self._fail("holds no full sweeps (written without full_scans / --full-scans)")
+        i = self._check_frame(i)
+        rows = slice(int(self._offsets[i]), int(self._offsets[i + 1]))
+        return {name: self._read(f"scans/{name}", rows) for name in SCAN_KEYS}
 
     def summary(self) -> dict:
         """Sequences, frames, mean crop points per frame, hidden frames, mean visible share,
         shard, seed, config: what ``info`` prints."""
-        raise NotImplementedError
+        num = self.array("points_num") if self._n else np.zeros(0)
+        vis = self.array("visible_share") if self._n else np.zeros(0)
+        out = {"path": str(self.path), "sequences": len(self.sequences), "frames": self._n,
+               "points": self.points,
+               "points_num_mean": float(num.mean()) if self._n else 0.0,
+               "hidden_frames": int((num == 0).sum()),
+               "visible_share_mean": float(vis.mean()) if self._n else 0.0,
+               "full_scans": self.has_full_scans, "shard": self.shard, "seed": self.seed,
+               "generator_version": self.generator_version,
+               "scenes": sorted({s.scene for s in self.sequences}),
+               "sensors": sorted({s.sensor for s in self.sequences}),
+               "motions": sorted({s.motion for s in self.sequences}),
+               "config": self.config}
+        if self.has_full_scans:
+            out["sweep_points_mean"] = float(self._offsets[-1] / self._n) if self._n else 0.0
+        return out
 
     def close(self) -> None:
-        raise NotImplementedError
+        self._f.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    def __repr__(self) -> str:
+        return f"Dataset({str(self.path)!r}, sequences={len(self.sequences)}, frames={self._n})"
+
+
+_TABLE_KEYS = ("index", "start", "length", "fps", "seed", "scene", "sensor", "motion")
 
 
 def open_dataset(path: str | os.PathLike) -> Dataset:
-    """Open and validate a dataset file; DatasetError naming it when it is not HDF5, is
+    """Open and validate a dataset file; DatasetError naming it when it is missing, not HDF5,
     truncated, lacks keys or has inconsistent lengths."""
-    raise NotImplementedError
+    import h5py
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: no such file" if not path.exists() else f"{path}: not a file")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:
+        raise DatasetError(f"{path}: not a readable HDF5 file, or truncated ({e})") from None
+    try:
+        return Dataset(path, f)
+    except DatasetError:
+        f.close()
+        raise
+    except (OSError, KeyError, ValueError, TypeError, AttributeError) as e:
+        f.close()
+        raise DatasetError(f"{path}: damaged or not a simlidar dataset ({type(e).__name__}: {e})"
+                           ) from None
+
+
+# ----------------------------------------------------------------------------- command line
+
+def _print_summary(s: dict) -> None:
+    print(f"{s['path']}")
+    print(f"  sequences {s['sequences']}, frames {s['frames']}, shard {s['shard']}, "
+          f"seed {s['seed']}, generator {s['generator_version']}")
+    print(f"  crop points {s['points']}: real points per frame {s['points_num_mean']:.1f} on "
+          f"average, {s['hidden_frames']} frames with the subject hidden")
+    print(f"  visible share of the body {s['visible_share_mean']:.3f} on average")
+    if s["full_scans"]:
+        print(f"  full sweeps: {s['sweep_points_mean']:.0f} points per frame on average")
+    print(f"  scenes {s['scenes']}, sensors {s['sensors']}, motions {s['motions']}")
+    print("  config " + json.dumps(s["config"], sort_keys=True))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``info``, ``merge`` and ``export`` (see the module doc)."""
-    raise NotImplementedError
+    """``info``, ``merge`` and ``export`` (see the module doc). Returns the exit status; bad
+    input prints one line on stderr and returns 2."""
+    parser = argparse.ArgumentParser(prog="python -m simlidar.dataset",
+                                     description="Inspect, merge and export simlidar datasets.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p_info = sub.add_parser("info", help="print a summary of a dataset file")
+    p_info.add_argument("file")
+    p_info.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p_merge = sub.add_parser("merge", help="join shard files into one")
+    p_merge.add_argument("out")
+    p_merge.add_argument("inputs", nargs="+")
+    p_merge.add_argument("--overwrite", action="store_true")
+    p_exp = sub.add_parser("export", help="write a sequence's frames as PLY or PCD files")
+    p_exp.add_argument("file")
+    p_exp.add_argument("--sequence", type=int, default=0, help="position in the file (default 0)")
+    p_exp.add_argument("--out", required=True, help="output folder")
+    p_exp.add_argument("--format", choices=("ply", "pcd"), default="ply")
+    p_exp.add_argument("--source", choices=("crop", "scan"), default="crop")
+    p_exp.add_argument("--ascii", action="store_true", help="ASCII instead of binary")
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "info":
+            with open_dataset(args.file) as ds:
+                s = ds.summary()
+            print(json.dumps(s, indent=2, sort_keys=True)) if args.json else _print_summary(s)
+        elif args.command == "merge":
+            out = merge(args.inputs, args.out, overwrite=args.overwrite)
+            with open_dataset(out) as ds:
+                print(f"merged {len(args.inputs)} files into {out}: {len(ds.sequences)} sequences, "
+                      f"{len(ds)} frames, shard {ds.shard}")
+        else:
+            from simlidar.export import export_sequence
+            with open_dataset(args.file) as ds:
+                files = export_sequence(ds, args.sequence, args.out, fmt=args.format,
+                                        source=args.source, binary=not args.ascii)
+            print(f"wrote {len(files)} {args.format.upper()} files to {args.out}")
+    except (DatasetError, ValueError, IndexError, KeyError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
 
 
 if __name__ == "__main__":

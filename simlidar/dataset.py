@@ -492,6 +492,7 @@ class DatasetWriter:
                                ) from None
         if not os.access(self.path.parent, os.W_OK | os.X_OK):
             raise DatasetError(f"{self.path.parent}: the output folder is not writable")
+        self._remove_stale_temps()
         if self.parts_dir.exists():
             if resume:
                 self._scan_parts()
@@ -501,6 +502,19 @@ class DatasetWriter:
                 raise DatasetError(f"{self.path}: an unfinished run left parts in {self.parts_dir}; "
                                    "pass resume=True (--resume) to continue it or overwrite=True "
                                    "(--overwrite) to start again")
+
+    def _remove_stale_temps(self) -> None:
+        """Delete final-file temps of killed finalize() calls (their process is gone)."""
+        for p in self.path.parent.glob(f".{self.path.name}.tmp-*"):
+            try:
+                pid = int(p.name.rsplit("-", 1)[1])
+                os.kill(pid, 0)
+                continue  # its writer is still running
+            except (ValueError, ProcessLookupError):
+                pass
+            except PermissionError:
+                continue  # someone else's live process
+            p.unlink(missing_ok=True)
 
     # attributes every file (part or final) of this writer carries
     def _attrs(self, shard_text: str | None = None) -> dict:

@@ -27,16 +27,108 @@ from typing import Mapping
 import numpy as np
 
 
+# dtype -> (PLY type, PCD TYPE letter); bool is stored as one unsigned byte
+_TYPES = {
+    np.dtype(np.float32): ("float", "F"), np.dtype(np.float64): ("double", "F"),
+    np.dtype(np.int8): ("char", "I"), np.dtype(np.uint8): ("uchar", "U"),
+    np.dtype(np.int16): ("short", "I"), np.dtype(np.uint16): ("ushort", "U"),
+    np.dtype(np.int32): ("int", "I"), np.dtype(np.uint32): ("uint", "U"),
+}
+
+
+def _columns(path, points, fields) -> list[tuple[str, np.ndarray]]:
+    """[(name, (M,) little-endian array)] for x, y, z and the fields, checked."""
+    pts = np.asarray(points)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"{path}: points have shape {pts.shape}, expected (M, 3)")
+    if pts.dtype not in (np.float32, np.float64):
+        pts = pts.astype(np.float32)
+    cols = [("x", pts[:, 0]), ("y", pts[:, 1]), ("z", pts[:, 2])]
+    for name, value in (fields or {}).items():
+        a = np.asarray(value)
+        if a.dtype == np.bool_:
+            a = a.astype(np.uint8)
+        if not name.isidentifier() or name in ("x", "y", "z"):
+            raise ValueError(f"{path}: field name {name!r}, expected an identifier other than x/y/z")
+        if a.shape != (len(pts),):
+            raise ValueError(f"{path}: field {name!r} has shape {a.shape}, expected ({len(pts)},)")
+        if a.dtype.newbyteorder("=") not in _TYPES:
+            raise ValueError(f"{path}: field {name!r} has dtype {a.dtype}, expected one of "
+                             f"{sorted(str(t) for t in _TYPES)}")
+        cols.append((name, a))
+    return [(n, np.ascontiguousarray(c, dtype=c.dtype.newbyteorder("<"))) for n, c in cols]
+
+
+def _records(cols) -> np.ndarray:
+    """The packed rows (M,) of a structured little-endian dtype."""
+    rec = np.empty(len(cols[0][1]), dtype=[(n, c.dtype) for n, c in cols])
+    for n, c in cols:
+        rec[n] = c
+    return rec
+
+
+def _ascii_rows(cols) -> bytes:
+    parts = []
+    for _, c in cols:
+        if c.dtype.kind == "f":
+            # repr-exact floats: %.9g round-trips float32, %.17g float64
+            parts.append(np.char.mod("%.9g" if c.dtype.itemsize == 4 else "%.17g", c))
+        else:
+            parts.append(c.astype(np.int64).astype(str))
+    if not parts or len(parts[0]) == 0:
+        return b""
+    lines = parts[0]
+    for p in parts[1:]:
+        lines = np.char.add(np.char.add(lines, " "), p)
+    return ("\n".join(lines.tolist()) + "\n").encode()
+
+
+def _atomic_write(path: Path, header: bytes, body: bytes) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(header)
+            fh.write(body)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
 def write_ply(path: str | os.PathLike, points: np.ndarray,
               fields: Mapping[str, np.ndarray] | None = None, *, binary: bool = True) -> Path:
     """Write points (M, 3) metres and per-point fields {name: (M,)} as PLY; returns the path."""
-    raise NotImplementedError
+    path = Path(path)
+    cols = _columns(path, points, fields)
+    fmt = "binary_little_endian" if binary else "ascii"
+    lines = ["ply", f"format {fmt} 1.0", "comment simlidar export", f"element vertex {len(cols[0][1])}"]
+    lines += [f"property {_TYPES[c.dtype.newbyteorder('=')][0]} {n}" for n, c in cols]
+    lines.append("end_header")
+    header = ("\n".join(lines) + "\n").encode("ascii")
+    body = _records(cols).tobytes() if binary else _ascii_rows(cols)
+    return _atomic_write(path, header, body)
 
 
 def write_pcd(path: str | os.PathLike, points: np.ndarray,
               fields: Mapping[str, np.ndarray] | None = None, *, binary: bool = True) -> Path:
     """Write points (M, 3) metres and per-point fields {name: (M,)} as PCD v0.7; returns the path."""
-    raise NotImplementedError
+    path = Path(path)
+    cols = _columns(path, points, fields)
+    m = len(cols[0][1])
+    header = "\n".join([
+        "# .PCD v0.7 - Point Cloud Data file format",
+        "VERSION 0.7",
+        "FIELDS " + " ".join(n for n, _ in cols),
+        "SIZE " + " ".join(str(c.dtype.itemsize) for _, c in cols),
+        "TYPE " + " ".join(_TYPES[c.dtype.newbyteorder("=")][1] for _, c in cols),
+        "COUNT " + " ".join("1" for _ in cols),
+        f"WIDTH {m}", "HEIGHT 1", "VIEWPOINT 0 0 0 1 0 0 0", f"POINTS {m}",
+        f"DATA {'binary' if binary else 'ascii'}",
+    ]) + "\n"
+    body = _records(cols).tobytes() if binary else _ascii_rows(cols)
+    return _atomic_write(path, header.encode("ascii"), body)
 
 
 def export_sequence(dataset, k: int, out_dir: str | os.PathLike, *, fmt: str = "ply",
@@ -45,5 +137,36 @@ def export_sequence(dataset, k: int, out_dir: str | os.PathLike, *, fmt: str = "
     ``simlidar.dataset.Dataset`` (or a path) to ``out_dir``; returns the files in frame order.
 
     fmt : "ply" or "pcd"; source : "crop" or "scan" (needs full sweeps in the file).
+    Crop fields: body_label (uint8), body_part (int8); a hidden frame (points_num 0) gives an
+    empty cloud, not the placeholder. Sweep fields: intensity, range, time_offset (float32),
+    ring, semantic, part (int16), instance (int32).
     """
-    raise NotImplementedError
+    from simlidar.dataset import Dataset, open_dataset
+    if fmt not in ("ply", "pcd"):
+        raise ValueError(f"fmt: got {fmt!r}, expected 'ply' or 'pcd'")
+    if source not in ("crop", "scan"):
+        raise ValueError(f"source: got {source!r}, expected 'crop' or 'scan'")
+    if not isinstance(dataset, Dataset):
+        with open_dataset(dataset) as ds:
+            return export_sequence(ds, k, out_dir, fmt=fmt, source=source, binary=binary)
+    if not -len(dataset.sequences) <= int(k) < len(dataset.sequences):
+        raise IndexError(f"{dataset.path}: sequence {k} out of range for "
+                         f"{len(dataset.sequences)} sequences")
+    info = dataset.sequences[k]
+    writer = write_ply if fmt == "ply" else write_pcd
+    seq = dataset.sequence(k) if source == "crop" else None
+    out = []
+    for j in range(info.length):
+        i = info.start + j
+        name = Path(out_dir) / f"seq{info.index:06d}_frame{j:06d}.{fmt}"
+        if source == "crop":
+            keep = slice(None) if seq["points_num"][j] > 0 else slice(0, 0)
+            points = seq["point_clouds"][j][keep]
+            fields = {"body_label": seq["body_label"][j][keep], "body_part": seq["body_part"][j][keep]}
+        else:
+            sweep = dataset.full_scan(i)
+            points = sweep.pop("points")
+            fields = {key: sweep[key] for key in
+                      ("intensity", "ring", "instance", "semantic", "part", "range", "time_offset")}
+        out.append(writer(name, points, fields, binary=binary))
+    return out

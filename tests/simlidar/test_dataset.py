@@ -5,7 +5,6 @@ import os
 import signal
 import subprocess
 import sys
-from pathlib import Path
 
 import h5py
 import numpy as np
@@ -198,6 +197,15 @@ def test_leftover_parts_need_resume_or_overwrite(tmp_path):
     assert other.done == set() and len(other.discarded) == 1  # another config's part is dropped
 
 
+def test_temp_of_a_killed_finalize_is_removed_by_the_next_writer(tmp_path):
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    stale = tmp_path / f".d.h5.tmp-{dead.pid}"
+    stale.write_bytes(b"half a file")
+    write_run(tmp_path / "d.h5", indices=[0])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.h5"]
+
+
 def _child_main(path: str, block_at: int) -> None:
     """Run in a subprocess: write sequences 0..4 and block inside the commit of block_at."""
     real_commit = D._commit
@@ -217,8 +225,9 @@ def _child_main(path: str, block_at: int) -> None:
 @pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="needs SIGKILL")
 def test_resume_after_sigkill_equals_an_uninterrupted_run(tmp_path):
     killed = tmp_path / "killed" / "d.h5"
-    here = str(Path(__file__).parent)
-    code = (f"import sys; sys.path.insert(0, {here!r}); import test_dataset as t; "
+    code = ("import importlib.util as u; "
+            f"s = u.spec_from_file_location('_simlidar_test_dataset', {__file__!r}); "
+            "t = u.module_from_spec(s); s.loader.exec_module(t); "
             f"t._child_main({str(killed)!r}, 3)")
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     try:

@@ -401,3 +401,36 @@ def test_unwritable_folder_is_one_clear_error(tmp_path):
             DatasetWriter(locked / "sub" / "d.h5", config=CONFIG, seed=SEED)
     finally:
         locked.chmod(0o700)
+
+
+def test_frames_as_a_list_and_sweeps_as_scan_objects(tmp_path):
+    from simlidar.capture import Scan
+    info, frames, sweeps = synthetic_sequence(SEED, 0, scans=True)
+    t = len(frames["timestamp"])
+    per_frame = [{k: np.asarray(v)[j] for k, v in frames.items()} for j in range(t)]
+    stacked = D.stack_frames(per_frame)
+    objects = []
+    for s in sweeps:  # what simlidar.capture hands over: extra attributes are ignored
+        m = len(s["range"])
+        objects.append(Scan(column=np.zeros(m), mixed=np.zeros(m, bool), triangle=np.zeros(m),
+                            timestamp=0.0, sensor_rotation=np.eye(3), sensor_origin=np.zeros(3),
+                            **{k: v for k, v in s.items() if k != "column"}))
+    w = DatasetWriter(tmp_path / "d.h5", config=CONFIG, seed=SEED, points=P, full_scans=True,
+                      generator_version="test")
+    w.write_sequence(info, stacked, objects)
+    w.finalize()
+    with open_dataset(tmp_path / "d.h5") as ds:
+        np.testing.assert_array_equal(ds.full_scan(2)["ring"], sweeps[2]["ring"])
+        np.testing.assert_array_equal(ds.sequence(0)["visible_share"],
+                                      frames["visible_share"].astype(np.float32))
+        s = ds.summary()
+        assert s["frames"] == t and s["sequences"] == 1 and s["hidden_frames"] == 1
+        assert s["points_num_mean"] == pytest.approx(frames["points_num"].mean())
+        assert s["sweep_points_mean"] == pytest.approx(sum(len(x["range"]) for x in sweeps) / t)
+
+
+def test_an_empty_run_finalizes_to_a_readable_file(tmp_path):
+    out = write_run(tmp_path / "d.h5", indices=[])
+    with open_dataset(out) as ds:
+        assert len(ds) == 0 and ds.sequences == [] and list(ds.windows()) == []
+        assert ds.array("point_clouds").shape == (0, P, 3)

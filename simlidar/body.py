@@ -288,6 +288,27 @@ class Body:
 
     __call__ = forward
 
+    def joints(self, pose, betas=None, trans=None):
+        """Posed joints (B, 24, 3) only, as ``forward`` gives them, without skinning the mesh.
+
+        About a hundred times cheaper than ``forward``: the capture uses it to find where
+        people are before deciding whose mesh a sweep sector needs.
+        """
+        from smplx.lbs import batch_rigid_transform, batch_rodrigues
+
+        is_numpy, pose_B243, betas_B10, trans_B3 = self._as_batch(pose, betas, trans)
+        B = pose_B243.shape[0]
+        with torch.inference_mode(is_numpy):
+            v_shaped = self._shaped(betas_B10)
+            if B > 1 and v_shaped.stride(0) == 0:
+                joints_rest = self._regress(v_shaped[:1]).expand(B, -1, -1)
+            else:
+                joints_rest = self._regress(v_shaped)
+            rot = batch_rodrigues(pose_B243.reshape(-1, 3)).view(B, NUM_JOINTS, 3, 3)
+            joints, _ = batch_rigid_transform(rot, joints_rest.contiguous(), self._parents)
+            joints = joints + trans_B3[:, None]
+        return joints.numpy() if is_numpy else joints
+
     def forward_smplx(self, pose, betas=None, trans=None):
         """The same as ``forward`` through smplx's ``SMPL.forward`` unchanged (the reference)."""
         is_numpy, pose_B243, betas_B10, trans_B3 = self._as_batch(pose, betas, trans)

@@ -24,6 +24,7 @@ Frames: world is z up (MuJoCo's); the sensor frame is the mount site's (x forwar
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -33,7 +34,7 @@ from simlidar import rotations as rot
 from simlidar.body import Body
 from simlidar.labels import NO_HIT, Semantic
 from simlidar.motion import Motion
-from simlidar.raycast import Mesh, RoiSelector, cast
+from simlidar.raycast import EmbreeMesh, Mesh, RoiSelector, angular_box, cast
 from simlidar.scene import Path, Scene
 from simlidar.sensors import Sensor
 from simlidar.skeleton import JOINT_INDEX, NUM_JOINTS
@@ -41,9 +42,12 @@ from simlidar.skeleton import JOINT_INDEX, NUM_JOINTS
 # Body parts whose surface is bare skin; the rest wears clothing.
 SKIN_PARTS = tuple(JOINT_INDEX[n] for n in ("head", "left_hand", "right_hand", "left_wrist", "right_wrist"))
 PERSON_MATERIALS = ("skin", "clothing")
-# A person's box is grown by this much before testing whether a sector's rays can reach it,
-# so that mixed-pixel sub-rays at the silhouette are not cut off.
-_BOX_MARGIN = 0.05
+# Skin and clothing reach this far beyond the box of a body's joints (the head's top is about
+# 0.2 m above the head joint, the belly 0.15 m ahead of the spine, toes beyond the foot joint).
+_JOINT_BOX_MARGIN = 0.3
+# Fewest triangles probed per body part for its visible share: about 12 % standard error on a
+# half-visible hand, enough to tell a hidden part from a seen one.
+_VISIBILITY_MIN_PER_PART = 48
 # Angular margin (radians) when picking the rays that point at a person's box: half a column
 # of a 2048-column sensor, so a ray grazing the box edge is never left out.
 _ANGLE_MARGIN = np.radians(0.1)
@@ -94,12 +98,15 @@ class Actor:
         replaced by the path's position and its heading by the path's direction of travel
         (the gait's own sway and bounce stay)
     start : scene time (s) at which the motion's first frame plays
+    path_offset : seconds added to the scene time when reading the path, so that people
+        sharing a path are spread along it
     """
 
     motion: Motion
     instance: int
     path: Path | None = None
     start: float = 0.0
+    path_offset: float = 0.0
 
     def world_smpl(self, times, pelvis_rest) -> tuple[np.ndarray, np.ndarray]:
         """SMPL pose (N, 24, 3) and trans (N, 3) in the world at scene times (N,) s."""
@@ -114,8 +121,9 @@ class Actor:
         yaw0 = float(np.angle(np.exp(1j * facing_yaw(m.pose[:, 0])).mean()))
         rel = trans + pelvis_rest - (p0 + np.outer(np.clip(t - self.start, 0, m.duration), drift))
         rel[:, 2] = trans[:, 2] + pelvis_rest[2]  # height of the pelvis above the ground
-        turn = rot.rot_z(self.path.heading(t) - yaw0)  # (N, 3, 3)
-        pelvis = self.path.position(t) + np.einsum("nij,nj->ni", turn, rel)
+        tp = t + self.path_offset
+        turn = rot.rot_z(self.path.heading(tp) - yaw0)  # (N, 3, 3)
+        pelvis = self.path.position(tp) + np.einsum("nij,nj->ni", turn, rel)
         root = rot.axis_angle_to_matrix(pose[:, 0])
         pose = pose.copy()
         pose[:, 0] = rot.matrix_to_axis_angle(turn @ root)
@@ -133,6 +141,10 @@ class PersonTruth:
     trans : (3,) metres, smplx's translation in the sensor frame
     joints : (24, 3) metres, sensor frame (``body.forward(pose, betas, trans)``)
     box : (2, 3) metres, sensor frame, the posed mesh's axis-aligned box
+    visible_share : share of the body's surface area in direct line of sight of the sensor
+        (front-facing and unoccluded), whatever the beam pattern, when the sweep passes the
+        person (the sector holding most of its rays); nan when not computed
+    part_visibility : (24,) the same share for each SMPL part's surface; nan when not computed
     """
 
     instance: int
@@ -141,6 +153,8 @@ class PersonTruth:
     trans: np.ndarray
     joints: np.ndarray
     box: np.ndarray
+    visible_share: float = float("nan")
+    part_visibility: np.ndarray = field(default_factory=lambda: np.full(NUM_JOINTS, np.nan, np.float32))
 
 
 @dataclass
@@ -199,11 +213,12 @@ class Capture:
     mount : ``lidar_*`` site, or None for the scene's first
     start_time : scene time of frame 0's start, seconds
     threads : ray-casting threads (default: all cores)
+    visibility_samples : triangles probed for the visible share (0: every triangle)
     """
 
     def __init__(self, scene: Scene, sensor: Sensor, body: Body, actors, betas=None,
                  effects: fx.EffectsConfig | None = None, mount: str | None = None,
-                 start_time: float = 0.0, threads: int | None = None):
+                 start_time: float = 0.0, threads: int | None = None, visibility_samples: int = 4096):
         self.scene = scene
         self.sensor = sensor
         self.body = body
@@ -225,6 +240,10 @@ class Capture:
         self._tri_part = body.part_labels[faces[:, 0]].astype(np.int16)
         self._tri_material = np.where(np.isin(self._tri_part, SKIN_PARTS), 0, 1).astype(np.int16)
         self._selector_cache = (None, None, None)
+        self.visibility_samples = int(visibility_samples)
+        self._vis_sample = None
+        # Seconds spent per stage, summed over frames (the generator reports the shares).
+        self.timing = {"posing": 0.0, "building": 0.0, "casting": 0.0, "effects": 0.0}
         self._bias = (fx.ring_bias(sensor.n_rings, self.effects.noise.bias_sigma, self.effects.noise.bias_seed)
                       if self.effects.noise.enabled else None)
 
@@ -238,16 +257,12 @@ class Capture:
             return np.zeros((0, n, NUM_JOINTS, 3)), np.zeros((0, n, 3))
         return np.stack([o[0] for o in out]), np.stack([o[1] for o in out])
 
-    def _pose_people(self, times):
-        """Vertices (P, N, V, 3) and joints (P, N, 24, 3), world, at times (N,)."""
-        pose, trans = self.people_smpl(times)
-        p, n = pose.shape[:2]
-        if p == 0:
-            return np.zeros((0, n, self.body.num_vertices, 3), np.float32), np.zeros((0, n, NUM_JOINTS, 3), np.float32)
-        betas = np.repeat(self.betas, n, axis=0)
-        v, j = self.body.forward(pose.reshape(p * n, NUM_JOINTS, 3).astype(np.float32), betas,
-                                 trans.reshape(p * n, 3).astype(np.float32))
-        return v.reshape(p, n, -1, 3), j.reshape(p, n, NUM_JOINTS, 3)
+    def _skin(self, k_list, pose, trans) -> np.ndarray:
+        """Vertices (len(k_list), V, 3), world, of actors k_list at the given SMPL parameters."""
+        if len(k_list) == 0:
+            return np.zeros((0, self.body.num_vertices, 3), np.float32)
+        v, _ = self.body.forward(np.asarray(pose, np.float32), self.betas[list(k_list)], np.asarray(trans, np.float32))
+        return v
 
     def _selector(self, pattern) -> RoiSelector:
         """Azimuth-sorted rays of a pattern, made once per pattern (spinning sensors: once)."""
@@ -267,18 +282,22 @@ class Capture:
         return self.start_time + frame_index / self.sensor.frame_rate
 
     def capture(self, frame_index: int, rng: np.random.Generator, roi_only: bool = False,
-                roi_actors=None) -> Scan:
+                roi_actors=None, visibility_actors=(0,), start: float | None = None) -> Scan:
         """Frame ``frame_index``: cast, combine, apply effects, label.
 
         roi_only : cast only the rays pointing at people (their boxes plus a margin); the points
             returned are exactly those a full sweep returns for those rays
         roi_actors : indices of the actors whose boxes make the region of interest (None: all);
             whatever stands in front of them is still hit
+        visibility_actors : indices of the actors whose visible surface share is computed
+            (about 27k rays each, at the frame's timestamp)
+        start : scene time (s) of the sweep's start; default ``frame_time(frame_index)``.
+            The ray pattern is always frame ``frame_index``'s (Livox patterns change per frame).
         """
         cfg = self.effects
         sensor = self.sensor
         period = sensor.frame_period
-        t0 = self.frame_time(frame_index)
+        t0 = self.frame_time(frame_index) if start is None else float(start)
         pattern = sensor.pattern(frame_index)
         n_sec = cfg.distortion.sectors
         sector = fx.sector_of(pattern.time_offset, period, n_sec)
@@ -286,7 +305,19 @@ class Capture:
         stamp = t0 + period / 2
         # Sectors and the ground-truth stamp, posed in one batch and visited in time order,
         # since the scene steps forward cheaply but replays from the start to go back.
-        verts, joints = self._pose_people(np.append(times, stamp))  # (P, S + 1, V, 3)
+        # Where everyone is at each sector's time and at the stamp, from joints alone; meshes are
+        # skinned only for the sectors whose rays can reach them, and for the stamp.
+        tic = time.perf_counter()
+        n_act = len(self.actors)
+        pose_w, trans_w = self.people_smpl(np.append(times, stamp))  # (P, S + 1, 24, 3), (P, S + 1, 3)
+        joints = (self.body.joints(pose_w.reshape(-1, NUM_JOINTS, 3).astype(np.float32),
+                                   np.repeat(self.betas, n_sec + 1, axis=0),
+                                   trans_w.reshape(-1, 3).astype(np.float32)).reshape(n_act, n_sec + 1, NUM_JOINTS, 3)
+                  if n_act else np.zeros((0, n_sec + 1, NUM_JOINTS, 3), np.float32))
+        coarse_lo = joints.min(axis=2) - _JOINT_BOX_MARGIN  # (P, S + 1, 3)
+        coarse_hi = joints.max(axis=2) + _JOINT_BOX_MARGIN
+        verts_stamp = self._skin(range(n_act), pose_w[:, n_sec], trans_w[:, n_sec])  # (P, V, 3)
+        self._tick("posing", tic)
         order = np.argsort(np.append(times, stamp), kind="stable")
         n_sub = cfg.divergence.sub_rays
         divergence = sensor.divergence if cfg.divergence.divergence is None else cfg.divergence.divergence
@@ -303,17 +334,28 @@ class Capture:
         cast_mask = np.zeros(n_rays, bool)
         rays_cast = 0
         r_gt = o_gt = None
+        look = None  # actor -> the sector whose time its visibility is measured at
+        seen = {}
         for s in order:
             self.scene.step_to(times[s] if s < n_sec else stamp)
             r_s, o_s = self.scene.sensor_pose(self.mount)
+            if look is None:
+                look = self._look_sectors(visibility_actors, coarse_lo[:, n_sec], coarse_hi[:, n_sec],
+                                          r_s, o_s, selector, sector)
             if s == n_sec:
                 r_gt, o_gt = r_s, o_s
+                tic = time.perf_counter()
+                for k in visibility_actors:
+                    if look[k] is None:  # nobody's rays reach it: judge it at the stamp
+                        mesh = EmbreeMesh(self._person_mesh(k, verts_stamp[k]))
+                        seen[k] = self._visibility(verts_stamp[k], mesh, [mesh], o_s)
+                self._tick("casting", tic)
                 continue
             # Rays of this sector that point at each person (its box seen from the sensor,
             # widened by the beam's half-divergence): a person nobody's ray reaches is not built.
             person_rays = []
-            for k in range(len(self.actors)):
-                lo, hi = verts[k, s].min(0) - _BOX_MARGIN, verts[k, s].max(0) + _BOX_MARGIN
+            for k in range(n_act):
+                lo, hi = coarse_lo[k, s], coarse_hi[k, s]
                 corners = np.stack(np.meshgrid(*zip(lo, hi), indexing="ij"), -1).reshape(-1, 3)
                 local = (corners - o_s) @ r_s  # world -> sensor frame
                 idx = selector.select(np.zeros(3), np.stack([local.min(0), local.max(0)]),
@@ -335,9 +377,24 @@ class Capture:
             else:
                 d_cast = d_world
             origins = np.broadcast_to(o_s, d_cast.shape)
-            people = [self._person_mesh(k, verts[k, s]) for k in range(len(self.actors)) if len(person_rays[k])]
+            tic = time.perf_counter()
+            needed = [k for k in range(n_act) if len(person_rays[k])]
+            verts_s = self._skin(needed, pose_w[needed, s], trans_w[needed, s])
+            tic = self._tick("posing", tic)
+            people = [EmbreeMesh(self._person_mesh(k, v)) for k, v in zip(needed, verts_s)]
+            tic = self._tick("building", tic)
             hits = cast(o_s, d_cast, sensor.max_range, self._static,
                         list(self.scene.dynamic_targets()) + people, threads=self.threads)
+            for k in visibility_actors:
+                if look[k] == s:
+                    if k in needed:
+                        v_k, mesh_k, others = verts_s[needed.index(k)], people[needed.index(k)], people
+                    else:
+                        v_k = self._skin([k], pose_w[[k], s], trans_w[[k], s])[0]
+                        mesh_k = EmbreeMesh(self._person_mesh(k, v_k))
+                        others = people + [mesh_k]
+                    seen[k] = self._visibility(v_k, mesh_k, others, o_s)
+            self._tick("casting", tic)
             rays_cast += len(d_cast)
             shape = (len(rays), n_sub)
             rng_sub[rays] = hits.range.reshape(shape)
@@ -347,40 +404,121 @@ class Capture:
             for k in ids:
                 ids[k][rays] = getattr(hits, k).reshape(shape)
 
-        # One return per beam.
+        # One return per beam, over the beams actually cast (a region of interest is a few
+        # hundred of a sweep's 131k).
+        tic = time.perf_counter()
+        cast_idx = np.flatnonzero(cast_mask)
+        rng_c, inc_c, refl_c = rng_sub[cast_idx], inc_sub[cast_idx], refl_sub[cast_idx]
+        ids_c = {k: v[cast_idx] for k, v in ids.items()}
         if n_sub > 1:
-            inten_sub = fx.compute_intensity(rng_sub, np.nan_to_num(inc_sub), refl_sub, cfg.intensity)
-            weight_i = inten_sub if cfg.intensity.enabled else np.where(np.isfinite(rng_sub), 1.0, 0.0)
-            comb = fx.combine_returns(rng_sub, weight_i, inc_sub, refl_sub, *ids.values(),
+            inten_sub = fx.compute_intensity(rng_c, np.nan_to_num(inc_c), refl_c, cfg.intensity)
+            weight_i = inten_sub if cfg.intensity.enabled else np.where(np.isfinite(rng_c), 1.0, 0.0)
+            comb = fx.combine_returns(rng_c, weight_i, inc_c, refl_c, *ids_c.values(),
                                       mode=cfg.divergence.mode, mixed_pixel=cfg.divergence.mixed_pixel,
                                       range_resolution=cfg.divergence.range_resolution,
                                       edge_threshold=cfg.divergence.edge_threshold)
             r_true, coverage, mixed = comb.range, comb.coverage, comb.mixed
             inc, refl = comb.ids[0], comb.ids[1]
-            beam_ids = dict(zip(ids, comb.ids[2:]))
+            beam_ids = dict(zip(ids_c, comb.ids[2:]))
         else:
-            r_true, inc, refl = rng_sub[:, 0], inc_sub[:, 0], refl_sub[:, 0]
-            coverage, mixed = None, np.zeros(n_rays, bool)
-            beam_ids = {k: v[:, 0] for k, v in ids.items()}
-        hit = np.isfinite(r_true) & cast_mask
+            r_true, inc, refl = rng_c[:, 0], inc_c[:, 0], refl_c[:, 0]
+            coverage, mixed = None, np.zeros(len(cast_idx), bool)
+            beam_ids = {k: v[:, 0] for k, v in ids_c.items()}
+        hit = np.isfinite(r_true)
         eff = fx.apply_point_effects(np.where(hit, r_true, np.inf), np.nan_to_num(inc).astype(np.float32),
-                                     refl.astype(np.float32), pattern.ring, cfg, effect_rng, sensor=sensor,
-                                     coverage=coverage, bias=self._bias)
-        keep = eff.keep & hit
-        r_meas = np.asarray(eff.ranges)[keep].astype(np.float32)
+                                     np.nan_to_num(refl).astype(np.float32), pattern.ring[cast_idx], cfg, effect_rng,
+                                     sensor=sensor, coverage=coverage, bias=self._bias)
+        keep_c = eff.keep & hit
+        keep = cast_idx[keep_c]  # indices into the pattern's rays
+        r_meas = np.asarray(eff.ranges)[keep_c].astype(np.float32)
         points = pattern.directions[keep] * r_meas[:, None]
 
-        people = self._truth(stamp, r_gt, o_gt, verts[:, n_sec], joints[:, n_sec])
+        people = self._truth(stamp, r_gt, o_gt, verts_stamp, joints[:, n_sec])
+        for k, (share, parts) in seen.items():
+            people[k].visible_share, people[k].part_visibility = share, parts
 
-        scan = Scan(points=points.astype(np.float32), range=r_meas, intensity=eff.intensity[keep].astype(np.float32),
+        scan = Scan(points=points.astype(np.float32), range=r_meas, intensity=eff.intensity[keep_c].astype(np.float32),
                     ring=pattern.ring[keep], column=pattern.column[keep],
-                    time_offset=pattern.time_offset[keep], instance=beam_ids["instance"][keep],
-                    semantic=beam_ids["semantic"][keep], part=beam_ids["part"][keep],
-                    mixed=mixed[keep], triangle=beam_ids["triangle"][keep], timestamp=stamp,
+                    time_offset=pattern.time_offset[keep], instance=beam_ids["instance"][keep_c],
+                    semantic=beam_ids["semantic"][keep_c], part=beam_ids["part"][keep_c],
+                    mixed=mixed[keep_c], triangle=beam_ids["triangle"][keep_c], timestamp=stamp,
                     sensor_rotation=r_gt, sensor_origin=o_gt, people=people, rays_cast=rays_cast)
         if cfg.clutter.enabled and people:
             scan = _add_clutter(scan, cfg.clutter, clutter_rng)
+        self._tick("effects", tic)
         return scan
+
+    def _tick(self, stage: str, since: float) -> float:
+        now = time.perf_counter()
+        self.timing[stage] += now - since
+        return now
+
+    def _visibility_sample(self) -> tuple[np.ndarray, np.ndarray]:
+        """Triangles probed for visibility and the weight of each (areas scale it later).
+
+        Every part keeps at least ``_VISIBILITY_MIN_PER_PART`` triangles, the rest are spread in
+        proportion to the parts' triangle counts; a stratified estimate of the visible area
+        (standard error about 1 % of the surface at 4096 probes) at a sixth of the rays.
+        """
+        if self._vis_sample is None:
+            n_tri = len(self._faces)
+            budget = self.visibility_samples
+            if not budget or budget >= n_tri:
+                self._vis_sample = (np.arange(n_tri), np.ones(n_tri))
+            else:
+                rng = np.random.default_rng(0)  # a fixed probe set, not a random draw per frame
+                counts = np.bincount(self._tri_part, minlength=NUM_JOINTS)
+                want = np.maximum(_VISIBILITY_MIN_PER_PART, np.round(budget * counts / n_tri)).astype(int)
+                idx, weight = [], []
+                for part in range(NUM_JOINTS):
+                    members = np.flatnonzero(self._tri_part == part)
+                    take = min(len(members), int(want[part]))
+                    if take == 0:
+                        continue
+                    idx.append(np.sort(rng.choice(members, take, replace=False)))
+                    weight.append(np.full(take, len(members) / take))
+                self._vis_sample = (np.concatenate(idx), np.concatenate(weight))
+        return self._vis_sample
+
+    def _look_sectors(self, actors, lo, hi, r_s, o_s, selector, sector) -> dict:
+        """For each actor, the sector holding most of the rays that point at it (None: none).
+
+        Its visibility is measured at that sector's time with the meshes built for it, which
+        saves building the bodies once more for the frame's timestamp.
+        """
+        look = {}
+        for k in actors:
+            corners = np.stack(np.meshgrid(*zip(lo[k], hi[k]), indexing="ij"), -1).reshape(-1, 3)
+            local = (corners - o_s) @ r_s
+            idx = selector.select(np.zeros(3), np.stack([local.min(0), local.max(0)]), margin=_ANGLE_MARGIN)
+            look[k] = int(np.bincount(sector[idx]).argmax()) if len(idx) else None
+        return look
+
+    def _visibility(self, verts_V3, mesh: EmbreeMesh, people, origin) -> tuple[float, np.ndarray]:
+        """Visible share of one person's surface, total and per part, seen from ``origin``.
+
+        One ray from the sensor to each probed triangle's centroid: the triangle is seen when
+        that ray's first hit is the triangle itself (the body's own far side and anything in
+        between hide it). ``mesh`` is the person's built mesh, ``people`` every person mesh that
+        may stand in the way (``mesh`` among them).
+        """
+        probe, weight = self._visibility_sample()
+        tri = verts_V3[self._faces[probe]].astype(np.float64)  # (F', 3, 3)
+        centroid = tri.mean(1)
+        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1) * weight
+        d = centroid - origin
+        dist = np.linalg.norm(d, axis=1)
+        movers = list(self.scene.dynamic_targets())
+        hits = cast(origin, d / dist[:, None], float(dist.max()) + 1.0, self._static, movers + list(people),
+                    threads=self.threads)
+        own_source = len(movers) + 1 + [id(m) for m in people].index(id(mesh))
+        seen = (hits.source == own_source) & (hits.triangle == probe)
+        parts = self._tri_part[probe]
+        total = float(area.sum())
+        share = float(area[seen].sum() / total) if total > 0 else 0.0
+        per_part = np.bincount(parts, weights=area * seen, minlength=NUM_JOINTS)
+        part_area = np.bincount(parts, weights=area, minlength=NUM_JOINTS)
+        return share, (per_part / np.maximum(part_area, 1e-12)).astype(np.float32)
 
     def _truth(self, stamp: float, r_gt, o_gt, verts_PV3, joints_P243) -> list[PersonTruth]:
         """Each person's ground truth at ``stamp`` in the sensor frame, from the world pose."""
@@ -396,6 +534,12 @@ class Capture:
                                    trans[0].astype(np.float32), j.astype(np.float32),
                                    np.stack([v.min(0), v.max(0)]).astype(np.float32)))
         return out
+
+
+def _overlap(a, b) -> bool:
+    """Whether two angular boxes (az_centre, az_half, el_lo, el_hi) overlap."""
+    gap = abs((a[0] - b[0] + np.pi) % (2 * np.pi) - np.pi)
+    return gap <= a[1] + b[1] and a[2] <= b[3] and b[2] <= a[3]
 
 
 def _reflectivity(material_names) -> np.ndarray:
@@ -417,7 +561,7 @@ def _add_clutter(scan: Scan, config: fx.ClutterConfig, rng: np.random.Generator)
                 intensity=cat(scan.intensity, rng.uniform(0, 0.2, n)),
                 ring=cat(scan.ring, np.full(n, -1)), column=cat(scan.column, np.full(n, -1)),
                 time_offset=cat(scan.time_offset, np.zeros(n)), instance=cat(scan.instance, np.zeros(n)),
-                semantic=cat(scan.semantic, cl.semantic), part=cat(scan.part, np.full(n, -1)),
+                semantic=cat(scan.semantic, cl.label), part=cat(scan.part, np.full(n, -1)),
                 mixed=cat(scan.mixed, np.zeros(n, bool)), triangle=cat(scan.triangle, np.full(n, -1)),
                 timestamp=scan.timestamp, sensor_rotation=scan.sensor_rotation,
                 sensor_origin=scan.sensor_origin, people=scan.people, rays_cast=scan.rays_cast)

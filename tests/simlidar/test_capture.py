@@ -132,3 +132,33 @@ def test_effects_are_seeded(body, street):
     c = cap.capture(0, np.random.default_rng(8), roi_only=True)
     np.testing.assert_array_equal(a.points, b.points)
     assert len(a.points) != len(c.points) or not np.array_equal(a.points, c.points)
+
+
+def test_joint_box_margin_holds_the_mesh(body):
+    """The capture finds people by their joints' box grown by a margin: it must hold the mesh."""
+    from simlidar import motions
+    from simlidar.capture import _JOINT_BOX_MARGIN
+    rng = np.random.default_rng(3)
+    worst = 0.0
+    for name in ("walk", "run", "jump", "kick", "wave", "squat", "bend_pick_up", "arm_stretch"):
+        for b0 in (-2.0, 2.0):
+            betas = np.r_[b0, -b0, np.zeros(8)]
+            m = motions.make(name, rng, fps=10.0, betas=betas)
+            v, _ = body.forward(m.pose.astype(np.float32), betas.astype(np.float32), m.trans.astype(np.float32))
+            j = body.joints(m.pose.astype(np.float32), betas.astype(np.float32), m.trans.astype(np.float32))
+            out = np.maximum(v.max(1) - j.max(1), j.min(1) - v.min(1)).max()
+            worst = max(worst, float(out))
+    assert worst < _JOINT_BOX_MARGIN, f"mesh reaches {worst:.3f} m beyond its joints' box"
+
+
+def test_sampled_visibility_agrees_with_every_triangle(body, street):
+    full = _subject_capture(body, street)
+    full.visibility_samples = 0
+    a = full.capture(0, np.random.default_rng(0), roi_only=True).people[0]
+    b = _subject_capture(body, street).capture(0, np.random.default_rng(0), roi_only=True).people[0]
+    assert 0.2 < a.visible_share < 0.7, "one side of a standing body, less what it hides itself"
+    assert abs(a.visible_share - b.visible_share) < 0.03
+    assert np.nanmax(np.abs(a.part_visibility - b.part_visibility)) < 0.2
+    # The far side is hidden: a front-facing subject shows little of its back... and sees none
+    # of its soles while standing on them.
+    assert a.part_visibility.min() < 0.05

@@ -1,0 +1,464 @@
+"""Generate labelled LiDAR scan sequences of moving people: ``python -m simlidar.generate``.
+
+    python -m simlidar.generate --scene street                 # the default job -> data/street/
+    python -m simlidar.generate --scene crowd --sequences 100 --frames 64 --noise heavy \
+        --motions walk:2,run,mix --speed 1.0,4.0 --distance 6,25 --shard 3/8 --out data/crowd
+
+Each sequence k draws everything (subject shape, motion, speed, position, heading, which
+passers-by walk, sensor noise) from a generator seeded by (run seed, k), so any sequence can be
+made again alone and shards never depend on each other. The subject is instance 1; the scene's
+pedestrian paths are walked by other people (``--occluders`` is the share of those paths used),
+and its mocap and free bodies move as the scene says.
+
+By default only the rays that point at the subject are cast (plus whatever stands in front of
+it): that gives exactly the points a full sweep gives there. ``--full-scans`` casts and stores
+whole labelled sweeps as well.
+
+The output is a ``simlidar.dataset`` HDF5 file (LiDARCap's keys and more) holding the whole
+configuration; see that module for the layout.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+GENERATOR_VERSION = "0.1.0"
+NOISE_LEVELS = ("clean", "realistic", "heavy")
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    """Everything that decides a generated dataset. Units: metres, seconds, m/s, Hz."""
+
+    scene: str = "street"
+    sequences: int = 8
+    frames: int = 48
+    fps: float | None = None  # None: the sensor's frame rate
+    sensor: str = "ouster-os1-128"
+    sensor_mode: str | None = None
+    mount: str | None = None  # a lidar_* site; None: the scene's first
+    motions: tuple[tuple[str, float], ...] = (("walk", 3.0), ("jog", 1.0), ("idle", 1.0), ("wave", 1.0),
+                                              ("squat", 1.0), ("walk_curve", 1.0), ("mix", 1.0))
+    speed: tuple[float, float] | None = None  # locomotion speed range; None: each action's typical
+    distance: tuple[float, float] | None = None  # subject distance from the sensor; None: scene region
+    occluders: float = 1.0  # share of the scene's pedestrian paths walked by other people
+    noise: str = "realistic"
+    distortion: int | None = None  # sectors per sweep; None: the noise preset's
+    points: int = 512
+    sampling: str = "fps"
+    seed: int = 0
+    full_scans: bool = False
+    smpl: str | None = None
+
+    def __post_init__(self):
+        def bad(name, value, expected):
+            return ValueError(f"{name} is {value!r}, expected {expected}")
+        from simlidar.motions import ACTIONS
+        from simlidar.scene import available_scenes
+        from simlidar.sensors import SENSOR_NAMES
+
+        if self.scene not in available_scenes() and not os.path.isfile(self.scene):
+            raise bad("scene", self.scene, f"one of {', '.join(available_scenes())} or an MJCF file")
+        if self.sensor not in SENSOR_NAMES and not os.path.isfile(self.sensor):
+            raise bad("sensor", self.sensor, f"one of {', '.join(SENSOR_NAMES)} or a sensor YAML file")
+        for name in ("sequences", "frames", "points"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or v < 1:
+                raise bad(name, v, "a whole number >= 1")
+        if self.fps is not None and not (np.isfinite(self.fps) and self.fps > 0):
+            raise bad("fps", self.fps, "a positive number of frames per second")
+        if not self.motions:
+            raise bad("motions", self.motions, "at least one action")
+        for name, weight in self.motions:
+            if name not in ACTIONS:
+                raise bad("motions", name, f"actions among {', '.join(ACTIONS)}")
+            if not weight > 0:
+                raise bad("motions", f"{name}:{weight}", "positive weights")
+        for name, lo_limit in (("speed", 0.0), ("distance", 0.0)):
+            v = getattr(self, name)
+            if v is not None and not (len(v) == 2 and lo_limit < v[0] <= v[1] and np.all(np.isfinite(v))):
+                raise bad(name, v, f"a range LO,HI with {lo_limit:g} < LO <= HI")
+        if not 0.0 <= self.occluders <= 1.0:
+            raise bad("occluders", self.occluders, "a share between 0 and 1")
+        if self.noise not in NOISE_LEVELS:
+            raise bad("noise", self.noise, f"one of {', '.join(NOISE_LEVELS)}")
+        if self.distortion is not None and not (isinstance(self.distortion, (int, np.integer)) and self.distortion >= 1):
+            raise bad("distortion", self.distortion, "a whole number of sectors >= 1")
+        if self.sampling not in ("fps", "random"):
+            raise bad("sampling", self.sampling, "fps or random")
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["motions"] = [[n, w] for n, w in self.motions]
+        return d
+
+
+# ----------------------------------------------------------------------------- parsing
+
+def parse_motions(text: str) -> tuple[tuple[str, float], ...]:
+    """"walk:2,run,mix:0.5" -> (("walk", 2.0), ("run", 1.0), ("mix", 0.5))."""
+    out = []
+    for item in text.split(","):
+        item = item.strip()
+        if not item:
+            continue
+        name, _, weight = item.partition(":")
+        try:
+            out.append((name, float(weight) if weight else 1.0))
+        except ValueError:
+            raise ValueError(f"motions item {item!r}: expected NAME or NAME:WEIGHT") from None
+    return tuple(out)
+
+
+def parse_range(text: str, name: str) -> tuple[float, float]:
+    parts = text.replace(":", ",").split(",")
+    try:
+        vals = tuple(float(p) for p in parts)
+    except ValueError:
+        raise ValueError(f"{name} is {text!r}, expected LO,HI numbers") from None
+    if len(vals) == 1:
+        vals = (vals[0], vals[0])
+    if len(vals) != 2:
+        raise ValueError(f"{name} is {text!r}, expected LO,HI")
+    return vals
+
+
+def config_from_mapping(data: dict, source: str) -> GenerateConfig:
+    """A GenerateConfig from a YAML/JSON mapping, unknown keys named in the error."""
+    known = {f.name for f in dataclasses.fields(GenerateConfig)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ValueError(f"{source}: unknown keys {', '.join(unknown)}; expected some of {', '.join(sorted(known))}")
+    d = dict(data)
+    if isinstance(d.get("motions"), str):
+        d["motions"] = parse_motions(d["motions"])
+    elif isinstance(d.get("motions"), dict):
+        d["motions"] = tuple((k, float(v)) for k, v in d["motions"].items())
+    elif d.get("motions") is not None:
+        d["motions"] = tuple((m, 1.0) if isinstance(m, str) else (m[0], float(m[1])) for m in d["motions"])
+    for name in ("speed", "distance"):
+        if isinstance(d.get(name), str):
+            d[name] = parse_range(d[name], name)
+        elif d.get(name) is not None:
+            d[name] = tuple(float(x) for x in d[name])
+    return GenerateConfig(**d)
+
+
+# ----------------------------------------------------------------------------- one sequence
+
+def sequence_seed(run_seed: int, index: int) -> int:
+    """The seed of sequence ``index``: independent of every other sequence and of sharding."""
+    return int(np.random.SeedSequence([int(run_seed), int(index)]).generate_state(1, np.uint64)[0] >> 1)
+
+
+class Generator:
+    """Makes sequences for one configuration; keeps the scene, sensor and body loaded."""
+
+    def __init__(self, config: GenerateConfig, threads: int | None = None):
+        from simlidar.body import load_body
+        from simlidar.scene import load_scene
+        from simlidar.sensors import get_sensor, load_sensor
+
+        self.config = config
+        self.body = load_body(config.smpl)
+        self.scene = load_scene(config.scene)
+        self.sensor = (load_sensor(config.sensor) if os.path.isfile(config.sensor)
+                       else get_sensor(config.sensor, config.sensor_mode))
+        self.fps = float(config.fps or self.sensor.frame_rate)
+        self.threads = threads
+        self.mount = config.mount or self.scene.sensor_sites[0]
+        if self.mount not in self.scene.sensor_sites:
+            raise ValueError(f"mount is {self.mount!r}, expected one of {', '.join(self.scene.sensor_sites)}")
+        self.timing = {"planning": 0.0, "posing": 0.0, "building": 0.0, "casting": 0.0, "effects": 0.0, "crop": 0.0}
+
+    def _effects(self, seed: int):
+        from simlidar import effects as fx
+        cfg = fx.effects_preset(self.config.noise)
+        # A sensor unit's beam biases are fixed: one draw per sequence (a different unit each).
+        cfg = dataclasses.replace(cfg, noise=dataclasses.replace(cfg.noise, bias_seed=seed % (2**31)))
+        if self.config.distortion is not None:
+            cfg = dataclasses.replace(cfg, distortion=fx.DistortionConfig(
+                enabled=self.config.distortion > 1, n_sectors=self.config.distortion))
+        return cfg
+
+    def _subject_motion(self, rng: np.random.Generator, betas, duration: float):
+        """The subject's motion, placed in the scene, and its action name."""
+        from simlidar import motions
+        from simlidar.motion import Motion
+
+        names = [n for n, _ in self.config.motions]
+        w = np.array([wt for _, wt in self.config.motions], float)
+        name = names[rng.choice(len(names), p=w / w.sum())]
+        speed = None
+        if name in motions.LOCOMOTION and name != "turn_in_place" and self.config.speed is not None:
+            lo, hi = motions.gait.GAITS[name].speeds
+            a, b = max(lo, self.config.speed[0]), min(hi, self.config.speed[1])
+            speed = float(rng.uniform(a, b)) if a <= b else float(np.clip(self.config.speed[0], lo, hi))
+        centre = self._subject_position(rng)
+        heading = float(rng.uniform(-np.pi, np.pi))
+        # Plan at the origin, then shift so the motion's middle frame passes the chosen spot.
+        m = motions.make(name, rng, fps=max(self.fps, 30.0), duration=duration + 1.0, speed=speed,
+                         betas=betas, heading=heading, start=(0.0, 0.0))
+        mid = m.trans[len(m.trans) // 2, :2]
+        trans = m.trans.copy()
+        trans[:, :2] += centre - mid
+        ground = self.scene.ground_height(trans[:, 0], trans[:, 1])
+        trans[:, 2] += np.nan_to_num(ground, nan=0.0)  # feet follow the terrain under the pelvis
+        return Motion(pose=m.pose, trans=trans, betas=np.asarray(betas, float), fps=m.fps, name=name), name
+
+    def _subject_position(self, rng: np.random.Generator) -> np.ndarray:
+        if self.config.distance is None:
+            return self.scene.sample_subject_position(rng)[:2]
+        self.scene.step_to(0.0)
+        r, o = self.scene.sensor_pose(self.mount)
+        yaw = float(np.arctan2(r[1, 0], r[0, 0]))
+        for _ in range(100):
+            d = rng.uniform(*self.config.distance)
+            a = yaw + rng.uniform(-np.radians(40), np.radians(40))
+            p = o[:2] + d * np.array([np.cos(a), np.sin(a)])
+            if np.isfinite(self.scene.ground_height(p[:1], p[1:]))[0]:
+                return p
+        raise ValueError(f"distance {self.config.distance}: found no ground at that distance in front of {self.mount}")
+
+    def _others(self, rng: np.random.Generator, duration: float):
+        from simlidar import motions
+        from simlidar.capture import Actor
+        from simlidar.labels import person_instance
+
+        actors, betas = [], []
+        for path in self.scene.people_paths:
+            if rng.random() >= self.config.occluders:
+                continue
+            b = np.clip(rng.standard_normal(10), -2, 2) * np.r_[1.0, 1.0, np.full(8, 0.5)]
+            speed = float(np.clip(path.speed, *motions.gait.GAITS["walk"].speeds))
+            m = motions.make("walk", rng, fps=30.0, duration=duration + 1.0, speed=speed, betas=b)
+            # Spread people along their paths: a random point of the there-and-back loop.
+            offset = float(rng.uniform(0, 2 * path.length / max(path.speed, 1e-6)))
+            actors.append(Actor(m.with_speed(path.speed / speed) if path.speed > 0 else m,
+                                person_instance(len(actors) + 1), path=path, path_offset=offset))
+            betas.append(b)
+        return actors, betas
+
+    def sequence(self, index: int, progress=None):
+        """Frames (dict of (T, ...) arrays), the SequenceInfo and (optionally) the scans."""
+        from simlidar.capture import Actor, Capture
+        from simlidar.crop import subject_crop
+        from simlidar.dataset import SequenceInfo
+
+        cfg = self.config
+        seed = sequence_seed(cfg.seed, index)
+        rng = np.random.default_rng(seed)
+        duration = cfg.frames / self.fps
+        betas = np.clip(rng.standard_normal(10), -2.5, 2.5) * np.r_[1.0, 1.0, np.full(8, 0.6)]
+        t = time.perf_counter()
+        subject, action = self._subject_motion(rng, betas, duration)
+        others, other_betas = self._others(rng, duration)
+        self.timing["planning"] += time.perf_counter() - t
+        actors = [Actor(subject, 1)] + others
+        cap = Capture(self.scene, self.sensor, self.body, actors, betas=np.stack([betas] + other_betas),
+                      effects=self._effects(seed), mount=self.mount, start_time=0.25, threads=self.threads)
+        frame_rngs = rng.spawn(cfg.frames)
+        rows, scans = [], []
+        for f in range(cfg.frames):
+            scan = cap.capture(f, frame_rngs[f], roi_only=not cfg.full_scans, roi_actors=[0],
+                               start=cap.start_time + f / self.fps)
+            t = time.perf_counter()
+            truth = scan.people[0]
+            crop = subject_crop(scan.points, scan.instance, scan.part, truth.box, 1, cfg.points,
+                                cfg.sampling, frame_rngs[f])
+            rows.append(dict(pose=truth.pose.reshape(72), shape=truth.betas, trans=truth.trans,
+                             full_joints=truth.joints - truth.trans, point_clouds=crop.points,
+                             points_num=crop.points_num, body_label=crop.body_label, body_part=crop.body_part,
+                             visible_share=truth.visible_share, joint_visibility=truth.part_visibility,
+                             sensor_rotation=scan.sensor_rotation, sensor_origin=scan.sensor_origin,
+                             timestamp=f / self.fps, frame_index=f, sequence_index=index))
+            if cfg.full_scans:
+                scans.append(scan)
+            self.timing["crop"] += time.perf_counter() - t
+            if progress is not None:
+                progress(1)
+        for k, v in cap.timing.items():
+            self.timing[k] += v
+        from simlidar.dataset import stack_frames
+        info = SequenceInfo(index, self.scene.name, self.sensor.name, action, self.fps, seed)
+        return stack_frames(rows), info, (scans if cfg.full_scans else None)
+
+
+# ----------------------------------------------------------------------------- the command
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m simlidar.generate", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", help="YAML file holding any of the options below (flags override it)")
+    ap.add_argument("--scene", help="street, lab, crowd, slope, or an MJCF file (default street)")
+    ap.add_argument("--sequences", type=int, help="number of sequences (default 8)")
+    ap.add_argument("--frames", type=int, help="frames per sequence (default 48)")
+    ap.add_argument("--fps", type=float, help="frames per second (default: the sensor's rate)")
+    ap.add_argument("--sensor", help="catalog name or YAML file (default ouster-os1-128)")
+    ap.add_argument("--sensor-mode", help="the sensor's mode, e.g. 2048x10")
+    ap.add_argument("--mount", help="lidar_* site of the scene to mount the sensor on")
+    ap.add_argument("--motions", help="actions with optional weights, e.g. walk:3,run,mix:0.5")
+    ap.add_argument("--speed", help="locomotion speed range LO,HI in m/s")
+    ap.add_argument("--distance", help="subject distance range LO,HI in metres from the sensor")
+    ap.add_argument("--occluders", type=float, help="share of the scene's pedestrian paths walked (0..1)")
+    ap.add_argument("--noise", choices=NOISE_LEVELS, help="sensor effects preset (default realistic)")
+    ap.add_argument("--distortion", type=int, help="sectors per sweep for motion distortion (1 = frozen)")
+    ap.add_argument("--points", type=int, help="points per subject crop (default 512)")
+    ap.add_argument("--sampling", choices=("fps", "random"), help="crop resampling (default fps)")
+    ap.add_argument("--seed", type=int, help="run seed (default 0)")
+    ap.add_argument("--full-scans", action="store_true", default=None, help="also store whole labelled sweeps")
+    ap.add_argument("--smpl", help="licensed SMPL model file or folder (default: the built-in body)")
+    ap.add_argument("--workers", type=int, default=1, help="processes generating sequences in parallel")
+    ap.add_argument("--shard", default="0/1", help="K/N: make only the sequences with index %% N == K")
+    ap.add_argument("--out", help="output folder (default data/<scene>)")
+    ap.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    ap.add_argument("--resume", action="store_true", help="continue an interrupted run")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    return ap
+
+
+def build_config(args) -> GenerateConfig:
+    data = {}
+    if args.config:
+        import yaml
+        try:
+            with open(args.config) as fh:
+                data = yaml.safe_load(fh) or {}
+        except (OSError, yaml.YAMLError) as exc:
+            raise ValueError(f"config file {args.config}: {exc}") from None
+        if not isinstance(data, dict):
+            raise ValueError(f"config file {args.config}: expected a mapping of options")
+    flags = {k: getattr(args, k) for k in ("scene", "sequences", "frames", "fps", "sensor", "sensor_mode", "mount",
+                                           "occluders", "noise", "distortion", "points", "sampling", "seed",
+                                           "full_scans", "smpl")}
+    data.update({k: v for k, v in flags.items() if v is not None})
+    if args.motions is not None:
+        data["motions"] = parse_motions(args.motions)
+    if args.speed is not None:
+        data["speed"] = parse_range(args.speed, "speed")
+    if args.distance is not None:
+        data["distance"] = parse_range(args.distance, "distance")
+    return config_from_mapping(data, args.config or "options")
+
+
+def _worker(payload):
+    config, index, threads = payload
+    gen = _worker_generator(config, threads)
+    frames, info, scans = gen.sequence(index)
+    return index, frames, info, scans, dict(gen.timing)
+
+
+_WORKER_GEN = {}
+
+
+def _worker_generator(config, threads):
+    key = json.dumps(config.to_dict(), sort_keys=True)
+    if key not in _WORKER_GEN:
+        _WORKER_GEN.clear()
+        _WORKER_GEN[key] = Generator(config, threads=threads)
+    gen = _WORKER_GEN[key]
+    gen.timing = {k: 0.0 for k in gen.timing}
+    return gen
+
+
+def run(config: GenerateConfig, out_dir: Path, shard=(0, 1), workers: int = 1, overwrite: bool = False,
+        resume: bool = False, quiet: bool = False) -> dict:
+    """Generate the shard's sequences into ``out_dir``; returns the summary."""
+    from tqdm import tqdm
+
+    from simlidar.dataset import DatasetWriter, default_path, open_dataset, shard_indices
+
+    t_start = time.perf_counter()
+    out_dir = Path(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"cannot create the output folder {out_dir}: {exc.strerror}") from None
+    if not os.access(out_dir, os.W_OK):
+        raise ValueError(f"the output folder {out_dir} is not writable")
+    path = default_path(out_dir, shard)
+    writer = DatasetWriter(path, config=dict(config.to_dict(), shard=f"{shard[0]}/{shard[1]}"), seed=config.seed,
+                           points=config.points, shard=shard, full_scans=config.full_scans,
+                           generator_version=GENERATOR_VERSION, overwrite=overwrite, resume=resume)
+    todo = [k for k in shard_indices(config.sequences, shard) if k not in writer.done]
+    resumed = len(writer.done)
+    total_frames = len(todo) * config.frames
+    bar = tqdm(total=total_frames, unit="frame", disable=quiet, desc=f"{config.scene} {len(todo)} seq",
+               file=sys.stderr, dynamic_ncols=True)
+    timing = {"planning": 0.0, "posing": 0.0, "building": 0.0, "casting": 0.0, "effects": 0.0, "crop": 0.0,
+              "writing": 0.0}
+    if workers > 1 and len(todo) > 1:
+        import multiprocessing as mp
+        ctx = mp.get_context("spawn")  # torch and embree threads do not survive fork well
+        with ctx.Pool(workers) as pool:
+            for index, frames, info, scans, t in pool.imap(_worker, [(config, k, 1) for k in todo]):
+                t0 = time.perf_counter()
+                writer.write_sequence(info, frames, scans)
+                timing["writing"] += time.perf_counter() - t0
+                for k_, v in t.items():
+                    timing[k_] += v
+                bar.update(config.frames)
+    else:
+        gen = Generator(config)
+        for k in todo:
+            frames, info, scans = gen.sequence(k, progress=bar.update)
+            t0 = time.perf_counter()
+            writer.write_sequence(info, frames, scans)
+            timing["writing"] += time.perf_counter() - t0
+        for k_, v in gen.timing.items():
+            timing[k_] += v
+    bar.close()
+    t0 = time.perf_counter()
+    final = writer.finalize(expected=shard_indices(config.sequences, shard))
+    timing["writing"] += time.perf_counter() - t0
+    elapsed = time.perf_counter() - t_start
+    with open_dataset(final) as ds:
+        s = ds.summary()
+    made = total_frames
+    fps = float(config.fps or 10.0)
+    summary = dict(path=str(final), sequences=s.get("sequences"), frames=s.get("frames"),
+                   mean_points=s.get("points_num_mean"), hidden_frames=s.get("hidden_frames"),
+                   mean_visible_share=s.get("visible_share_mean"), seconds=elapsed,
+                   frames_per_second=made / elapsed if elapsed > 0 else float("nan"),
+                   realtime_factor=(made / elapsed) / fps if elapsed > 0 and made else float("nan"),
+                   resumed=resumed, timing=timing)
+    return summary
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        from simlidar.dataset import parse_shard
+        shard = parse_shard(args.shard)
+        if args.workers < 1:
+            raise ValueError(f"workers is {args.workers}, expected a whole number >= 1")
+        config = build_config(args)
+        out = Path(args.out) if args.out else Path("data") / Path(config.scene).stem
+        summary = run(config, out, shard, args.workers, args.overwrite, args.resume, args.quiet)
+    except (ValueError, OSError) as exc:
+        print(f"simlidar.generate: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("simlidar.generate: interrupted; run again with --resume to continue", file=sys.stderr)
+        return 130
+    t = summary["timing"]
+    total = sum(t.values()) or 1.0
+    print(f"wrote {summary['path']}")
+    print(f"  sequences {summary['sequences']}, frames {summary['frames']}, "
+          f"points per frame {summary['mean_points']:.0f} (hidden frames {summary['hidden_frames']}), "
+          f"visible share of the body {summary['mean_visible_share']:.2f}")
+    print(f"  {summary['seconds']:.1f} s, {summary['frames_per_second']:.1f} frames/s, "
+          f"{summary['realtime_factor']:.1f}x real time" + (f" ({summary['resumed']} sequences resumed)" if summary['resumed'] else ""))
+    print("  time: " + ", ".join(f"{k} {100 * v / total:.0f}%" for k, v in t.items()))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -282,7 +282,8 @@ class Capture:
         return self.start_time + frame_index / self.sensor.frame_rate
 
     def capture(self, frame_index: int, rng: np.random.Generator, roi_only: bool = False,
-                roi_actors=None, visibility_actors=(0,), start: float | None = None) -> Scan:
+                roi_actors=None, visibility_actors=(0,), start: float | None = None,
+                sensor_pose=None) -> Scan:
         """Frame ``frame_index``: cast, combine, apply effects, label.
 
         roi_only : cast only the rays pointing at people (their boxes plus a margin); the points
@@ -293,6 +294,9 @@ class Capture:
             (about 27k rays each, at the frame's timestamp)
         start : scene time (s) of the sweep's start; default ``frame_time(frame_index)``.
             The ray pattern is always frame ``frame_index``'s (Livox patterns change per frame).
+        sensor_pose : None (the mount site's pose), or a callable ``t -> (rotation (3, 3) sensor
+            -> world, origin (3,) metres)`` giving the sensor's pose at scene time t, for a sensor
+            carried by something outside the scene (a robot's base driven by a controller)
         """
         cfg = self.effects
         sensor = self.sensor
@@ -337,8 +341,10 @@ class Capture:
         look = None  # actor -> the sector whose time its visibility is measured at
         seen = {}
         for s in order:
-            self.scene.step_to(times[s] if s < n_sec else stamp)
-            r_s, o_s = self.scene.sensor_pose(self.mount)
+            t_s = times[s] if s < n_sec else stamp
+            self.scene.step_to(t_s)
+            r_s, o_s = self.scene.sensor_pose(self.mount) if sensor_pose is None else sensor_pose(t_s)
+            r_s, o_s = np.asarray(r_s, np.float64), np.asarray(o_s, np.float64)
             if look is None:
                 look = self._look_sectors(visibility_actors, coarse_lo[:, n_sec], coarse_hi[:, n_sec],
                                           r_s, o_s, selector, sector)

@@ -711,6 +711,168 @@ def combine_returns(ranges: np.ndarray, intensities: np.ndarray, *ids: np.ndarra
     if w.shape != (n_sub,) or not np.all(w >= 0) or w.sum() <= 0:
         raise ValueError(f"weights = {weights!r}: expected ({n_sub},) non-negative, not all zero")
     w = w / w.sum()
+    e_raw = np.clip(inten, 0.0, None)
+    if not (np.isfinite(e_raw.sum()) and np.isfinite(w).all()):
+        # Outside the contract (intensities >= 0, finite): the reference's nan propagation.
+        return _combine_returns_reference(ranges, intensities, *ids, mode=mode,
+                                          mixed_pixel=mixed_pixel,
+                                          range_resolution=range_resolution,
+                                          edge_threshold=edge_threshold, weights=weights)
+    if n_sub == 1:
+        return _combine_single(r[:, 0], e_raw[:, 0], ids, float(w[0]), mixed_pixel,
+                               edge_threshold)
+    # Whole-array work in (S, R) layout, so that reductions over a beam's few sub-rays are
+    # adds of whole rows, and a fixed number of numpy calls whatever R and S: no loop over
+    # sub-rays or echoes, no per-beam reduction call (argmax or cumsum along a short axis
+    # costs one per beam). Every floating-point sum adds an echo's members in the same order
+    # as _combine_returns_reference (sorted position, nearest first), so the results are the
+    # same numbers, not merely close ones.
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(r) & (r > 0)
+    r_inf = np.where(valid, r, np.inf)
+    order = np.argsort(r_inf, axis=1, kind="stable")  # (R, S): nearest first, misses last
+    cols = np.arange(n_beams)
+    src = (order + (cols * n_sub)[:, None]).ravel()  # flat (R, S) index, sorted
+    # (S, R) sorted ranges, inf for the misses (last)
+    r_s = np.ascontiguousarray(r_inf.ravel().take(src).reshape(n_beams, n_sub).T)
+    valid_s = r_s < np.inf
+    uniform = bool(np.all(w == w[0]))  # equal weights (the default): no gather
+    w_s = w[0] if uniform else w.take(order.T)
+    e_s = np.ascontiguousarray(e_raw.ravel().take(src).reshape(n_beams, n_sub).T) * w_s
+    start = np.empty((n_sub, n_beams), dtype=bool)  # an echo starts here
+    start[0] = True
+    with np.errstate(invalid="ignore"):
+        np.greater(r_s[1:] - r_s[:-1], range_resolution, out=start[1:])
+    # Echo label of each sorted sub-return, 0 = nearest: the cumulative sum of the starts as
+    # a small lower-triangular product. The misses (after the last valid sub-return, where
+    # inf - finite > resolution) run as one extra label, n_echoes, which is < S.
+    small = np.int8 if n_sub < 127 else np.intp
+    label = np.einsum("ij,jr->ir", np.tri(n_sub, dtype=small), start.astype(small, copy=False)
+                      if small is not np.int8 else start.view(np.int8))
+    label -= 1
+    n_echoes = np.count_nonzero(start & valid_s, axis=0)
+    has = n_echoes > 0
+    rev = np.arange(n_sub, 0, -1, dtype=small)[:, None]  # S - slot
+
+    def first(hit):  # (S, R) bool -> (R,) the first True slot, S where none
+        return n_sub - np.multiply(hit, rev, dtype=small).max(axis=0, initial=0).astype(np.intp)
+
+    if mode == "first":
+        pick = 0
+    elif mode == "last":
+        pick = n_echoes - 1
+    else:
+        # Energy of every echo, one bincount over (echo, beam) ids: it adds each echo's
+        # members nearest first, like the reference's masked sums.
+        flat = np.multiply(label, n_beams, dtype=np.intp)
+        flat += cols
+        flat = flat.ravel()
+        is_echo = np.arange(n_sub)[:, None] < n_echoes  # (S, R) echo slots
+        key = np.bincount(flat, e_s.ravel(), n_sub * n_beams).reshape(n_sub, n_beams)
+        key *= is_echo  # drops the misses' run (all finite: exact)
+        lit = key.sum(axis=0) > 0
+        if not lit[n_echoes > 1].all():
+            # With no intensities at all, the widest footprint; only matters with 2+ echoes.
+            w_all = np.broadcast_to(w_s, (n_sub, n_beams)).ravel()
+            cover = np.bincount(flat, w_all, n_sub * n_beams).reshape(n_sub, n_beams)
+            key = np.where(lit, key, cover * is_echo)
+        # Most energy, ties to the nearer echo (keys are >= 0, non-echo slots 0).
+        pick = first((key == key.max(axis=0, initial=0.0)) & is_echo)
+
+    # Everything else only for the picked echo of each beam.
+    m = (label == pick) & valid_s  # (S, R) its sub-returns
+    e_m = e_s * m
+    energy = e_m.sum(axis=0)  # 0 where the beam has no echo
+    if uniform:  # k equal weights, added one after another as the reference does
+        cover = np.zeros(n_sub + 1)
+        np.cumsum(np.full(n_sub, w[0]), out=cover[1:])
+        cover = cover.take(np.count_nonzero(m, axis=0))
+    else:
+        w_m = w_s * m
+        cover = w_m.sum(axis=0)
+    # Where an echo's intensities are all zero (intensity off), its footprint weighs.
+    lit = energy > 0
+    if np.array_equal(lit, has):  # every echo lit (beams without one have m all False)
+        wt = e_m  # >= 0, 0 off the echo
+    else:
+        wt = np.where(lit, e_m, w_m if not uniform else w_s * m)
+    # Its strongest sub-return; the first maximum, the nearest sub-ray, on ties. Flat
+    # indices are taken with mode="clip": out of range (slot S) only where the beam has none.
+    dom = first((wt == wt.max(axis=0, initial=0.0)) & m)
+    if mixed_pixel:
+        tot = np.where(lit, energy, cover)
+        r_fin = np.minimum(r_s, np.finfo(np.float64).max)  # finite: 0 * r_fin = 0 at misses
+        value = (wt * r_fin).sum(axis=0) / np.where(tot > 0, tot, 1.0)
+        near = r_s.ravel().take(first(m) * n_beams + cols, mode="clip")
+        far = r_s.ravel().take(((n_sub - 1) - first(m[::-1])) * n_beams + cols, mode="clip")
+        with np.errstate(invalid="ignore"):
+            out_mixed = has & (far - near > edge_threshold)
+    else:
+        value = r_s.ravel().take(dom * n_beams + cols, mode="clip")
+        out_mixed = np.zeros(n_beams, dtype=bool)
+    out_sub = np.where(has, order.ravel().take(cols * n_sub + dom, mode="clip"), -1)
+    return CombinedReturns(np.where(has, value, np.inf), energy, cover, out_sub, out_mixed,
+                           n_echoes.astype(np.int64), _take_subrays(ids, out_sub, has))
+
+
+def _combine_single(r: np.ndarray, inten: np.ndarray, ids: tuple, w: float, mixed_pixel: bool,
+                    edge_threshold: float) -> CombinedReturns:
+    """combine_returns for one sub-ray per beam (S = 1): each hit is its own echo."""
+    with np.errstate(invalid="ignore"):
+        has = np.isfinite(r) & (r > 0)
+    energy = np.clip(inten, 0.0, None) * w
+    if mixed_pixel:  # the same arithmetic as the mean of a one-member echo, to the bit
+        wt = np.where(energy > 0, energy, w)
+        with np.errstate(invalid="ignore", over="ignore"):
+            value = (wt * np.where(has, r, 0.0)) / np.where(wt > 0, wt, 1.0)
+    else:
+        value = r
+    n_echoes = has.astype(np.int64)
+    sub = n_echoes - 1  # 0 where hit, -1 where not
+    return CombinedReturns(np.where(has, value, np.inf), np.where(has, energy, 0.0),
+                           np.where(has, w, 0.0), sub, has & mixed_pixel & (0.0 > edge_threshold),
+                           n_echoes, _take_subrays(ids, sub, has))
+
+
+def _take_subrays(ids: tuple, subray: np.ndarray, has: np.ndarray) -> tuple:
+    """take_subray for each id array, with one flat index shared by all of them."""
+    if not ids:
+        return ()
+    n_beams, n_sub = np.shape(ids[0])[:2]
+    flat = np.arange(n_beams) * n_sub + np.maximum(subray, 0)
+    missing = np.flatnonzero(~has)
+    out = []
+    for a in ids:
+        a = np.asarray(a)
+        got = np.take(a.reshape((n_beams * n_sub,) + a.shape[2:]), flat, axis=0)
+        if len(missing):
+            got[missing] = (False if a.dtype == bool else
+                            np.nan if np.issubdtype(a.dtype, np.floating) else -1)
+        out.append(got)
+    return tuple(out)
+
+
+def _combine_returns_reference(ranges: np.ndarray, intensities: np.ndarray, *ids: np.ndarray,
+                               mode: str = "strongest", mixed_pixel: bool = True,
+                               range_resolution: float = 0.5, edge_threshold: float = 0.02,
+                               weights: np.ndarray | None = None) -> CombinedReturns:
+    """The earlier implementation of ``combine_returns``, a loop over echoes, kept as the
+    reference twin that tests and benchmarks/effects_bench.py compare the fast one with."""
+    _check_choice("combine_returns", "mode", mode, RETURN_MODES)
+    r = np.asarray(ranges, dtype=np.float64)
+    if r.ndim != 2:
+        raise ValueError(f"ranges has shape {r.shape}: expected (R, S)")
+    n_beams, n_sub = r.shape
+    inten = np.asarray(intensities, dtype=np.float64)
+    if inten.shape != r.shape:
+        raise ValueError(f"intensities has shape {inten.shape}: expected {r.shape} like ranges")
+    for i, a in enumerate(ids):
+        if np.shape(a)[:2] != r.shape:
+            raise ValueError(f"ids[{i}] has shape {np.shape(a)}: expected ({n_beams}, {n_sub}, ...)")
+    w = np.full(n_sub, 1.0 / n_sub) if weights is None else np.asarray(weights, dtype=np.float64)
+    if w.shape != (n_sub,) or not np.all(w >= 0) or w.sum() <= 0:
+        raise ValueError(f"weights = {weights!r}: expected ({n_sub},) non-negative, not all zero")
+    w = w / w.sum()
 
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(r) & (r > 0)

@@ -553,3 +553,83 @@ def test_apply_point_effects_checks_shapes():
     with pytest.raises(ValueError, match="incidence"):
         apply_point_effects(r, inc[:5], rho, ring, effects_preset("clean"),
                             np.random.default_rng(0), sensor=SENSOR)
+
+
+def _random_subreturns(seed, n_beams, n_sub, weights_kind):
+    """Sub-returns on a few depth layers (exact ties; echoes that merge and separate; edges),
+    misses of every kind (inf, -inf, nan, 0, < 0), all-miss beams, zero and negative
+    intensities, and ids of several dtypes and shapes."""
+    rng = np.random.default_rng(seed)
+    ranges = rng.choice([3.0, 3.1, 3.25, 3.6, 7.0, 7.05, 20.0], (n_beams, n_sub))
+    noisy = rng.random(n_beams) < 0.5  # the other half keeps exact ties
+    ranges[noisy] += rng.normal(0, 0.02, (noisy.sum(), n_sub))
+    miss = rng.random((n_beams, n_sub)) < 0.2
+    ranges[miss] = rng.choice([np.inf, -np.inf, np.nan, 0.0, -1.0], miss.sum())
+    ranges[rng.random(n_beams) < 0.1] = np.inf
+    inten = rng.choice([0.0, 0.25, 0.5, rng.random()], (n_beams, n_sub))  # tied energies
+    inten[rng.random(n_beams) < 0.2] = 0.0  # intensity off: footprints rank
+    inten[rng.random((n_beams, n_sub)) < 0.05] = -0.3  # clipped to 0
+    weights = {"equal": None, "random": rng.uniform(0.5, 1.5, n_sub),
+               "zeros": np.r_[1.0, rng.choice([0.0, 1.0, 2.0], n_sub - 1)]}[weights_kind]
+    ids = (rng.integers(0, 9, (n_beams, n_sub)).astype(np.int16),
+           rng.random((n_beams, n_sub, 3)).astype(np.float32),
+           rng.random((n_beams, n_sub)) < 0.5)
+    return ranges, inten, weights, ids
+
+
+@pytest.mark.parametrize("n_sub", [1, 2, 3, 5, 7, 8, 16])
+@pytest.mark.parametrize("weights_kind", ["equal", "random", "zeros"])
+def test_combine_returns_matches_the_reference_twin(n_sub, weights_kind):
+    """The vectorised combine_returns against the earlier loop over echoes, kept as
+    _combine_returns_reference: the same numbers bit for bit for S < 8. From S = 8 numpy's
+    sums in the reference switch to pairwise adds: last-bit differences in the floats, and
+    where two echoes tie exactly (in exact arithmetic), "strongest" may pick either (the new
+    one adds nearest first, as the slow loop does)."""
+    for seed in range(3):
+        ranges, inten, weights, ids = _random_subreturns(seed, 300, n_sub, weights_kind)
+        for mode, mixed_pixel, resolution in [(m, p, res) for m in fx.RETURN_MODES
+                                              for p in (True, False) for res in (0.3, 0.12)]:
+            kw = dict(mode=mode, mixed_pixel=mixed_pixel, range_resolution=resolution,
+                      edge_threshold=0.05, weights=weights)
+            got = combine_returns(ranges, inten, *ids, **kw)
+            want = fx._combine_returns_reference(ranges, inten, *ids, **kw)
+            for g, w in zip(got[:6], want[:6]):
+                assert g.shape == w.shape == (300,) and g.dtype == w.dtype
+            assert len(got.ids) == len(want.ids) == 3
+            np.testing.assert_array_equal(got.n_echoes, want.n_echoes)
+            if n_sub < 8:
+                for name in got._fields[:5]:
+                    np.testing.assert_array_equal(getattr(got, name), getattr(want, name), name)
+                for g, w in zip(got.ids, want.ids):
+                    assert g.dtype == w.dtype and g.shape == w.shape
+                    np.testing.assert_array_equal(g, w)
+                continue
+            flip = got.subray != want.subray  # a tie broken the other way
+            assert mode == "strongest" or not flip.any()
+            assert flip.mean() < 0.02
+            lit = want.intensity > 0
+            np.testing.assert_allclose(np.where(lit, got.intensity, got.coverage)[flip],
+                                       np.where(lit, want.intensity, want.coverage)[flip],
+                                       rtol=1e-12)
+            same = ~flip
+            np.testing.assert_array_equal(got.mixed[same], want.mixed[same])
+            for name in ("range", "intensity", "coverage"):
+                np.testing.assert_allclose(getattr(got, name)[same], getattr(want, name)[same],
+                                           rtol=1e-13, err_msg=name)
+            for g, w in zip(got.ids, want.ids):
+                assert g.dtype == w.dtype and g.shape == w.shape
+                np.testing.assert_array_equal(g[same], w[same])
+    # no beams, and intensities outside the contract (nan, inf: the reference's result)
+    for n_beams in (0, 40):
+        ranges, inten, weights, ids = _random_subreturns(7, n_beams, n_sub, weights_kind)
+        if n_beams:
+            inten[::7, 0] = np.nan
+            inten[3::11, -1] = np.inf
+        for mode in fx.RETURN_MODES:
+            with np.errstate(invalid="ignore"):
+                got = combine_returns(ranges, inten, *ids, mode=mode, weights=weights)
+                want = fx._combine_returns_reference(ranges, inten, *ids, mode=mode,
+                                                     weights=weights)
+            for g, w in zip(got[:6], want[:6]):
+                assert g.shape == w.shape == (n_beams,) and g.dtype == w.dtype
+                np.testing.assert_array_equal(g, w)

@@ -724,9 +724,10 @@ def combine_returns(ranges: np.ndarray, intensities: np.ndarray, *ids: np.ndarra
     # Whole-array work in (S, R) layout, so that reductions over a beam's few sub-rays are
     # adds of whole rows, and a fixed number of numpy calls whatever R and S: no loop over
     # sub-rays or echoes, no per-beam reduction call (argmax or cumsum along a short axis
-    # costs one per beam). Every floating-point sum adds an echo's members in the same order
-    # as _combine_returns_reference (sorted position, nearest first), so the results are the
-    # same numbers, not merely close ones.
+    # costs one per beam). Every floating-point sum adds an echo's members one after another,
+    # nearest first, as _combine_returns_reference's numpy sums do for S < 8: the same
+    # numbers, not merely close ones (from S = 8 numpy adds the reference's pairwise, which
+    # moves last bits; the slow loop in the tests adds in this order too).
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(r) & (r > 0)
     r_inf = np.where(valid, r, np.inf)
@@ -844,10 +845,10 @@ def _take_subrays(ids: tuple, subray: np.ndarray, has: np.ndarray) -> tuple:
     out = []
     for a in ids:
         a = np.asarray(a)
-        got = np.take(a.reshape((n_beams * n_sub,) + a.shape[2:]), flat, axis=0)
+        got = a.reshape((n_beams * n_sub,) + a.shape[2:]).take(flat, axis=0)
         if len(missing):
-            got[missing] = (False if a.dtype == bool else
-                            np.nan if np.issubdtype(a.dtype, np.floating) else -1)
+            kind = a.dtype.kind
+            got[missing] = False if kind == "b" else np.nan if kind == "f" else -1
         out.append(got)
     return tuple(out)
 

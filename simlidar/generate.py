@@ -247,10 +247,9 @@ class Generator:
             betas.append(b)
         return actors, betas
 
-    def sequence(self, index: int, progress=None):
-        """Frames (dict of (T, ...) arrays), the SequenceInfo and (optionally) the scans."""
+    def _prepare(self, index: int):
+        """Sequence ``index``'s capture (people planned), its per-frame generators and info."""
         from simlidar.capture import Actor, Capture
-        from simlidar.crop import subject_crop
         from simlidar.dataset import SequenceInfo
 
         cfg = self.config
@@ -265,7 +264,26 @@ class Generator:
         actors = [Actor(subject, 1)] + others
         cap = Capture(self.scene, self.sensor, self.body, actors, betas=np.stack([betas] + other_betas),
                       effects=self._effects(seed), mount=self.mount, start_time=0.25, threads=self.threads)
-        frame_rngs = rng.spawn(cfg.frames)
+        info = SequenceInfo(index, self.scene.name, self.sensor.name, action, self.fps, seed)
+        return cap, rng.spawn(cfg.frames), info
+
+    def sweep(self, index: int, frame: int):
+        """The whole labelled sweep (a capture.Scan) of one frame of sequence ``index``.
+
+        The people, motions and sensor pose are those of the stored sequence; the noise draws of
+        rays outside the subject's region are new (a stored file holds only that region).
+        """
+        if not 0 <= frame < self.config.frames:
+            raise ValueError(f"frame is {frame}, expected 0..{self.config.frames - 1}")
+        cap, frame_rngs, _ = self._prepare(index)
+        return cap.capture(frame, frame_rngs[frame], roi_only=False, start=cap.start_time + frame / self.fps)
+
+    def sequence(self, index: int, progress=None):
+        """Frames (dict of (T, ...) arrays), the SequenceInfo and (optionally) the scans."""
+        from simlidar.crop import subject_crop
+
+        cfg = self.config
+        cap, frame_rngs, info = self._prepare(index)
         rows, scans = [], []
         for f in range(cfg.frames):
             scan = cap.capture(f, frame_rngs[f], roi_only=not cfg.full_scans, roi_actors=[0],
@@ -288,7 +306,6 @@ class Generator:
         for k, v in cap.timing.items():
             self.timing[k] += v
         from simlidar.dataset import stack_frames
-        info = SequenceInfo(index, self.scene.name, self.sensor.name, action, self.fps, seed)
         return stack_frames(rows), info, (scans if cfg.full_scans else None)
 
 

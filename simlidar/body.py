@@ -156,6 +156,25 @@ class BodySource:
     path: str | None
 
 
+@dataclass(frozen=True)
+class ShapedBodies:
+    """B bodies shaped by their betas (``Body.shape``), ready to pose many times.
+
+    v_shaped : (B, V, 3) torch float32, the template deformed by the betas
+    joints_rest : (B, 24, 3) torch float32, their rest joints
+    """
+
+    v_shaped: torch.Tensor
+    joints_rest: torch.Tensor
+
+    def take(self, index, vertices: bool = True) -> "ShapedBodies":
+        """The bodies at ``index``; ``vertices=False`` keeps only the joints (for ``Body.joints``),
+        sparing a copy of B meshes."""
+        idx = torch.as_tensor(np.asarray(index, np.int64))
+        return ShapedBodies(self.v_shaped[idx] if vertices else self.v_shaped[:1].expand(len(idx), -1, -1),
+                            self.joints_rest[idx])
+
+
 class Body:
     """An SMPL-format body: shapes, skinning and kinematics.
 
@@ -246,7 +265,15 @@ class Body:
 
     # -- public --------------------------------------------------------------------------
 
-    def forward(self, pose, betas=None, trans=None):
+    def shape(self, betas) -> "ShapedBodies":
+        """Shape B bodies once, to pose them many times: betas (B, 10) -> ShapedBodies."""
+        _, _, betas_B10, _ = self._as_batch(np.zeros((len(np.atleast_2d(betas)), NUM_JOINTS, 3), np.float32),
+                                            np.atleast_2d(np.asarray(betas, np.float32)), None)
+        with torch.inference_mode():
+            v_shaped = self._shaped(betas_B10).contiguous()
+            return ShapedBodies(v_shaped, self._regress(v_shaped))
+
+    def forward(self, pose, betas=None, trans=None, shaped: "ShapedBodies | None" = None):
         """Pose the body.
 
         Parameters
@@ -254,6 +281,7 @@ class Body:
         pose : (B, 24, 3) or (B, 72) float, axis-angle radians, global orientation first
         betas : (B, 10) or (10,) float, or None for zeros
         trans : (B, 3) float metres, or None for zeros
+        shaped : the bodies already shaped by ``shape`` (B of them; ``betas`` is then ignored)
 
         Returns
         -------
@@ -261,53 +289,50 @@ class Body:
         joints : (B, 24, 3) float32 metres
             numpy when ``pose`` is numpy, torch (differentiable) when it is a tensor.
         """
+        return self._pose(pose, betas, trans, shaped, skin=True)
+
+    def joints(self, pose, betas=None, trans=None, shaped: "ShapedBodies | None" = None):
+        """Posed joints (B, 24, 3) only, as ``forward`` gives them, without skinning the mesh.
+
+        Far cheaper than ``forward``: the capture uses it to find where people are before
+        deciding whose mesh a sweep sector needs.
+        """
+        return self._pose(pose, betas, trans, shaped, skin=False)
+
+    def _pose(self, pose, betas, trans, shaped, skin: bool):
         from smplx.lbs import batch_rigid_transform, batch_rodrigues
 
-        is_numpy, pose_B243, betas_B10, trans_B3 = self._as_batch(pose, betas, trans)
+        is_numpy, pose_B243, betas_B10, trans_B3 = self._as_batch(pose, None if shaped is not None else betas, trans)
         B = pose_B243.shape[0]
         with torch.inference_mode(is_numpy):
-            v_shaped = self._shaped(betas_B10)  # (B, V, 3)
-            if betas_B10.shape[0] > 1 and v_shaped.stride(0) == 0:
-                joints_rest = self._regress(v_shaped[:1]).expand(B, -1, -1)
+            if shaped is not None:
+                if shaped.v_shaped.shape[0] != B:
+                    raise ValueError(f"shaped holds {shaped.v_shaped.shape[0]} bodies, pose {B}")
+                v_shaped, joints_rest = shaped.v_shaped, shaped.joints_rest
             else:
-                joints_rest = self._regress(v_shaped)  # (B, 24, 3)
+                v_shaped = self._shaped(betas_B10)  # (B, V, 3)
+                if B > 1 and v_shaped.stride(0) == 0:
+                    joints_rest = self._regress(v_shaped[:1]).expand(B, -1, -1)
+                else:
+                    joints_rest = self._regress(v_shaped)  # (B, 24, 3)
             rot = batch_rodrigues(pose_B243.reshape(-1, 3)).view(B, NUM_JOINTS, 3, 3)
+            joints, rel = batch_rigid_transform(rot, joints_rest.contiguous(), self._parents)
+            joints = joints + trans_B3[:, None]
+            if not skin:
+                return joints.numpy() if is_numpy else joints
             v_posed = v_shaped
             if self._posedirs is not None:
                 feat = (rot[:, 1:] - torch.eye(3)).reshape(B, -1)  # (B, 207)
                 v_posed = v_shaped + (feat @ self._posedirs).view(B, -1, 3)
-            joints, rel = batch_rigid_transform(rot, joints_rest.contiguous(), self._parents)
             # W[v,j] * A[b,j,4,4] -> T[b,v,3,4]: only the top three rows are needed
             tf = (self._weights @ rel[:, :, :3, :].reshape(B, NUM_JOINTS, 12)).view(B, -1, 3, 4)
             verts = torch.einsum("bvij,bvj->bvi", tf[..., :3], v_posed) + tf[..., 3]
             verts = verts + trans_B3[:, None]
-            joints = joints + trans_B3[:, None]
         if is_numpy:
             return verts.numpy(), joints.numpy()
         return verts, joints
 
     __call__ = forward
-
-    def joints(self, pose, betas=None, trans=None):
-        """Posed joints (B, 24, 3) only, as ``forward`` gives them, without skinning the mesh.
-
-        About a hundred times cheaper than ``forward``: the capture uses it to find where
-        people are before deciding whose mesh a sweep sector needs.
-        """
-        from smplx.lbs import batch_rigid_transform, batch_rodrigues
-
-        is_numpy, pose_B243, betas_B10, trans_B3 = self._as_batch(pose, betas, trans)
-        B = pose_B243.shape[0]
-        with torch.inference_mode(is_numpy):
-            v_shaped = self._shaped(betas_B10)
-            if B > 1 and v_shaped.stride(0) == 0:
-                joints_rest = self._regress(v_shaped[:1]).expand(B, -1, -1)
-            else:
-                joints_rest = self._regress(v_shaped)
-            rot = batch_rodrigues(pose_B243.reshape(-1, 3)).view(B, NUM_JOINTS, 3, 3)
-            joints, _ = batch_rigid_transform(rot, joints_rest.contiguous(), self._parents)
-            joints = joints + trans_B3[:, None]
-        return joints.numpy() if is_numpy else joints
 
     def forward_smplx(self, pose, betas=None, trans=None):
         """The same as ``forward`` through smplx's ``SMPL.forward`` unchanged (the reference)."""

@@ -232,7 +232,10 @@ class Capture:
         self.start_time = float(start_time)
         self.threads = threads or os.cpu_count() or 1
         self._static = scene.static_scene()
-        self._pelvis_rest = np.stack([body.rest_joints(b)[0] for b in self.betas]) if self.actors else np.zeros((0, 3))
+        # Everyone's shape is fixed for the sequence: shaped once, posed every sector.
+        self._shaped = body.shape(self.betas) if self.actors else None
+        self._pelvis_rest = (self._shaped.joints_rest[:, 0].numpy().astype(np.float64) if self.actors
+                             else np.zeros((0, 3)))
         # int32 and contiguous once, so every person Mesh shares this very array and the
         # ray caster's per-faces conversion cache is hit rather than redone per frame.
         self._faces = np.ascontiguousarray(body.faces, dtype=np.int32)
@@ -244,6 +247,7 @@ class Capture:
         self._vis_sample = None
         # Seconds spent per stage, summed over frames (the generator reports the shares).
         self.timing = {"posing": 0.0, "building": 0.0, "casting": 0.0, "effects": 0.0}
+        self.builds = 0  # person meshes built into Embree scenes, over all frames
         self._bias = (fx.ring_bias(sensor.n_rings, self.effects.noise.bias_sigma, self.effects.noise.bias_seed)
                       if self.effects.noise.enabled else None)
 
@@ -259,9 +263,11 @@ class Capture:
 
     def _skin(self, k_list, pose, trans) -> np.ndarray:
         """Vertices (len(k_list), V, 3), world, of actors k_list at the given SMPL parameters."""
+        k_list = list(k_list)
         if len(k_list) == 0:
             return np.zeros((0, self.body.num_vertices, 3), np.float32)
-        v, _ = self.body.forward(np.asarray(pose, np.float32), self.betas[list(k_list)], np.asarray(trans, np.float32))
+        v, _ = self.body.forward(np.asarray(pose, np.float32), trans=np.asarray(trans, np.float32),
+                                 shaped=self._shaped.take(k_list))
         return v
 
     def _selector(self, pattern) -> RoiSelector:
@@ -283,7 +289,7 @@ class Capture:
 
     def capture(self, frame_index: int, rng: np.random.Generator, roi_only: bool = False,
                 roi_actors=None, visibility_actors=(0,), start: float | None = None,
-                sensor_pose=None) -> Scan:
+                sensor_pose=None, truth_actors=None) -> Scan:
         """Frame ``frame_index``: cast, combine, apply effects, label.
 
         roi_only : cast only the rays pointing at people (their boxes plus a margin); the points
@@ -294,6 +300,8 @@ class Capture:
             (about 27k rays each, at the frame's timestamp)
         start : scene time (s) of the sweep's start; default ``frame_time(frame_index)``.
             The ray pattern is always frame ``frame_index``'s (Livox patterns change per frame).
+        truth_actors : indices of the actors whose ground truth ``Scan.people`` holds (None: all;
+            each costs a skinned mesh at the timestamp)
         sensor_pose : None (the mount site's pose), or a callable ``t -> (rotation (3, 3) sensor
             -> world, origin (3,) metres)`` giving the sensor's pose at scene time t, for a sensor
             carried by something outside the scene (a robot's base driven by a controller)
@@ -315,12 +323,14 @@ class Capture:
         n_act = len(self.actors)
         pose_w, trans_w = self.people_smpl(np.append(times, stamp))  # (P, S + 1, 24, 3), (P, S + 1, 3)
         joints = (self.body.joints(pose_w.reshape(-1, NUM_JOINTS, 3).astype(np.float32),
-                                   np.repeat(self.betas, n_sec + 1, axis=0),
-                                   trans_w.reshape(-1, 3).astype(np.float32)).reshape(n_act, n_sec + 1, NUM_JOINTS, 3)
+                                   trans=trans_w.reshape(-1, 3).astype(np.float32),
+                                   shaped=self._shaped.take(np.repeat(np.arange(n_act), n_sec + 1), vertices=False)
+                                   ).reshape(n_act, n_sec + 1, NUM_JOINTS, 3)
                   if n_act else np.zeros((0, n_sec + 1, NUM_JOINTS, 3), np.float32))
         coarse_lo = joints.min(axis=2) - _JOINT_BOX_MARGIN  # (P, S + 1, 3)
         coarse_hi = joints.max(axis=2) + _JOINT_BOX_MARGIN
-        verts_stamp = self._skin(range(n_act), pose_w[:, n_sec], trans_w[:, n_sec])  # (P, V, 3)
+        truth = list(range(n_act)) if truth_actors is None else sorted(set(truth_actors) | set(visibility_actors))
+        verts_stamp = dict(zip(truth, self._skin(truth, pose_w[truth, n_sec], trans_w[truth, n_sec])))
         self._tick("posing", tic)
         order = np.argsort(np.append(times, stamp), kind="stable")
         n_sub = cfg.divergence.sub_rays
@@ -328,14 +338,10 @@ class Capture:
         sub_rng, clutter_rng, effect_rng = rng.spawn(3)
         selector = self._selector(pattern)
 
-        n_rays = pattern.n_rays
-        rng_sub = np.full((n_rays, n_sub), np.inf)
-        inc_sub = np.full((n_rays, n_sub), np.nan, np.float32)
-        refl_sub = np.zeros((n_rays, n_sub), np.float32)
-        ids = {k: np.full((n_rays, n_sub), fill, dtype) for k, fill, dtype in (
-            ("instance", NO_HIT, np.int32), ("semantic", int(Semantic.UNLABELLED), np.int16),
-            ("part", -1, np.int16), ("triangle", -1, np.int32))}
-        cast_mask = np.zeros(n_rays, bool)
+        # Per sector: the rays cast and their sub-ray results, joined after the loop (a region
+        # of interest is a few hundred of a sweep's rays: no sweep-sized buffers).
+        id_keys = ("instance", "semantic", "part", "triangle")
+        pieces = []
         rays_cast = 0
         r_gt = o_gt = None
         look = None  # actor -> the sector whose time its visibility is measured at
@@ -360,15 +366,21 @@ class Capture:
             # Rays of this sector that point at each person (its box seen from the sensor,
             # widened by the beam's half-divergence): a person nobody's ray reaches is not built.
             person_rays = []
+            chosen = range(n_act) if roi_actors is None else roi_actors
+            if roi_only:
+                roi_boxes = [angular_box(o_s, np.stack([coarse_lo[k, s], coarse_hi[k, s]])) for k in chosen]
             for k in range(n_act):
                 lo, hi = coarse_lo[k, s], coarse_hi[k, s]
+                if roi_only and k not in chosen and not any(
+                        _overlap(b, angular_box(o_s, np.stack([lo, hi]))) for b in roi_boxes):
+                    person_rays.append(np.zeros(0, np.int64))  # nowhere near the region of interest
+                    continue
                 corners = np.stack(np.meshgrid(*zip(lo, hi), indexing="ij"), -1).reshape(-1, 3)
                 local = (corners - o_s) @ r_s  # world -> sensor frame
                 idx = selector.select(np.zeros(3), np.stack([local.min(0), local.max(0)]),
                                       margin=divergence / 2 + _ANGLE_MARGIN)
                 person_rays.append(idx[sector[idx] == s])
             if roi_only:
-                chosen = range(len(self.actors)) if roi_actors is None else roi_actors
                 rays = np.unique(np.concatenate([person_rays[k] for k in chosen] + [np.zeros(0, np.int64)]))
                 person_rays = [np.intersect1d(r, rays, assume_unique=True) for r in person_rays]
             else:
@@ -376,7 +388,6 @@ class Capture:
             if len(rays) == 0:
                 continue
             d_world = pattern.directions[rays].astype(np.float64) @ r_s.T
-            cast_mask[rays] = True
             if n_sub > 1:
                 d_cast = fx.subray_directions(d_world, divergence, n_sub, cfg.divergence.pattern,
                                               rng=sub_rng).reshape(-1, 3)
@@ -388,6 +399,7 @@ class Capture:
             verts_s = self._skin(needed, pose_w[needed, s], trans_w[needed, s])
             tic = self._tick("posing", tic)
             people = [EmbreeMesh(self._person_mesh(k, v)) for k, v in zip(needed, verts_s)]
+            self.builds += len(people)
             tic = self._tick("building", tic)
             hits = cast(o_s, d_cast, sensor.max_range, self._static,
                         list(self.scene.dynamic_targets()) + people, threads=self.threads)
@@ -403,19 +415,25 @@ class Capture:
             self._tick("casting", tic)
             rays_cast += len(d_cast)
             shape = (len(rays), n_sub)
-            rng_sub[rays] = hits.range.reshape(shape)
-            inc_sub[rays] = hits.incidence.reshape(shape)
             table = _reflectivity(hits.material_names)
-            refl_sub[rays] = np.where(hits.material >= 0, table[np.maximum(hits.material, 0)], 0.0).reshape(shape)
-            for k in ids:
-                ids[k][rays] = getattr(hits, k).reshape(shape)
+            refl = np.where(hits.material >= 0, table[np.maximum(hits.material, 0)], 0.0).astype(np.float32)
+            pieces.append((rays, hits.range.astype(np.float64).reshape(shape), hits.incidence.reshape(shape),
+                           refl.reshape(shape), [getattr(hits, k).reshape(shape) for k in id_keys]))
 
         # One return per beam, over the beams actually cast (a region of interest is a few
         # hundred of a sweep's 131k).
         tic = time.perf_counter()
-        cast_idx = np.flatnonzero(cast_mask)
-        rng_c, inc_c, refl_c = rng_sub[cast_idx], inc_sub[cast_idx], refl_sub[cast_idx]
-        ids_c = {k: v[cast_idx] for k, v in ids.items()}
+        if pieces:
+            cast_idx = np.concatenate([p[0] for p in pieces])
+            order_r = np.argsort(cast_idx, kind="stable")  # ray order, whatever the sectors' order
+            cast_idx = cast_idx[order_r]
+            rng_c, inc_c, refl_c = (np.concatenate([p[i] for p in pieces])[order_r] for i in (1, 2, 3))
+            ids_c = {k: np.concatenate([p[4][i] for p in pieces])[order_r] for i, k in enumerate(id_keys)}
+        else:
+            cast_idx = np.zeros(0, np.int64)
+            rng_c = np.zeros((0, n_sub))
+            inc_c, refl_c = np.zeros((0, n_sub), np.float32), np.zeros((0, n_sub), np.float32)
+            ids_c = {k: np.zeros((0, n_sub), np.int32) for k in id_keys}
         if n_sub > 1:
             inten_sub = fx.compute_intensity(rng_c, np.nan_to_num(inc_c), refl_c, cfg.intensity)
             weight_i = inten_sub if cfg.intensity.enabled else np.where(np.isfinite(rng_c), 1.0, 0.0)
@@ -439,9 +457,12 @@ class Capture:
         r_meas = np.asarray(eff.ranges)[keep_c].astype(np.float32)
         points = pattern.directions[keep] * r_meas[:, None]
 
-        people = self._truth(stamp, r_gt, o_gt, verts_stamp, joints[:, n_sec])
+        people = self._truth(stamp, r_gt, o_gt, verts_stamp, joints[:, n_sec],
+                             list(range(n_act)) if truth_actors is None else list(truth_actors))
+        order_truth = list(range(n_act)) if truth_actors is None else list(truth_actors)
         for k, (share, parts) in seen.items():
-            people[k].visible_share, people[k].part_visibility = share, parts
+            if k in order_truth:
+                people[order_truth.index(k)].visible_share, people[order_truth.index(k)].part_visibility = share, parts
 
         scan = Scan(points=points.astype(np.float32), range=r_meas, intensity=eff.intensity[keep_c].astype(np.float32),
                     ring=pattern.ring[keep], column=pattern.column[keep],
@@ -526,17 +547,17 @@ class Capture:
         part_area = np.bincount(parts, weights=area, minlength=NUM_JOINTS)
         return share, (per_part / np.maximum(part_area, 1e-12)).astype(np.float32)
 
-    def _truth(self, stamp: float, r_gt, o_gt, verts_PV3, joints_P243) -> list[PersonTruth]:
-        """Each person's ground truth at ``stamp`` in the sensor frame, from the world pose."""
-        if not self.actors:
+    def _truth(self, stamp: float, r_gt, o_gt, verts_stamp: dict, joints_P243, actors) -> list[PersonTruth]:
+        """Ground truth of the given actors at ``stamp`` in the sensor frame, from the world pose."""
+        if not actors:
             return []
         pose_w, trans_w = self.people_smpl(np.array([stamp]))
         out = []
-        for k, actor in enumerate(self.actors):
+        for k in actors:
             pose, trans = transform_smpl(pose_w[k], trans_w[k], self._pelvis_rest[k], r_gt.T, -r_gt.T @ o_gt)
-            v = (verts_PV3[k] - o_gt) @ r_gt  # world -> sensor: R^T (x - o), row vectors
+            v = (verts_stamp[k] - o_gt) @ r_gt  # world -> sensor: R^T (x - o), row vectors
             j = (joints_P243[k] - o_gt) @ r_gt
-            out.append(PersonTruth(actor.instance, self.betas[k].copy(), pose[0].astype(np.float32),
+            out.append(PersonTruth(self.actors[k].instance, self.betas[k].copy(), pose[0].astype(np.float32),
                                    trans[0].astype(np.float32), j.astype(np.float32),
                                    np.stack([v.min(0), v.max(0)]).astype(np.float32)))
         return out

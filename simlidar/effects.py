@@ -259,7 +259,9 @@ class DistortionConfig:
     """
 
     enabled: bool = True
-    n_sectors: int = 8
+    # Odd, so that one sector is centred on mid-sweep, where a spinning sensor looks straight
+    # ahead and the subject usually stands: no sector seam cuts it there.
+    n_sectors: int = 9
 
     def __post_init__(self) -> None:
         _check_bool("DistortionConfig", "enabled", self.enabled)
@@ -334,9 +336,9 @@ def effects_preset(name: str) -> EffectsConfig:
 
     clean : everything off (the ideal sensor, one sector, one ray a beam)
     realistic : datasheet noise with a 5 mm per-ring bias, 2 % base dropout plus the energy
-        model, intensity on, 5 sub-rays, 8 sectors, an occasional noise ball (p = 0.05)
+        model, intensity on, 5 sub-rays, 9 sectors (odd: one centred straight ahead), an occasional noise ball (p = 0.05)
     heavy : 3x noise, 2 cm bias, 15 % base dropout with the reference range at 30 % of the
-        maximum, 9 jittered sub-rays, 16 sectors, DAPT's noise balls (p = 0.5, up to 150 points,
+        maximum, 9 jittered sub-rays, 17 sectors, DAPT's noise balls (p = 0.5, up to 150 points,
         0.3 m) and random points in the box (p = 0.5)
     """
     if name == "clean":
@@ -347,7 +349,7 @@ def effects_preset(name: str) -> EffectsConfig:
             dropout=DropoutConfig(base_rate=0.02),
             intensity=IntensityConfig(),
             divergence=DivergenceConfig(enabled=True, n_sub=5),
-            distortion=DistortionConfig(n_sectors=8),
+            distortion=DistortionConfig(n_sectors=9),
             clutter=ClutterConfig(ball_probability=0.05, ball_max_points=30),
         )
     if name == "heavy":
@@ -356,7 +358,7 @@ def effects_preset(name: str) -> EffectsConfig:
             dropout=DropoutConfig(base_rate=0.15, reference_range_fraction=0.3, softness=0.6),
             intensity=IntensityConfig(),
             divergence=DivergenceConfig(enabled=True, n_sub=9, pattern="jitter"),
-            distortion=DistortionConfig(n_sectors=16),
+            distortion=DistortionConfig(n_sectors=17),
             clutter=ClutterConfig(ball_probability=0.5, ball_max_points=150,
                                   box_probability=0.5, box_max_points=50),
         )

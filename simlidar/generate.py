@@ -167,6 +167,10 @@ class Generator:
         from simlidar.scene import load_scene
         from simlidar.sensors import get_sensor, load_sensor
 
+        import torch
+        # A frame poses a handful of bodies: torch's threads would only spin against the ray
+        # caster's (measured: posing took 90 ms a frame with two torch threads, 11 ms with one).
+        torch.set_num_threads(1)
         self.config = config
         self.body = load_body(config.smpl)
         self.scene = load_scene(config.scene)
@@ -286,7 +290,7 @@ class Generator:
         cap, frame_rngs, info = self._prepare(index)
         rows, scans = [], []
         for f in range(cfg.frames):
-            scan = cap.capture(f, frame_rngs[f], roi_only=not cfg.full_scans, roi_actors=[0],
+            scan = cap.capture(f, frame_rngs[f], roi_only=not cfg.full_scans, roi_actors=[0], truth_actors=[0],
                                start=cap.start_time + f / self.fps)
             t = time.perf_counter()
             truth = scan.people[0]
@@ -376,6 +380,8 @@ _WORKER_GEN = {}
 
 
 def _worker_generator(config, threads):
+    import torch
+    torch.set_num_threads(1)  # one process per core: torch's own threads would only contend
     key = json.dumps(config.to_dict(), sort_keys=True)
     if key not in _WORKER_GEN:
         _WORKER_GEN.clear()

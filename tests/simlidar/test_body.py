@@ -214,3 +214,18 @@ def test_npz_and_bad_files(body, tmp_path):
         load_body(tmp_path / "nope.pkl")
     with pytest.raises(BodyModelError, match="no SMPL model in folder"):
         load_body(tmp_path / "empty_dir_that_exists" if (tmp_path / "empty_dir_that_exists").mkdir() is None else None)
+
+
+def test_shaped_bodies_pose_as_forward_does(body, rng):
+    betas = rng.normal(0, 1, (3, 10)).astype(np.float32)
+    pose = rng.normal(0, 0.3, (3, 24, 3)).astype(np.float32)
+    trans = rng.normal(0, 1, (3, 3)).astype(np.float32)
+    shaped = body.shape(betas)
+    v, j = body.forward(pose, betas, trans)
+    v2, j2 = body.forward(pose, trans=trans, shaped=shaped)
+    np.testing.assert_allclose(v2, v, atol=1e-6)
+    np.testing.assert_allclose(body.joints(pose, trans=trans, shaped=shaped), j, atol=1e-6)
+    np.testing.assert_allclose(body.joints(pose, betas, trans), j, atol=1e-6)
+    sub = shaped.take([2, 0])
+    v3, _ = body.forward(pose[[2, 0]], trans=trans[[2, 0]], shaped=sub)
+    np.testing.assert_allclose(v3, v[[2, 0]], atol=1e-6)

@@ -179,6 +179,15 @@ class HumanTrackingEnv(gym.Env):
     | ``torch_threads`` | 1 | torch threads while posing bodies (set for each step, then restored; one is much faster for a single body on a busy machine); None leaves torch alone |
     | ``render_mode`` | None | None or ``"rgb_array"`` |
 
+    ## Cost
+
+    On a shared 2-core machine (torch on one thread) a step of the defaults takes about 50 ms:
+    posing and building the subject's mesh, casting its few thousand rays, its visible share
+    (4096 probe rays) and the crop. Every other person is posed each sweep (``occluders=1`` on
+    the street: about 60 ms). ``effects="realistic"`` splits a sweep into 8 sectors; a Livox
+    pattern covers its whole window in every sector, so the subject is built 8 times (about
+    250 ms); ``distortion_sectors=1`` keeps the rest of the preset at about 50 ms.
+
     ## Rendering
 
     ``render_mode="rgb_array"``: an (H, W, 3) uint8 image of the last sweep: a world

@@ -108,6 +108,9 @@ class Window:
 def read(path: str | os.PathLike, **kwargs) -> list[Sequence]:
     """Read any supported dataset file or folder into sequences.
 
+    - ``*.hdf5`` / ``*.h5`` with root attribute ``format == "simlidar-dataset"``: the simulator's
+      files, one sequence per row of their sequence table (``subject_only=`` keeps only the
+      points labelled on the subject; see ``bmlicap.readers.simlidar``).
     - ``*.hdf5`` / ``*.h5`` with LiDARCap's keys: LiDARHuman26M as LiDARCap packs it.
     - a folder holding ``labels/3d/pose/<seq>/``: the raw LiDARHuman26M layout, every sequence
       (or ``seq=`` one).
@@ -130,16 +133,19 @@ def read(path: str | os.PathLike, **kwargs) -> list[Sequence]:
         try:
             with h5py.File(p, "r") as f:
                 keys = set(f.keys())
+                attrs = dict(f.attrs)
         except (OSError, ValueError) as e:
             raise DatasetFormatError(f"{p}: not a readable HDF5 file ({e})") from e
         from bmlicap.readers.lidarhuman26m import is_lidarcap_hdf5
+        from bmlicap.readers.simlidar import is_simlidar_hdf5, read_simlidar_hdf5
+        # The simulator's files carry LiDARCap's keys too: its format marker is checked first, so
+        # its sequence table splits the flat arrays instead of reading them as one capture.
+        if is_simlidar_hdf5(attrs):
+            return read_simlidar_hdf5(p, subject_only=kwargs.get("subject_only", False))
         if is_lidarcap_hdf5(keys):
             return [read_lidarcap_hdf5(p)]
-        # TODO(simlidar dataset format): the simulator's own HDF5 layout is defined by another
-        # issue; its reader is to be registered here (dispatch on its format marker) once the
-        # format exists. Until then such files are refused below rather than guessed at.
-        raise DatasetFormatError(f"{p}: an HDF5 file without LiDARCap's keys (has {sorted(keys)}); the simulator's "
-                                 "own HDF5 format is not readable yet (TODO in bmlicap.data.read)")
+        raise DatasetFormatError(f"{p}: an HDF5 file neither marked format='simlidar-dataset' nor holding "
+                                 f"LiDARCap's keys (has {sorted(keys)})")
     if suffix in (".pkl", ".pickle"):
         from bmlicap.readers.base import safe_pickle_load
         if p.name.endswith("_labels.pkl"):

@@ -1,0 +1,85 @@
+"""Reader of the simulator's own dataset files (``simlidar.dataset``, root attribute
+``format == "simlidar-dataset"``) into one :class:`Sequence` per stored sequence.
+
+The file keeps LiDARCap's flat per-frame keys, so a plain LiDARCap reader would see all
+sequences as one; this one cuts the flat arrays with the file's ``sequences`` table, so a
+window never straddles two sequences.
+
+Points. Each frame's crop holds P rows; the first ``min(points_num, P)`` are distinct measured
+points (the crop resampler lists every real point first, then repeats them when there are fewer
+than P), a hidden frame (``points_num`` 0) holds none. Those rows become ``Sequence.points[t]``:
+what a segmentation would hand a model, the subject's returns plus whatever else fell inside its
+box. ``subject_only=True`` keeps only the rows with ``body_label`` 1 (an oracle segmentation,
+for ablations; it uses ground truth).
+
+Extras (per frame, N rows): ``body_label`` (N, P) uint8 and ``body_part`` (N, P) int8, aligned
+with the stored crop rows (so ``points[t]`` is row-aligned with their first entries unless
+``subject_only``); ``visible_share`` (N,), ``joint_visibility`` (N, 24), ``timestamp`` (N,)
+seconds, ``frame_index`` (N,), ``sequence_index`` (N,).
+"""
+from __future__ import annotations
+
+import os
+import pathlib
+
+import numpy as np
+
+from bmlicap.readers.base import DatasetFormatError, Sequence, clean_points
+
+__all__ = ["FORMAT", "is_simlidar_hdf5", "read_simlidar_hdf5"]
+
+FORMAT = "simlidar-dataset"
+_EXTRAS = ("body_label", "body_part", "visible_share", "joint_visibility", "timestamp", "frame_index",
+           "sequence_index")
+
+
+def is_simlidar_hdf5(attrs) -> bool:
+    """Whether HDF5 root attributes mark a simlidar dataset file."""
+    fmt = attrs.get("format") if hasattr(attrs, "get") else None
+    if isinstance(fmt, bytes):
+        fmt = fmt.decode()
+    return fmt == FORMAT
+
+
+def read_simlidar_hdf5(path: str | os.PathLike, subject_only: bool = False) -> list[Sequence]:
+    """Read every sequence of a simlidar dataset file, in file order.
+
+    Sequence names are ``"<file stem>/<global sequence index, 4 digits>"``; ``source`` is
+    ``"simlidar"``; fps comes from the sequence table; joints are ``full_joints + trans`` (the
+    sensor frame, as the points). The file is validated by ``simlidar.dataset.open_dataset``;
+    any problem is a :class:`DatasetFormatError` naming the file.
+    """
+    from simlidar.dataset import DatasetError, open_dataset
+
+    path = pathlib.Path(path)
+    try:
+        ds = open_dataset(path)
+    except DatasetError as e:
+        raise DatasetFormatError(str(e)) from None
+    with ds:
+        try:
+            arr = {k: ds.array(k) for k in ("pose", "shape", "trans", "full_joints", "point_clouds", "points_num")
+                   + _EXTRAS}
+        except DatasetError as e:
+            raise DatasetFormatError(str(e)) from None
+        infos = list(ds.sequences)
+    P = arr["point_clouds"].shape[1]
+    out = []
+    for s in infos:
+        rows = slice(s.start, s.start + s.length)
+        clouds = arr["point_clouds"][rows]  # (n, P, 3)
+        num = np.minimum(arr["points_num"][rows].astype(np.int64), P)  # (n,)
+        labels = arr["body_label"][rows]  # (n, P)
+        points = []
+        for t in range(s.length):
+            keep = np.arange(P) < num[t]
+            if subject_only:
+                keep &= labels[t] > 0
+            points.append(clean_points(clouds[t][keep]))
+        trans = arr["trans"][rows]
+        out.append(Sequence(
+            name=f"{path.stem}/{s.index:04d}", source="simlidar", fps=float(s.fps),
+            pose=arr["pose"][rows], betas=arr["shape"][rows], trans=trans, points=points,
+            joints=arr["full_joints"][rows] + trans[:, None],
+            extras={k: arr[k][rows] for k in _EXTRAS}))
+    return out

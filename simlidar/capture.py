@@ -359,7 +359,7 @@ class Capture:
                 tic = time.perf_counter()
                 for k in visibility_actors:
                     if look[k] is None:  # nobody's rays reach it: judge it at the stamp
-                        mesh = EmbreeMesh(self._person_mesh(k, verts_stamp[k]))
+                        mesh = EmbreeMesh(self._person_mesh(k, verts_stamp[k]), deforming=True)
                         seen[k] = self._visibility(verts_stamp[k], mesh, [mesh], o_s)
                 self._tick("casting", tic)
                 continue
@@ -398,7 +398,7 @@ class Capture:
             needed = [k for k in range(n_act) if len(person_rays[k])]
             verts_s = self._skin(needed, pose_w[needed, s], trans_w[needed, s])
             tic = self._tick("posing", tic)
-            people = [EmbreeMesh(self._person_mesh(k, v)) for k, v in zip(needed, verts_s)]
+            people = [EmbreeMesh(self._person_mesh(k, v), deforming=True) for k, v in zip(needed, verts_s)]
             self.builds += len(people)
             tic = self._tick("building", tic)
             hits = cast(o_s, d_cast, sensor.max_range, self._static,
@@ -409,7 +409,7 @@ class Capture:
                         v_k, mesh_k, others = verts_s[needed.index(k)], people[needed.index(k)], people
                     else:
                         v_k = self._skin([k], pose_w[[k], s], trans_w[[k], s])[0]
-                        mesh_k = EmbreeMesh(self._person_mesh(k, v_k))
+                        mesh_k = EmbreeMesh(self._person_mesh(k, v_k), deforming=True)
                         others = people + [mesh_k]
                     seen[k] = self._visibility(v_k, mesh_k, others, o_s)
             self._tick("casting", tic)

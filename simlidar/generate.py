@@ -445,7 +445,7 @@ def run(config: GenerateConfig, out_dir: Path, shard=(0, 1), workers: int = 1, o
     with open_dataset(final) as ds:
         s = ds.summary()
     made = total_frames
-    fps = float(config.fps or 10.0)
+    fps = _frame_rate(config)
     summary = dict(path=str(final), sequences=s.get("sequences"), frames=s.get("frames"),
                    mean_points=s.get("points_num_mean"), hidden_frames=s.get("hidden_frames"),
                    mean_visible_share=s.get("visible_share_mean"), seconds=elapsed,
@@ -453,6 +453,15 @@ def run(config: GenerateConfig, out_dir: Path, shard=(0, 1), workers: int = 1, o
                    realtime_factor=(made / elapsed) / fps if elapsed > 0 and made else float("nan"),
                    resumed=resumed, timing=timing)
     return summary
+
+
+def _frame_rate(config: GenerateConfig) -> float:
+    """Frames per second of the data: the option, else the sensor's rate (the real-time yardstick)."""
+    if config.fps:
+        return float(config.fps)
+    from simlidar.sensors import get_sensor, load_sensor
+    sensor = load_sensor(config.sensor) if os.path.isfile(config.sensor) else get_sensor(config.sensor, config.sensor_mode)
+    return float(sensor.frame_rate)
 
 
 def main(argv=None) -> int:

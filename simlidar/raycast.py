@@ -33,6 +33,7 @@ import numpy as np
 from embreex import mesh_construction as _emc
 from embreex import rtcore_scene as _ers
 
+from simlidar import embree_direct as _embree_direct
 from simlidar.labels import NO_HIT, NO_PART, Semantic
 
 # Below this many rays a thread's start-up costs more than its share of the work.
@@ -169,8 +170,15 @@ def _face_tuples(faces: np.ndarray) -> np.ndarray:
     return obj
 
 
-def _build_embree(vertices: np.ndarray, faces: np.ndarray, fast: bool = True):
-    """A committed embreex scene of one triangle mesh; vertices (V, 3), faces (F, 3)."""
+def _build_embree(vertices: np.ndarray, faces: np.ndarray, fast: bool = True, deforming: bool = False):
+    """A committed scene of one triangle mesh; vertices (V, 3), faces (F, 3).
+
+    deforming : a mesh built for one frame only (a person): Embree is called directly on shared
+        buffers with a low-quality BVH (simlidar.embree_direct), 2-3 ms instead of embreex's
+        13 ms for a 27k-triangle body; embreex when that is not available.
+    """
+    if deforming and _embree_direct.available():
+        return _embree_direct.DirectScene(vertices, faces)
     scene = _ers.EmbreeScene()
     v32 = np.ascontiguousarray(vertices, dtype=np.float32)
     if fast:
@@ -207,7 +215,7 @@ class EmbreeMesh:
     translation : (3,) float or None, metres, local origin in the world (zero when None)
     """
 
-    def __init__(self, mesh: Mesh, rotation=None, translation=None, *, _built=None):
+    def __init__(self, mesh: Mesh, rotation=None, translation=None, *, deforming: bool = False, _built=None):
         if len(mesh.faces) == 0:
             raise ValueError("mesh has no triangles")
         self.mesh = mesh
@@ -218,7 +226,7 @@ class EmbreeMesh:
             tri = mesh.triangles
             n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
             length = np.linalg.norm(n, axis=1, keepdims=True)
-            _built = (_build_embree(mesh.vertices, mesh.faces),
+            _built = (_build_embree(mesh.vertices, mesh.faces, deforming=deforming),
                       (n / np.where(length > 0, length, 1.0)).astype(np.float32),
                       mesh.vertices.min(axis=0), mesh.vertices.max(axis=0))
         self._built = _built
@@ -404,7 +412,7 @@ def cast(origins, directions, max_range: float, static: StaticScene | None = Non
                          f"origin (3,); got a selector of {roi.count} rays, origins {o.shape}")
     dynamic = list(dynamic or ())
     targets = ([static] if static is not None else []) + [
-        t if isinstance(t, EmbreeMesh) else EmbreeMesh(t) for t in dynamic]
+        t if isinstance(t, EmbreeMesh) else EmbreeMesh(t, deforming=True) for t in dynamic]
     sources = ([0] if static is not None else []) + list(range(1, len(dynamic) + 1))
     n = len(d32)
     best = np.full(n, np.float32(max_range), np.float32)

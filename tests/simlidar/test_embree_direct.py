@@ -1,0 +1,49 @@
+"""Embree called directly: the same hits as embreex, watertight at shared edges."""
+import numpy as np
+import pytest
+
+from simlidar import embree_direct as ed
+from simlidar.raycast import _build_embree
+
+pytestmark = pytest.mark.skipif(not ed.available(), reason="Embree's library is not reachable through embreex")
+
+
+def test_same_hits_as_embreex_on_the_body(body):
+    v = body.rest_vertices()
+    rng = np.random.default_rng(0)
+    n = 5000  # not a multiple of 16: the last packet is partly masked off
+    o = np.tile(np.float32([0.1, 0.3, 4.0]), (n, 1))
+    aim = v[rng.integers(0, len(v), n)] + rng.normal(0, 0.05, (n, 3))
+    d = (aim - o) / np.linalg.norm(aim - o, axis=1, keepdims=True)
+    d = d.astype(np.float32)
+    tfar = np.full(n, 50, np.float32)
+    ref = _build_embree(v, body.faces).run(o, d, dists=tfar.copy(), output=1)
+    out = ed.DirectScene(v, body.faces).run(o, d, tfar.copy())
+    hit_ref, hit = ref["primID"] >= 0, out["primID"] >= 0
+    assert 0.2 < hit.mean() < 0.99
+    assert (hit_ref != hit).mean() < 1e-3  # grazing rays may differ between two BVHs
+    both = hit_ref & hit
+    np.testing.assert_allclose(out["tfar"][both], ref["tfar"][both], rtol=1e-5)
+    assert (out["primID"][both] == ref["primID"][both]).mean() > 0.999
+    np.testing.assert_array_equal(out["tfar"][~hit], 50)  # misses keep their tfar
+
+
+def test_rays_through_shared_edges_and_vertices_do_not_slip():
+    # A fan of triangles around a vertex at the origin, in the plane z = 1.
+    k = 12
+    ring = np.stack([np.cos(np.arange(k) * 2 * np.pi / k), np.sin(np.arange(k) * 2 * np.pi / k), np.ones(k)], 1)
+    v = np.vstack([[0, 0, 1], ring]).astype(np.float32)
+    f = np.array([[0, 1 + i, 1 + (i + 1) % k] for i in range(k)])
+    spokes = ring * np.array([0.5, 0.5, 1.0])  # the middle of every edge from the centre
+    aims = np.vstack([[0, 0, 1], spokes])
+    o = np.zeros((len(aims), 3), np.float32)
+    d = (aims / np.linalg.norm(aims, axis=1, keepdims=True)).astype(np.float32)
+    out = ed.DirectScene(v, f).run(o, d, np.full(len(d), 10, np.float32))
+    assert np.all(out["primID"] >= 0), "a watertight mesh lets no ray through"
+    np.testing.assert_allclose(out["tfar"], np.linalg.norm(aims, axis=1), rtol=1e-6)
+
+
+def test_empty_ray_set():
+    v = np.array([[0, 0, 1], [1, 0, 1], [0, 1, 1]], np.float32)
+    out = ed.DirectScene(v, [[0, 1, 2]]).run(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32))
+    assert out["tfar"].shape == (0,) and out["primID"].shape == (0,)

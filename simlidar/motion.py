@@ -120,8 +120,11 @@ class Motion:
         f = np.clip(t * self.fps, 0.0, T - 1)
         i0 = np.minimum(np.floor(f).astype(np.int64), T - 2)
         w = f - i0
-        q = rot.axis_angle_to_quat(self.pose)                       # (T, 24, 4)
-        q_mid = rot.slerp(q[i0], q[i0 + 1], w[:, None])             # (N, 24, 4)
+        # Only the frames either side of each time: the capture samples a few times per sweep
+        # from motions of hundreds of frames.
+        q_a = rot.axis_angle_to_quat(self.pose[i0])                 # (N, 24, 4)
+        q_b = rot.axis_angle_to_quat(self.pose[i0 + 1])
+        q_mid = rot.slerp(q_a, q_b, w[:, None])                     # (N, 24, 4)
         pose = rot.quat_to_axis_angle(q_mid)
         trans = (1.0 - w)[:, None] * self.trans[i0] + w[:, None] * self.trans[i0 + 1]
         return pose, trans

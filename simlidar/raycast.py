@@ -195,6 +195,14 @@ def _build_embree(vertices: np.ndarray, faces: np.ndarray, fast: bool = True, de
     return scene
 
 
+def _unit_normals(vertices, faces) -> np.ndarray:
+    """(F, 3) float32 unit normals of triangles (zero-area ones get a zero vector)."""
+    tri = vertices[faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return (n / np.where(length > 0, length, 1.0)).astype(np.float32)
+
+
 def _as_pose(rotation, translation):
     r = np.eye(3) if rotation is None else np.asarray(rotation, dtype=np.float64)
     t = np.zeros(3) if translation is None else np.asarray(translation, dtype=np.float64)
@@ -223,14 +231,26 @@ class EmbreeMesh:
         self.identity = bool(np.array_equal(self.rotation, np.eye(3))
                              and not self.translation.any())
         if _built is None:
-            tri = mesh.triangles
-            n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-            length = np.linalg.norm(n, axis=1, keepdims=True)
             _built = (_build_embree(mesh.vertices, mesh.faces, deforming=deforming),
-                      (n / np.where(length > 0, length, 1.0)).astype(np.float32),
-                      mesh.vertices.min(axis=0), mesh.vertices.max(axis=0))
+                      {}, mesh.vertices.min(axis=0), mesh.vertices.max(axis=0))
         self._built = _built
-        self.scene, self.normals, self.lo, self.hi = _built
+        self.scene, self._normal_cache, self.lo, self.hi = _built
+
+    @property
+    def normals(self) -> np.ndarray:
+        """(F, 3) float32 unit normals of every triangle, local frame (computed once)."""
+        if "all" not in self._normal_cache:
+            self._normal_cache["all"] = _unit_normals(self.mesh.vertices, self.mesh.faces)
+        return self._normal_cache["all"]
+
+    def normals_of(self, triangles) -> np.ndarray:
+        """(K, 3) float32 unit normals of the given triangles, local frame.
+
+        A mesh rebuilt every frame has only a few hit triangles: those are computed, not all.
+        """
+        if "all" in self._normal_cache or len(triangles) > len(self.mesh.faces) // 8:
+            return self.normals[triangles]
+        return _unit_normals(self.mesh.vertices, self.mesh.faces[triangles])
 
     def moved(self, rotation, translation) -> "EmbreeMesh":
         """The same built scene under another rigid pose: no rebuild."""
@@ -449,64 +469,40 @@ def cast(origins, directions, max_range: float, static: StaticScene | None = Non
 
 
 def _gather(origins, d32, best, src, prim, targets, sources, threads=1) -> Hits:
+    """Labels, points, facing normals and incidence of the nearest hits.
+
+    Each source's labels are taken for the rays it won only: no table of every triangle of
+    every source (the static scene alone has tens of thousands) is assembled per call.
+    """
     n = len(best)
     names: list[str] = []
     for t in targets:
         names += [m for m in t.mesh.material_names if m not in names]
-    # One label table for all sources, row 0 for misses: a ray's row is its source's start
-    # plus its triangle, so every label is one take over the rays.
-    tables = {key: [] for key in ("normal", "instance", "semantic", "part", "geom", "material")}
-    miss = {"normal": np.full((1, 3), np.nan, np.float32), "instance": [NO_HIT],
-            "semantic": [int(Semantic.UNLABELLED)], "part": [NO_PART], "geom": [-1],
-            "material": [-1]}
-    dtypes = {"normal": np.float32, "instance": np.int32, "semantic": np.int16,
-              "part": np.int16, "geom": np.int32, "material": np.int16}
-    for key in tables:
-        tables[key].append(np.asarray(miss[key], dtypes[key]))
-    start = np.zeros(max(sources, default=0) + 2, np.int32)  # indexed by source + 1
-    start[0] = 1  # a miss: source -1, triangle -1 -> row 0
-    total = 1
+    normal = np.full((n, 3), np.nan, np.float32)
+    labels = {"instance": np.full(n, NO_HIT, np.int32), "semantic": np.full(n, int(Semantic.UNLABELLED), np.int16),
+              "part": np.full(n, NO_PART, np.int16), "geom": np.full(n, -1, np.int32),
+              "material": np.full(n, -1, np.int16)}
     for k, t in zip(sources, targets):
+        rays = np.flatnonzero(src == k)
+        if len(rays) == 0:
+            continue
+        tri = prim[rays]
         m = t.mesh
-        start[k + 1] = total
-        total += len(m.faces)
-        tables["normal"].append(t.normals if t.identity
-                                else t.normals @ t.rotation.T.astype(np.float32))
+        nrm = t.normals_of(tri)
+        normal[rays] = nrm if t.identity else nrm @ t.rotation.T.astype(np.float32)
         for key in ("instance", "semantic", "part", "geom"):
-            tables[key].append(getattr(m, key))
+            labels[key][rays] = getattr(m, key)[tri]
         remap = np.array([names.index(x) for x in m.material_names], np.int16)
-        tables["material"].append(remap[m.material])
-    tables = {key: np.concatenate(parts) for key, parts in tables.items()}
-    rng = np.empty(n, np.float32)
-    point = np.empty((n, 3), np.float64)
-    incidence = np.empty(n, np.float32)
-    out = {key: np.empty((n,) + t.shape[1:], t.dtype) for key, t in tables.items()}
-
-    def work(a, b):
-        hit = src[a:b] >= 0
-        row = np.take(start, src[a:b] + 1) + prim[a:b]
-        for key, table in tables.items():
-            np.take(table, row, axis=0, out=out[key][a:b])
-        d = d32[a:b]
-        t = best[a:b]
-        rng[a:b] = np.where(hit, t, np.float32(np.inf))
-        o = origins if origins.ndim == 1 else origins[a:b]
-        np.add(o, np.where(hit, t, np.float32(np.nan))[:, None] * d, out=point[a:b])
-        nrm = out["normal"][a:b]
-        cos = nrm[:, 0] * d[:, 0] + nrm[:, 1] * d[:, 1] + nrm[:, 2] * d[:, 2]
-        # Face the ray: Embree hits both sides, the label of a surface does not depend on it.
-        np.negative(nrm, out=nrm, where=(cos > 0)[:, None])
-        np.arccos(np.minimum(np.abs(cos), np.float32(1.0)), out=incidence[a:b])
-
-    chunks = max(1, min(threads * _CHUNKS_PER_THREAD, n // _MIN_RAYS_PER_THREAD))
-    bounds = np.linspace(0, n, chunks + 1).astype(int)
-    if chunks == 1 or threads <= 1:
-        work(0, n)
-    else:
-        list(_pool(threads).map(lambda k: work(bounds[k], bounds[k + 1]), range(chunks)))
-    return Hits(rng, point, out["normal"], incidence, out["instance"], out["semantic"],
-                out["part"], out["geom"], out["material"], tuple(names or [DEFAULT_MATERIAL]),
-                src, prim)
+        labels["material"][rays] = remap[m.material[tri]]
+    hit = src >= 0
+    rng = np.where(hit, best, np.float32(np.inf)).astype(np.float32)
+    point = origins + np.where(hit, best, np.float32(np.nan))[:, None].astype(np.float64) * d32
+    cos = np.einsum("ij,ij->i", normal, d32)
+    # Face the ray: Embree hits both sides, the label of a surface does not depend on it.
+    np.negative(normal, out=normal, where=(cos > 0)[:, None])
+    incidence = np.arccos(np.minimum(np.abs(cos), np.float32(1.0))).astype(np.float32)
+    return Hits(rng, point, normal, incidence, labels["instance"], labels["semantic"], labels["part"],
+                labels["geom"], labels["material"], tuple(names or [DEFAULT_MATERIAL]), src, prim)
 
 
 def _azimuth_elevation(directions):

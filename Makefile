@@ -8,21 +8,22 @@ STAMP := $(VENV)/.installed
 # The CPU build that lies on disk on our machines; an unpinned torch would pull a CUDA build.
 TORCH_SPEC ?= torch==2.13.0
 
-.PHONY: setup run test test-fast bench clean-cache
+.PHONY: setup run test test-fast bench study-repr
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
 
 $(STAMP): pyproject.toml | $(PY)
-	$(PY) -m pip install -q --upgrade pip
 	$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q "$(TORCH_SPEC)"
 	$(PY) -m pip install -q -e ".[dev]"
 	touch $(STAMP)
 
 setup: $(STAMP)
 
+# The main job: a labelled training set of the street scene, then a look at it.
 run: setup
-	$(PY) -m simlidar.motion preview walk --out results/preview/walk.gif
+	$(PY) -m simlidar.generate --scene street --workers 2 --overwrite
+	$(PY) -m simlidar.preview data/street --sequence 0 --out results/preview/street_seq0.png
 	$(PY) -m simlidar.motion preview walk --out results/preview/walk.png
 
 test: setup
@@ -33,3 +34,11 @@ test-fast: setup
 
 bench: setup
 	$(PY) benchmarks/body_bench.py
+	$(PY) benchmarks/raycast_bench.py
+	$(PY) benchmarks/effects_bench.py
+	$(PY) benchmarks/generate_bench.py
+	$(PY) benchmarks/bezier_bench.py
+
+# The paper's Fig. 2 on the procedural motions (add ARGS="--amass DIR" for AMASS files).
+study-repr: setup
+	$(PY) -m studies.representation_error --quick $(ARGS)

@@ -28,7 +28,8 @@ from bmlicap.ik import IKConfig, STGCNIK
 from bmlicap.pointnet2 import PointNet2Config, PointNet2Encoder
 from simlidar.skeleton import NUM_JOINTS
 
-__all__ = ["MODELS", "SIZES", "LiDARCapConfig", "LiDARCapOutput", "LiDARCap", "make_config", "build_model"]
+__all__ = ["MODELS", "SIZES", "LiDARCapConfig", "LiDARCapOutput", "LiDARCap", "make_config", "build_model",
+           "with_encoder", "mean_pose", "trivial_joints"]
 
 MODELS = ("lidarcap", "lidarcap-transformer")
 SIZES = ("small", "paper")
@@ -159,3 +160,43 @@ def build_model(cfg: LiDARCapConfig) -> LiDARCap:
 def with_encoder(cfg: LiDARCapConfig, encoder: PointNet2Config) -> LiDARCapConfig:
     """``cfg`` with another encoder, the IK's feature width following it."""
     return replace(cfg, encoder=encoder, ik=replace(cfg.ik, feature_dim=encoder.out_features))
+
+
+# ----------------------------------------------------------------------------- the trivial baseline
+
+def mean_pose(pose: torch.Tensor) -> torch.Tensor:
+    """The mean of many SMPL poses, joint by joint: the rotation nearest (Frobenius) to the mean of
+    their rotation matrices (the chordal L2 mean; averaging axis-angle vectors would not be a
+    rotation average).
+
+    pose : (N, 24, 3) axis-angle radians -> (24, 3) axis-angle radians
+    """
+    from bmlicap.rotation6d import axis_angle_to_matrix, matrix_to_axis_angle
+
+    if pose.ndim != 3 or pose.shape[1:] != (NUM_JOINTS, 3) or len(pose) == 0:
+        raise ValueError(f"pose has shape {tuple(pose.shape)}, expected (N > 0, 24, 3)")
+    M = axis_angle_to_matrix(pose.double()).mean(0)  # (24, 3, 3)
+    U, _, Vh = torch.linalg.svd(M)
+    d = torch.sign(torch.linalg.det(U @ Vh))  # keep a proper rotation
+    S = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1))
+    return matrix_to_axis_angle((U @ S @ Vh).float())
+
+
+def trivial_joints(pose: torch.Tensor, betas: torch.Tensor, points: torch.Tensor, mask: torch.Tensor,
+                   body=None) -> torch.Tensor:
+    """The trivial baseline: one fixed pose with its pelvis placed at each frame's point centroid.
+
+    pose : (24, 3) axis-angle (the mean training pose); betas : (..., T, 10)
+    points : (..., T, N, 3) metres; mask : (..., T, N) bool, the measured points (a frame with
+        none puts the pelvis at the origin of the points' frame)
+
+    Returns (..., T, 24, 3) metres in the frame of the points.
+    """
+    from bmlicap.ik import forward_kinematics
+    from bmlicap.rotation6d import axis_angle_to_matrix
+
+    R = axis_angle_to_matrix(pose).expand(betas.shape[:-1] + (NUM_JOINTS, 3, 3))  # (..., T, 24, 3, 3)
+    J = forward_kinematics(R, betas, body=body)  # (..., T, 24, 3)
+    m = mask.to(points.dtype)[..., None]  # (..., T, N, 1)
+    centroid = (points * m).sum(-2) / m.sum(-2).clamp(min=1.0)  # (..., T, 3)
+    return J - J[..., :1, :] + centroid[..., None, :]

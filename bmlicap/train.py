@@ -1,0 +1,586 @@
+"""Train LiDARCap (or its transformer variant) on windows of one or several datasets.
+
+Command line::
+
+    python -m bmlicap.train --model lidarcap|lidarcap-transformer --config small|paper|FILE.yaml
+        --data A.h5 [--data B.h5:0.3 ...] [--val V.h5 ...] [--init-encoder ENC.pt] --out runs/X
+        [--epochs N] [--max-minutes M] [--stop-after E] [--resume] [--seed S] [--set KEY=VALUE ...]
+        [--device cpu|cuda] [--quiet]
+
+- ``--data PATH[:RATIO]``: any file or folder ``bmlicap.data.read`` reads; several are mixed by
+  ratio (default 1 each) through ``bmlicap.data.MixedSampler``.
+- Validation: ``--val`` files, else a held-out share (``val_fraction``) of each dataset's
+  *sequences* (chosen with the seed; a dataset of one sequence gives its last frames instead).
+  ``best.pt`` is the epoch with the lowest validation MPJPE (mm, root-aligned, joints by forward
+  kinematics of the predicted rotations with the ground-truth betas).
+- ``--config``: a named configuration (:func:`preset`) or a YAML file holding any part of a
+  :class:`TrainConfig` as a mapping (over the named one of ``--model``'s small configuration);
+  ``--set optim.lr=3e-4`` overrides one field (YAML value), repeatable; ``--epochs`` sets
+  ``optim.epochs``.
+- Run folder ``--out``: ``config.json`` (the whole configuration, model, seed, data, command),
+  ``log.csv`` (one row per epoch), ``tb/`` (TensorBoard, when it imports), ``last.pt`` (after
+  every epoch, and where ``--max-minutes`` / ``--stop-after`` stop), ``best.pt``. Checkpoints are
+  written atomically and load with ``torch.load(..., weights_only=True)`` (``bmlicap.checkpoint``).
+- ``--resume``: continue the run in ``--out`` from ``last.pt`` (model, optimiser, scheduler, AMP
+  scaler, generator states, position inside the epoch), with the configuration stored there; the
+  result is the same as a run never stopped. A flag that contradicts the stored run is refused.
+- ``--max-minutes M``: stop after the step that passes M minutes (the schedule still spans
+  ``optim.epochs``; ``--resume`` finishes it). ``--stop-after E``: stop after epoch E (1-based).
+- Mixed precision (bfloat16 autocast, float16 with a gradient scaler where bf16 is missing) on
+  CUDA only; gradient clipping by global norm.
+- Under ``torchrun`` with ``WORLD_SIZE > 1``: DistributedDataParallel (NCCL on GPUs, Gloo on
+  CPUs); each rank takes every WORLD_SIZE-th window of the epoch's draw, rank 0 validates, logs
+  and saves. Alone it is a plain single process.
+
+Bad input: one line on stderr and exit status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import pathlib
+import random
+import sys
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import torch
+
+from bmlicap import data as bdata
+from bmlicap.augment import AugmentConfig, Augment
+from bmlicap.baselines import MODELS, SIZES, LiDARCap, LiDARCapConfig, make_config, mean_pose
+from bmlicap.checkpoint import load_checkpoint, load_state_strict, save_checkpoint
+from bmlicap.configs import diff, from_dict, load_yaml, override, to_dict
+from bmlicap.losses import LossConfig, lidarcap_loss
+
+__all__ = ["OptimConfig", "TrainConfig", "preset", "parse_data_spec", "split_sequences", "build_datasets",
+           "model_joints", "validate", "main"]
+
+SCHEDULES = ("cosine", "step", "none")
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """AdamW and its schedule.
+
+    lr, weight_decay : AdamW's; batch_size : windows per step (per rank under DDP)
+    epochs : passes over ``samples_per_epoch`` windows
+    schedule : "cosine" (linear warm-up, then cosine to ``min_lr_ratio * lr``, per step),
+        "step" (times ``gamma`` every ``step_epochs``) or "none"
+    clip_grad : maximum global gradient norm (0: off); amp : mixed precision on CUDA
+    """
+    lr: float = 1e-4
+    weight_decay: float = 1e-4
+    batch_size: int = 8
+    epochs: int = 200
+    schedule: str = "cosine"
+    warmup_steps: int = 0
+    min_lr_ratio: float = 0.01
+    step_epochs: int = 50
+    gamma: float = 0.5
+    clip_grad: float = 1.0
+    amp: bool = True
+
+    def __post_init__(self):
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"optim.schedule is {self.schedule!r}, expected one of {SCHEDULES}")
+        if self.batch_size < 1 or self.epochs < 1:
+            raise ValueError(f"optim.batch_size {self.batch_size} and optim.epochs {self.epochs} must be >= 1")
+        if not self.lr > 0:
+            raise ValueError(f"optim.lr is {self.lr}, expected > 0")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a run depends on besides data paths and seed (both recorded beside it).
+
+    model : "lidarcap" | "lidarcap-transformer"; size : the preset it started from
+    net : the network; window : how windows are cut (``window.stride`` for training windows;
+        validation always uses non-overlapping ones); augment : training augmentation or None
+    loss, optim : see their classes
+    val_fraction : share of each dataset's sequences held out when no ``--val`` is given
+    samples_per_epoch : windows drawn per epoch (None: as many as the training sets hold)
+    """
+    model: str = "lidarcap"
+    size: str = "small"
+    net: LiDARCapConfig = field(default_factory=LiDARCapConfig)
+    window: bdata.WindowConfig = field(default_factory=bdata.WindowConfig)
+    augment: AugmentConfig | None = field(default_factory=AugmentConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    val_fraction: float = 0.15
+    samples_per_epoch: int | None = None
+
+    def __post_init__(self):
+        if self.model not in MODELS:
+            raise ValueError(f"model is {self.model!r}, expected one of {MODELS}")
+        if not 0 <= self.val_fraction < 1:
+            raise ValueError(f"val_fraction is {self.val_fraction}, expected in [0, 1)")
+
+
+def preset(model: str = "lidarcap", size: str = "small") -> TrainConfig:
+    """The named training configuration.
+
+    paper: REFERENCE.md section 3 (16 frames of 512 points, batch 8, lr 1e-4, weight decay 1e-4,
+    200 epochs; AdamW in place of Adam). small: 16 frames of 256 points, windows every 4 frames,
+    batch 8, lr 1e-3, 30 epochs, sized for 2 CPU cores.
+    """
+    net = make_config(model, size)
+    if size == "paper":
+        return TrainConfig(model=model, size=size, net=net, window=bdata.WindowConfig(16, None, 512),
+                           optim=OptimConfig(lr=1e-4, weight_decay=1e-4, batch_size=8, epochs=200))
+    return TrainConfig(model=model, size=size, net=net, window=bdata.WindowConfig(16, 4, 256),
+                       optim=OptimConfig(lr=1e-3, weight_decay=1e-4, batch_size=8, epochs=30, warmup_steps=20))
+
+
+# ----------------------------------------------------------------------------- data
+
+def parse_data_spec(text: str) -> tuple[str, float]:
+    """"PATH" or "PATH:RATIO" -> (path, ratio)."""
+    path, sep, tail = str(text).rpartition(":")
+    if sep and path:
+        try:
+            ratio = float(tail)
+        except ValueError:
+            return str(text), 1.0  # a colon inside the path
+        if not ratio >= 0 or not math.isfinite(ratio):
+            raise ValueError(f"--data {text!r}: ratio {tail!r} must be a non-negative number")
+        return path, ratio
+    return str(text), 1.0
+
+
+def split_sequences(seqs: list, fraction: float, rng: np.random.Generator) -> tuple[list, list]:
+    """Hold out ``fraction`` of the sequences (at least one when there are two or more; none at
+    fraction 0). A lone sequence is cut in time: its last ``fraction`` of frames validate."""
+    if fraction <= 0 or not seqs:
+        return list(seqs), []
+    if len(seqs) == 1:
+        s = seqs[0]
+        cut = int(round(len(s) * (1 - fraction)))
+        if cut <= 0 or cut >= len(s):
+            return list(seqs), []
+
+        def part(a, b, tag):
+            return replace(s, name=f"{s.name}[{tag}]", pose=s.pose[a:b], betas=s.betas[a:b], trans=s.trans[a:b],
+                           points=s.points[a:b], joints=None if s.joints is None else s.joints[a:b],
+                           extras={k: v[a:b] for k, v in s.extras.items()})
+        return [part(0, cut, "train")], [part(cut, len(s), "val")]
+    n_val = min(len(seqs) - 1, max(1, int(round(fraction * len(seqs)))))
+    order = rng.permutation(len(seqs))
+    val = set(order[:n_val].tolist())
+    return [s for i, s in enumerate(seqs) if i not in val], [s for i, s in enumerate(seqs) if i in val]
+
+
+class _Concat:
+    """Windows of several WindowDatasets laid end to end (MixedSampler's index order)."""
+
+    def __init__(self, parts):
+        self.parts = parts
+        self.offsets = np.cumsum([0] + [len(p) for p in parts])
+
+    def __len__(self):
+        return int(self.offsets[-1])
+
+    def set_epoch(self, e):
+        for p in self.parts:
+            p.set_epoch(e)
+
+    def window(self, i):
+        k = int(np.searchsorted(self.offsets, i, side="right") - 1)
+        return self.parts[k].window(int(i - self.offsets[k]))
+
+
+def build_datasets(cfg: TrainConfig, data_specs, val_paths, seed: int, log=print):
+    """(train _Concat, its ratios, val WindowDataset, training sequences) from the command's specs."""
+    rng = np.random.default_rng(seed)
+    train_parts, ratios, val_seqs, train_seqs = [], [], [], []
+    aug = Augment(cfg.augment) if cfg.augment is not None else None
+    for path, ratio in data_specs:
+        seqs = bdata.read(path)
+        tr, va = (seqs, []) if val_paths else split_sequences(seqs, cfg.val_fraction, rng)
+        ds = bdata.WindowDataset(tr, cfg.window, augment=aug, seed=seed)
+        if len(ds) == 0:
+            raise ValueError(f"--data {path}: no training window of {cfg.window.frames} frames (sequences too short)")
+        log(f"data {path}: {len(seqs)} sequences, {len(tr)} train ({len(ds)} windows), {len(va)} held out, "
+            f"ratio {ratio}")
+        train_parts.append(ds), ratios.append(ratio), val_seqs.extend(va), train_seqs.extend(ds.sequences)
+    for path in val_paths:
+        val_seqs.extend(bdata.read(path))
+    val = bdata.WindowDataset(val_seqs, replace(cfg.window, stride=None), augment=None, seed=seed)
+    return _Concat(train_parts), ratios, val, train_seqs
+
+
+# ----------------------------------------------------------------------------- model pieces
+
+def model_joints(out, betas: torch.Tensor, body=None) -> torch.Tensor:
+    """Joints of the predicted rotations (forward kinematics with ``betas`` (B, T, 10)), their root
+    moved onto the regressed root joint: (B, T, 24, 3) metres in the frame of the points."""
+    from bmlicap.ik import forward_kinematics
+
+    J = forward_kinematics(out.rotmats.float(), betas.float(), body=body)  # (B, T, 24, 3)
+    return J - J[:, :, :1] + out.joints[:, :, :1].float()
+
+
+@torch.no_grad()
+def validate(net, val, batch_size: int, device, body=None) -> float:
+    """Mean per-joint error (mm, root-aligned) of ``model_joints`` over the validation windows."""
+    from bmlicap.metrics import mpjpe
+
+    if len(val) == 0:
+        return float("nan")
+    was = net.training
+    net.eval()
+    errs = []
+    for a in range(0, len(val), batch_size):
+        b = bdata.collate([val.window(i) for i in range(a, min(a + batch_size, len(val)))])
+        out = net(b["points"].to(device))
+        errs.append(mpjpe(model_joints(out, b["betas"].to(device), body), b["joints"]).reshape(-1))
+    net.train(was)
+    return float(np.concatenate(errs).mean())
+
+
+def _schedule(cfg: OptimConfig, steps_per_epoch: int):
+    total = max(1, cfg.epochs * steps_per_epoch)
+
+    def f(step: int) -> float:
+        if cfg.schedule == "none":
+            return 1.0
+        if cfg.schedule == "step":
+            return cfg.gamma ** (step // max(1, cfg.step_epochs * steps_per_epoch))
+        if step < cfg.warmup_steps:
+            return (step + 1) / cfg.warmup_steps
+        t = min(1.0, (step - cfg.warmup_steps) / max(1, total - cfg.warmup_steps))
+        return cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * t))
+    return f
+
+
+def _load_encoder(net: LiDARCap, path: str, ckpt: dict | None = None) -> None:
+    """Initialise ``net.encoder`` from an encoder checkpoint (``bmlicap.pretrain``) or a training one
+    (``ckpt``: that file, already loaded)."""
+    ckpt = load_checkpoint(path) if ckpt is None else ckpt
+    if ckpt.get("kind") == "encoder":
+        stored, state = ckpt["encoder_config"], ckpt["encoder"]
+    elif ckpt.get("kind") == "train":
+        stored = ckpt["config"]["net"]["encoder"]
+        state = {k[len("encoder."):]: v for k, v in ckpt["model"].items() if k.startswith("encoder.")}
+    else:
+        raise ValueError(f"{path}: a {ckpt.get('kind')!r} checkpoint holds no encoder")
+    d = diff(stored, to_dict(net.cfg.encoder))
+    if d is not None:
+        raise ValueError(f"--init-encoder {path}: its encoder differs from this model's at {d!r}")
+    load_state_strict(net.encoder, state, f"--init-encoder {path}")
+
+
+# ----------------------------------------------------------------------------- distributed
+
+def _dist_setup(device_arg: str | None):
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    local = int(os.environ.get("LOCAL_RANK", "0"))
+    cuda = torch.cuda.is_available() and device_arg != "cpu"
+    if device_arg == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda: no CUDA device is available")
+    device = torch.device(f"cuda:{local}" if cuda else "cpu")
+    if cuda:
+        torch.cuda.set_device(device)
+    if world > 1:
+        import torch.distributed as dist
+        dist.init_process_group("nccl" if cuda else "gloo")
+    return world, rank, device
+
+
+def _all_any(flag: bool, world: int, device) -> bool:
+    """True on every rank when any rank says True (so all ranks stop at the same step)."""
+    if world == 1:
+        return flag
+    import torch.distributed as dist
+    t = torch.tensor([1.0 if flag else 0.0], device=device)
+    dist.all_reduce(t, op=dist.ReduceOp.MAX)
+    return bool(t.item())
+
+
+def _broadcast_float(x: float, world: int, device) -> float:
+    if world == 1:
+        return x
+    import torch.distributed as dist
+    t = torch.tensor([x], dtype=torch.float64, device=device)
+    dist.broadcast(t, 0)
+    return float(t.item())
+
+
+# ----------------------------------------------------------------------------- the command
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m bmlicap.train", description=__doc__.split("\n\n")[0])
+    p.add_argument("--model", choices=MODELS, default=None, help="network (default lidarcap)")
+    p.add_argument("--config", default=None, help="small | paper | a YAML file (default small)")
+    p.add_argument("--data", action="append", default=[], help="PATH[:RATIO], repeatable")
+    p.add_argument("--val", action="append", default=[], help="validation file(s); default: held-out sequences")
+    p.add_argument("--init-encoder", default=None, help="encoder checkpoint (bmlicap.pretrain) to start from")
+    p.add_argument("--out", required=True, help="run folder")
+    p.add_argument("--epochs", type=int, default=None, help="sets optim.epochs")
+    p.add_argument("--max-minutes", type=float, default=None, help="stop after this much training time")
+    p.add_argument("--stop-after", type=int, default=None, help="stop after this epoch (1-based), as if interrupted")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from last.pt")
+    p.add_argument("--seed", type=int, default=None, help="run seed (default 0)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one configuration field, e.g. optim.lr=3e-4 (repeatable)")
+    p.add_argument("--device", choices=("cpu", "cuda"), default=None, help="default: cuda when available")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def _make_config(args) -> TrainConfig:
+    model = args.model or "lidarcap"
+    name = args.config or "small"
+    if name in SIZES:
+        cfg = preset(model, name)
+    else:
+        raw = load_yaml(name)
+        base = to_dict(preset(raw.get("model", model), raw.get("size", "small")))
+
+        def merge(a, b):
+            for k, v in b.items():
+                a[k] = merge(a[k], v) if isinstance(v, dict) and isinstance(a.get(k), dict) else v
+            return a
+        cfg = from_dict(TrainConfig, merge(base, raw))
+        if args.model and cfg.model != args.model:
+            raise ValueError(f"--model {args.model} but {name} says model {cfg.model!r}")
+    if args.overrides:
+        cfg = override(cfg, args.overrides)
+    if args.epochs is not None:
+        cfg = replace(cfg, optim=replace(cfg.optim, epochs=args.epochs))
+    if cfg.net.encoder.out_features != cfg.net.ik.feature_dim:
+        raise ValueError("net.ik.feature_dim must equal the encoder's output width")
+    return cfg
+
+
+def run(args, log=print) -> dict:
+    out_dir = pathlib.Path(args.out)
+    last_path = out_dir / "last.pt"
+    resume_ckpt = None
+    if args.resume:
+        if not last_path.is_file():
+            raise ValueError(f"--resume: {last_path} does not exist")
+        resume_ckpt = load_checkpoint(last_path, kind="train")
+        cfg = from_dict(TrainConfig, resume_ckpt["config"])
+        seed = int(resume_ckpt["seed"])
+        data_specs = [tuple(x) for x in resume_ckpt["data"]["train"]]
+        val_paths = list(resume_ckpt["data"]["val"])
+        init_encoder = resume_ckpt["data"].get("init_encoder")
+        # flags given again must agree with the stored run
+        given = {"seed": args.seed, "init_encoder": args.init_encoder}
+        if args.data:
+            given["data"] = [list(parse_data_spec(d)) for d in args.data]
+        # --config / --model name a whole configuration; --set / --epochs apply over the stored one
+        again = _make_config(args) if (args.config or args.model) else override(cfg, args.overrides)
+        if args.epochs is not None:
+            again = replace(again, optim=replace(again.optim, epochs=args.epochs))
+        d = diff(to_dict(again), to_dict(cfg))
+        if d is not None:
+            raise ValueError(f"--resume: the flags give another configuration than {last_path} (at {d!r})")
+        if given["seed"] is not None and given["seed"] != seed:
+            raise ValueError(f"--resume: --seed {args.seed} but the run used seed {seed}")
+        if "data" in given and given["data"] != [list(x) for x in data_specs]:
+            raise ValueError(f"--resume: --data differs from the run's {[f'{p}:{r}' for p, r in data_specs]}")
+    else:
+        if last_path.exists():
+            raise ValueError(f"--out {out_dir}: holds a run already (last.pt); pass --resume or another --out")
+        if not args.data:
+            raise ValueError("--data: give at least one dataset")
+        cfg = _make_config(args)
+        seed = 0 if args.seed is None else args.seed
+        data_specs = [parse_data_spec(d) for d in args.data]
+        val_paths = list(args.val)
+        init_encoder = args.init_encoder
+
+    # a bad encoder file fails before the data are read
+    enc_ckpt = load_checkpoint(init_encoder) if init_encoder and resume_ckpt is None else None
+    world, rank, device = _dist_setup(args.device)
+    main_rank = rank == 0
+    if not main_rank:
+        log = lambda *a, **k: None  # noqa: E731
+    torch.manual_seed(seed)
+    random.seed(seed)
+
+    train_set, ratios, val_set, train_seqs = build_datasets(cfg, data_specs, val_paths, seed, log)
+    n_samples = cfg.samples_per_epoch or len(train_set)
+    sampler = bdata.MixedSampler([len(p) for p in train_set.parts], ratios, n_samples, seed=seed)
+    B = cfg.optim.batch_size
+    steps_per_epoch = math.ceil(len(range(rank, n_samples, world)) / B)
+
+    from simlidar.body import load_body
+    body = load_body()
+    net = LiDARCap(cfg.net).to(device)
+    if init_encoder and resume_ckpt is None:
+        _load_encoder(net, init_encoder, enc_ckpt)
+        log(f"encoder initialised from {init_encoder}")
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, _schedule(cfg.optim, steps_per_epoch))
+    amp = cfg.optim.amp and device.type == "cuda"
+    amp_dtype = torch.float16 if amp and not torch.cuda.is_bf16_supported() else torch.bfloat16
+    scaler = torch.amp.GradScaler("cuda", enabled=amp and amp_dtype == torch.float16)
+
+    all_pose = torch.from_numpy(np.concatenate([s.pose for s in train_seqs]))
+    mpose = mean_pose(all_pose)
+    mbetas = torch.from_numpy(np.concatenate([s.betas for s in train_seqs]).mean(0))
+
+    epoch, batch0, global_step, best = 0, 0, 0, float("inf")
+    sums, count = {"loss": 0.0, "rot": 0.0, "fk": 0.0, "joints": 0.0}, 0  # the epoch's running loss sums
+    if resume_ckpt is not None:
+        load_state_strict(net, resume_ckpt["model"], f"{last_path}")
+        opt.load_state_dict(resume_ckpt["optimizer"])
+        sched.load_state_dict(resume_ckpt["scheduler"])
+        scaler.load_state_dict(resume_ckpt["scaler"])
+        epoch, batch0 = int(resume_ckpt["epoch"]), int(resume_ckpt["batch"])
+        global_step, best = int(resume_ckpt["global_step"]), float(resume_ckpt["best"])
+        rng = resume_ckpt["rng"]
+        torch.set_rng_state(rng["torch"])
+        if device.type == "cuda" and rng.get("cuda") is not None:
+            torch.cuda.set_rng_state(rng["cuda"][min(rank, len(rng["cuda"]) - 1)], device)
+        random.setstate(rng["python"])
+        if batch0:  # the running means of the epoch it stopped in
+            sums, count = dict(resume_ckpt["partial"]["sums"]), int(resume_ckpt["partial"]["count"])
+        log(f"resumed {last_path}: epoch {epoch + 1}, batch {batch0}, step {global_step}, best {best:.1f} mm")
+
+    model = net
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel as DDP
+        model = DDP(net, device_ids=[device.index] if device.type == "cuda" else None)
+
+    record = {"model": cfg.model, "seed": seed, "config": to_dict(cfg),
+              "data": {"train": [[p, r] for p, r in data_specs], "val": val_paths, "init_encoder": init_encoder},
+              "world_size": world, "device": str(device), "torch": torch.__version__, "argv": sys.argv}
+    tb = None
+    if main_rank:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        if resume_ckpt is None:
+            (out_dir / "config.json").write_text(json.dumps(record, indent=2) + "\n")
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+            tb = SummaryWriter(str(out_dir / "tb"))
+        except Exception:  # noqa: BLE001  (tensorboard not installed: the CSV log is enough)
+            tb = None
+
+    def checkpoint(path, epoch_, batch_, val):
+        cuda_states = None
+        if device.type == "cuda":
+            cuda_states = [torch.cuda.get_rng_state(device)]
+        save_checkpoint(path, {
+            "kind": "train", "model_name": cfg.model, "config": to_dict(cfg), "seed": seed, "data": record["data"],
+            "model": net.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+            "scaler": scaler.state_dict(),
+            "rng": {"torch": torch.get_rng_state(), "cuda": cuda_states, "python": random.getstate()},
+            "epoch": epoch_, "batch": batch_, "global_step": global_step, "best": best, "val_mpjpe": val,
+            "mean_pose": mpose, "mean_betas": mbetas, "partial": {"sums": dict(sums), "count": count}})
+
+    log_path = out_dir / "log.csv"
+    fields = ["epoch", "step", "lr", "loss", "rot", "fk", "joints", "val_mpjpe_mm", "minutes"]
+    if main_rank and not log_path.exists():
+        with open(log_path, "w", newline="") as f:
+            csv.writer(f).writerow(fields)
+
+    t0 = time.monotonic()
+    deadline = None if args.max_minutes is None else t0 + 60.0 * args.max_minutes
+    stopped = False
+    val = float("nan")
+    from tqdm import tqdm
+
+    net.train()
+    while epoch < cfg.optim.epochs and not stopped:
+        sampler.set_epoch(epoch)
+        train_set.set_epoch(epoch)
+        idx = list(sampler)[rank::world]
+        batches = [idx[a:a + B] for a in range(0, len(idx), B)]
+        if batch0 == 0:
+            sums, count = {"loss": 0.0, "rot": 0.0, "fk": 0.0, "joints": 0.0}, 0
+        bar = tqdm(total=len(batches), initial=batch0, desc=f"epoch {epoch + 1}/{cfg.optim.epochs}",
+                   disable=True if (args.quiet or not main_rank) else None, leave=False)
+        for k in range(batch0, len(batches)):
+            b = bdata.collate([train_set.window(i) for i in batches[k]])
+            with torch.autocast(device.type, dtype=amp_dtype, enabled=amp):
+                out = model(b["points"].to(device, non_blocking=True))
+            gt = {key: b[key].to(device) for key in ("pose", "betas", "joints")}
+            loss, terms = lidarcap_loss(out, gt, cfg.loss, body=body)
+            opt.zero_grad(set_to_none=True)
+            scaler.scale(loss).backward()
+            if cfg.optim.clip_grad > 0:
+                scaler.unscale_(opt)
+                torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.optim.clip_grad)
+            scaler.step(opt)
+            scaler.update()
+            sched.step()
+            global_step += 1
+            sums["loss"] += loss.item()
+            for key, v in terms.items():
+                sums[key] += v.item()
+            count += 1
+            bar.update(1)
+            bar.set_postfix(loss=f"{sums['loss'] / count:.4f}")
+            over = (deadline is not None and time.monotonic() > deadline)
+            if _all_any(over, world, device) and k + 1 < len(batches):
+                stopped = True
+                batch0 = k + 1
+                break
+        bar.close()
+        if stopped:  # mid-epoch: keep the place, no validation (it belongs to whole epochs)
+            if main_rank:
+                checkpoint(last_path, epoch, batch0, float("nan"))
+            log(f"stopped by --max-minutes in epoch {epoch + 1} after batch {batch0}; --resume continues")
+            break
+        batch0 = 0
+        epoch += 1
+        val = validate(net, val_set, B, device, body) if main_rank else float("nan")
+        val = _broadcast_float(val, world, device)
+        minutes = (time.monotonic() - t0) / 60.0
+        if main_rank:
+            means = {key: v / max(count, 1) for key, v in sums.items()}
+            row = [epoch, global_step, sched.get_last_lr()[0], means["loss"], means["rot"], means["fk"],
+                   means["joints"], val, round(minutes, 3)]
+            with open(log_path, "a", newline="") as f:
+                csv.writer(f).writerow(row)
+            if tb is not None:
+                for key, v in means.items():
+                    tb.add_scalar(f"train/{key}", v, global_step)
+                tb.add_scalar("val/mpjpe_mm", val, global_step)
+                tb.add_scalar("lr", sched.get_last_lr()[0], global_step)
+            improved = math.isfinite(val) and val < best
+            if improved or not math.isfinite(val):  # without validation windows, best is the last
+                best = val if improved else best
+                checkpoint(out_dir / "best.pt", epoch, 0, val)
+            checkpoint(last_path, epoch, 0, val)
+            log(f"epoch {epoch}/{cfg.optim.epochs}  loss {means['loss']:.4f} (rot {means['rot']:.4f} fk "
+                f"{means['fk']:.5f} joints {means['joints']:.5f})  val MPJPE {val:.1f} mm  best {best:.1f} mm  "
+                f"{minutes:.1f} min")
+        if args.stop_after is not None and epoch >= args.stop_after and epoch < cfg.optim.epochs:
+            log(f"stopped after epoch {epoch} (--stop-after); --resume continues")
+            stopped = True
+        elif deadline is not None and _all_any(time.monotonic() > deadline, world, device) \
+                and epoch < cfg.optim.epochs:
+            log(f"stopped by --max-minutes after epoch {epoch}; --resume continues")
+            stopped = True
+    if tb is not None:
+        tb.close()
+    if world > 1:
+        import torch.distributed as dist
+        dist.barrier()
+        dist.destroy_process_group()
+    return {"epoch": epoch, "best": best, "val_mpjpe": val, "stopped": stopped, "out": str(out_dir)}
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        run(args)
+    except ValueError as e:  # includes DatasetFormatError: bad input, one line
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

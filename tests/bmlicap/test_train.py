@@ -1,0 +1,144 @@
+"""bmlicap.train on a tiny simlidar file: a run, resume continuing identically (between epochs and
+inside one), checkpoints readable with weights_only, and one clear line for bad input."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from bmlicap import train
+from bmlicap.configs import from_dict, override, to_dict
+from simlidar.dataset import DatasetWriter, SequenceInfo
+
+P = 32
+TINY = ["--set", "window.frames=4", "--set", "window.points=32", "--set", "window.stride=2",
+        "--set", "optim.batch_size=3", "--set", "optim.warmup_steps=2", "--set", "optim.lr=3e-3"]
+
+
+def write_tiny_dataset(path, sequences=4, frames=10, seed=0, points=P):
+    """A simlidar file of a few random-walk people: points scattered about their joints."""
+    from simlidar.body import load_body
+    body = load_body()
+    rng = np.random.default_rng(seed)
+    w = DatasetWriter(path, config={"test": True}, seed=seed, points=points)
+    for k in range(sequences):
+        pose = (0.15 * rng.normal(size=(frames, 72))).astype(np.float32)
+        pose[:, :3] = [0.0, 0.0, rng.uniform(-np.pi, np.pi)]
+        trans = (np.array([8.0 + k, 0.5 * k, 0.0]) + np.cumsum(0.05 * rng.normal(size=(frames, 3)), 0)).astype(np.float32)
+        betas = np.zeros((frames, 10), np.float32)
+        _, joints = body.forward(pose.reshape(frames, 24, 3), betas, trans)
+        clouds = (joints[:, rng.integers(0, 24, points)] + 0.03 * rng.normal(size=(frames, points, 3))).astype(np.float32)
+        w.write_sequence(SequenceInfo(k, "test", "vlp16", "walk", 10.0, k), {
+            "pose": pose, "shape": betas, "trans": trans, "full_joints": joints - trans[:, None],
+            "point_clouds": clouds, "points_num": np.full(frames, points, np.int32),
+            "body_label": np.ones((frames, points), np.uint8),
+            "body_part": rng.integers(0, 24, (frames, points)).astype(np.int8),
+            "visible_share": np.full(frames, 0.4, np.float32), "joint_visibility": np.full((frames, 24), 0.4, np.float32),
+            "sensor_rotation": np.tile(np.eye(3, dtype=np.float32), (frames, 1, 1)),
+            "sensor_origin": np.zeros((frames, 3), np.float32), "timestamp": np.arange(frames) / 10.0})
+    return w.finalize()
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    return write_tiny_dataset(tmp_path_factory.mktemp("data") / "tiny.h5")
+
+
+@pytest.fixture(scope="module")
+def straight(tiny, tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "straight"
+    assert train.main(["--data", str(tiny), "--out", str(out), "--epochs", "2", "--quiet", "--seed", "3"] + TINY) == 0
+    return out
+
+
+def _weights(path):
+    return torch.load(path, weights_only=True)["model"]
+
+
+def _same(a, b):
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
+def test_a_run_writes_its_folder(straight):
+    assert {p.name for p in straight.iterdir()} >= {"config.json", "log.csv", "last.pt", "best.pt"}
+    rec = json.loads((straight / "config.json").read_text())
+    assert rec["seed"] == 3 and rec["model"] == "lidarcap" and rec["config"]["window"]["points"] == 32
+    cfg = from_dict(train.TrainConfig, rec["config"])  # the record rebuilds the configuration
+    assert cfg.optim.epochs == 2 and cfg.net == train.preset().net
+    rows = (straight / "log.csv").read_text().strip().splitlines()
+    assert rows[0].startswith("epoch,step,lr,loss") and len(rows) == 3
+    ck = torch.load(straight / "last.pt", weights_only=True)  # plain data only
+    assert ck["epoch"] == 2 and ck["batch"] == 0 and ck["kind"] == "train" and ck["mean_pose"].shape == (24, 3)
+    best = torch.load(straight / "best.pt", weights_only=True)
+    assert best["val_mpjpe"] == min(float(r.split(",")[7]) for r in rows[1:])
+
+
+def test_resume_between_epochs_continues_identically(tiny, straight, tmp_path):
+    out = tmp_path / "resumed"
+    base = ["--data", str(tiny), "--out", str(out), "--epochs", "2", "--quiet", "--seed", "3"] + TINY
+    assert train.main(base + ["--stop-after", "1"]) == 0
+    assert torch.load(out / "last.pt", weights_only=True)["epoch"] == 1
+    assert train.main(["--out", str(out), "--resume", "--quiet"]) == 0
+    _same(_weights(out / "last.pt"), _weights(straight / "last.pt"))
+    # the log too: the same rows but the wall-clock column
+    assert [r.split(",")[:8] for r in (out / "log.csv").read_text().splitlines()] == \
+        [r.split(",")[:8] for r in (straight / "log.csv").read_text().splitlines()]
+
+
+def test_resume_inside_an_epoch_continues_identically(tiny, straight, tmp_path):
+    out = tmp_path / "cut"
+    base = ["--data", str(tiny), "--out", str(out), "--epochs", "2", "--quiet", "--seed", "3"] + TINY
+    assert train.main(base + ["--max-minutes", "0"]) == 0  # stops after the first step
+    ck = torch.load(out / "last.pt", weights_only=True)
+    assert (ck["epoch"], ck["batch"], ck["global_step"]) == (0, 1, 1)
+    assert train.main(["--out", str(out), "--resume", "--quiet"]) == 0
+    _same(_weights(out / "last.pt"), _weights(straight / "last.pt"))
+
+
+def test_bad_input_is_one_line(tiny, straight, tmp_path, capsys):
+    def fails(argv, match):
+        capsys.readouterr()
+        assert train.main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and match in err, err
+
+    fails(["--data", str(tiny), "--out", str(straight), "--quiet"], "--resume")  # a run already there
+    fails(["--out", str(straight), "--resume", "--seed", "4", "--quiet"], "seed")
+    fails(["--out", str(straight), "--resume", "--set", "optim.lr=1.0", "--quiet"], "optim.lr")
+    fails(["--data", str(tmp_path / "nope.h5"), "--out", str(tmp_path / "r"), "--quiet"], "nope.h5")
+    fails(["--data", str(tiny), "--out", str(tmp_path / "r"), "--set", "optim.nope=1"], "optim.nope")
+    # an encoder of another width, and a file that is no checkpoint
+    fails(["--data", str(tiny), "--out", str(tmp_path / "r"), "--init-encoder", str(straight / "last.pt"),
+           "--config", "paper", "--quiet"] + TINY, "encoder")
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"nonsense")
+    fails(["--data", str(tiny), "--out", str(tmp_path / "r"), "--init-encoder", str(junk), "--quiet"] + TINY, "junk.pt")
+    # mismatched weights through the library: one line naming the difference
+    ck = torch.load(straight / "last.pt", weights_only=True)
+    from bmlicap.baselines import LiDARCap, make_config
+    from bmlicap.checkpoint import load_state_strict
+    with pytest.raises(ValueError, match="does not match the model: .*another shape"):
+        load_state_strict(LiDARCap(make_config("lidarcap", "paper")), ck["model"], "last.pt")
+
+
+def test_init_encoder_loads_the_weights(tiny, straight, tmp_path):
+    out = tmp_path / "init"
+    assert train.main(["--data", str(tiny), "--out", str(out), "--epochs", "1", "--quiet", "--init-encoder",
+                       str(straight / "best.pt")] + TINY + ["--set", "optim.lr=1e-12", "--set", "optim.weight_decay=0"]) == 0
+    a, b = _weights(out / "last.pt"), _weights(straight / "best.pt")
+    conv = "encoder.levels.0.mlp.0.weight"
+    torch.testing.assert_close(a[conv], b[conv], atol=1e-6, rtol=0)
+
+
+def test_config_round_trip_and_helpers():
+    for model in ("lidarcap", "lidarcap-transformer"):
+        for size in ("small", "paper"):
+            cfg = train.preset(model, size)
+            assert from_dict(train.TrainConfig, to_dict(cfg)) == cfg
+    cfg = override(train.preset(), ["optim.lr=0.5", "augment=null", "window.points=64"])
+    assert cfg.optim.lr == 0.5 and cfg.augment is None and cfg.window.points == 64
+    assert train.parse_data_spec("a/b.h5:0.3") == ("a/b.h5", 0.3) and train.parse_data_spec("x.h5") == ("x.h5", 1.0)
+    with pytest.raises(ValueError, match="ratio"):
+        train.parse_data_spec("x.h5:-1")

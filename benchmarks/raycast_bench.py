@@ -94,13 +94,16 @@ def main(argv=None):
     plain = lambda: _build_embree(body.vertices, body.faces, fast=False)  # noqa: E731
     fast = lambda: _build_embree(body.vertices, body.faces, fast=True)  # noqa: E731
     t_fast, t_plain, r_build = alternate(fast, plain)
+    direct = lambda: _build_embree(body.vertices, body.faces, deforming=True)  # noqa: E731
+    t_direct, _, r_direct = alternate(direct, fast)
     built = EmbreeMesh(body)
     t_moved = timed(lambda: built.moved(np.eye(3), [0.01, 0, 0]))
     t_full_mesh = np.median([timed(lambda: EmbreeMesh(body.with_vertices(body.vertices + 0.01)))
                              for _ in range(REPEATS)])
     print(f"body {len(body.faces)} triangles: embreex TriangleMesh + commit {t_plain * 1e3:.1f} ms, "
           f"object-index route {t_fast * 1e3:.1f} ms, EmbreeMesh incl. normals "
-          f"{t_full_mesh * 1e3:.1f} ms, rigid move of a built mesh {t_moved * 1e6:.0f} us")
+          f"{t_full_mesh * 1e3:.1f} ms, Embree directly (shared buffers, low-quality BVH) "
+          f"{t_direct * 1e3:.1f} ms, rigid move of a built mesh {t_moved * 1e6:.0f} us")
 
     # 4. Region of interest: the subject 10 m away, against the full sweep.
     selector = RoiSelector(dirs_s)
@@ -113,27 +116,44 @@ def main(argv=None):
     idx, _ = roi()
     print(f"full sweep with body {t_full * 1e3:.1f} ms, ROI ({len(idx)} rays) {t_roi * 1e3:.2f} ms")
 
-    # 5. Frames per second: the car moving (rigid, free), a new body pose every frame.
-    frame_times, build_times = [], []
+    # 5. Frames per second of the real capture: full OS1-128 sweeps of the street with the
+    # subject walking, the scene's pedestrians walking their paths and the car driving past,
+    # people re-posed per frame (one sector: a frozen sweep, clean effects).
+    from simlidar import effects as fx, motions
+    from simlidar.body import load_body
+    from simlidar.capture import Actor, Capture
+    from simlidar.labels import person_instance
+    from simlidar.sensors import get_sensor
+
+    body_model = load_body()
+    rng = np.random.default_rng(0)
+    walk = motions.make("walk", rng, fps=30.0, duration=args.frames / 10 + 1, speed=1.4, heading=np.pi / 2,
+                        start=(0.0, 6.0))
+    lift = walk.trans.copy()
+    lift[:, 2] += np.nan_to_num(scene.ground_height(lift[:, 0], lift[:, 1]))
+    actors = [Actor(walk.replace(trans=lift), 1)] + [
+        Actor(motions.make("walk", rng, fps=30.0, duration=args.frames / 10 + 1, speed=1.3), person_instance(i + 1),
+              path=path) for i, path in enumerate(scene.people_paths)]
+    cap = Capture(scene, get_sensor("ouster-os1-128"), body_model, actors, effects=fx.effects_preset("clean"),
+                  mount="lidar_tripod", start_time=3.0)
+    cap.capture(0, np.random.default_rng(0))
+    frame_times = []
     for k in range(args.frames):
         t0 = time.perf_counter()
-        scene.step_to(0.1 * k + 3.0)
-        posed = body.with_vertices(body.vertices + [0.14 * k, 0.0, 0.0])  # a walking stand-in
-        tb = time.perf_counter()
-        person = EmbreeMesh(posed)
-        build_times.append(time.perf_counter() - tb)
-        cast(origin, dirs, MAX_RANGE, static, scene.dynamic_targets() + [person],
-             roi=selector, roi_rotation=rot)
+        scan = cap.capture(k, np.random.default_rng(k), truth_actors=[0])
         frame_times.append(time.perf_counter() - t0)
     ft = float(np.median(frame_times))
-    print(f"street full OS1-128 frames: {1 / ft:.1f} frames/s ({ft * 1e3:.1f} ms a frame, of "
-          f"which body build {np.median(build_times) * 1e3:.1f} ms)")
+    print(f"street full OS1-128 frames (capture, {len(actors)} people, car moving): {1 / ft:.1f} frames/s "
+          f"({ft * 1e3:.1f} ms a frame; {len(scan)} points, {int((scan.instance == 1).sum())} on the subject; "
+          f"stages {', '.join(f'{k} {1e3 * v / (args.frames + 1):.1f} ms' for k, v in cap.timing.items())})")
 
     print("ratios (median of alternated pairs):")
     print(f"  pipeline / raw run(), 1 thread each (speed, target >= 0.8): {r_p1:.2f}")
     print(f"  pipeline (default threads) / raw run() (1 thread): {r_p:.2f}")
     print(f"  two threads / one (target >= 1.7): {r_threads:.2f}")
     print(f"  body build, plain / object-index route: {r_build:.2f}")
+    print(f"  body build, embreex object-index route / Embree directly: {r_direct:.2f}")
+    print(f"  full-sweep capture frames/s (target >= 20): {1 / ft:.1f}")
     print(f"  ROI / full sweep, subject 10 m away (speed, target >= 10): {r_roi:.1f}")
 
 

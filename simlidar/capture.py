@@ -214,11 +214,14 @@ class Capture:
     start_time : scene time of frame 0's start, seconds
     threads : ray-casting threads (default: all cores)
     visibility_samples : triangles probed for the visible share (0: every triangle)
+    torch_threads : torch's intra-op threads while capturing (restored after each frame);
+        None leaves torch alone
     """
 
     def __init__(self, scene: Scene, sensor: Sensor, body: Body, actors, betas=None,
                  effects: fx.EffectsConfig | None = None, mount: str | None = None,
-                 start_time: float = 0.0, threads: int | None = None, visibility_samples: int = 4096):
+                 start_time: float = 0.0, threads: int | None = None, visibility_samples: int = 4096,
+                 torch_threads: int | None = 1):
         self.scene = scene
         self.sensor = sensor
         self.body = body
@@ -244,6 +247,7 @@ class Capture:
         self._tri_material = np.where(np.isin(self._tri_part, SKIN_PARTS), 0, 1).astype(np.int16)
         self._selector_cache = (None, None, None)
         self.visibility_samples = int(visibility_samples)
+        self.torch_threads = torch_threads
         self._vis_sample = None
         # Seconds spent per stage, summed over frames (the generator reports the shares).
         self.timing = {"posing": 0.0, "building": 0.0, "casting": 0.0, "effects": 0.0}
@@ -297,7 +301,7 @@ class Capture:
         roi_actors : indices of the actors whose boxes make the region of interest (None: all);
             whatever stands in front of them is still hit
         visibility_actors : indices of the actors whose visible surface share is computed
-            (about 27k rays each, at the frame's timestamp)
+            (``visibility_samples`` rays each, at the sector that sees most of them)
         start : scene time (s) of the sweep's start; default ``frame_time(frame_index)``.
             The ray pattern is always frame ``frame_index``'s (Livox patterns change per frame).
         truth_actors : indices of the actors whose ground truth ``Scan.people`` holds (None: all;
@@ -306,6 +310,22 @@ class Capture:
             -> world, origin (3,) metres)`` giving the sensor's pose at scene time t, for a sensor
             carried by something outside the scene (a robot's base driven by a controller)
         """
+        import torch
+
+        # A frame poses a handful of bodies: torch's own threads would only spin against the
+        # ray caster's (posing took 90 ms a frame with two torch threads, 11 ms with one).
+        before = torch.get_num_threads()
+        if self.torch_threads:
+            torch.set_num_threads(self.torch_threads)
+        try:
+            return self._capture(frame_index, rng, roi_only, roi_actors, visibility_actors, start,
+                                 sensor_pose, truth_actors)
+        finally:
+            torch.set_num_threads(before)
+
+    def _capture(self, frame_index: int, rng: np.random.Generator, roi_only: bool = False,
+                 roi_actors=None, visibility_actors=(0,), start: float | None = None,
+                 sensor_pose=None, truth_actors=None) -> Scan:
         cfg = self.effects
         sensor = self.sensor
         period = sensor.frame_period

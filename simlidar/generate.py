@@ -167,10 +167,6 @@ class Generator:
         from simlidar.scene import load_scene
         from simlidar.sensors import get_sensor, load_sensor
 
-        import torch
-        # A frame poses a handful of bodies: torch's threads would only spin against the ray
-        # caster's (measured: posing took 90 ms a frame with two torch threads, 11 ms with one).
-        torch.set_num_threads(1)
         self.config = config
         self.body = load_body(config.smpl)
         self.scene = load_scene(config.scene)

@@ -698,21 +698,8 @@ def combine_returns(ranges: np.ndarray, intensities: np.ndarray, *ids: np.ndarra
     weights : (S,) energy share of each sub-ray (normalised here); None = equal
     returns : CombinedReturns
     """
-    _check_choice("combine_returns", "mode", mode, RETURN_MODES)
-    r = np.asarray(ranges, dtype=np.float64)
-    if r.ndim != 2:
-        raise ValueError(f"ranges has shape {r.shape}: expected (R, S)")
+    r, inten, w = _combine_inputs(ranges, intensities, ids, weights, mode)
     n_beams, n_sub = r.shape
-    inten = np.asarray(intensities, dtype=np.float64)
-    if inten.shape != r.shape:
-        raise ValueError(f"intensities has shape {inten.shape}: expected {r.shape} like ranges")
-    for i, a in enumerate(ids):
-        if np.shape(a)[:2] != r.shape:
-            raise ValueError(f"ids[{i}] has shape {np.shape(a)}: expected ({n_beams}, {n_sub}, ...)")
-    w = np.full(n_sub, 1.0 / n_sub) if weights is None else np.asarray(weights, dtype=np.float64)
-    if w.shape != (n_sub,) or not np.all(w >= 0) or w.sum() <= 0:
-        raise ValueError(f"weights = {weights!r}: expected ({n_sub},) non-negative, not all zero")
-    w = w / w.sum()
     e_raw = np.clip(inten, 0.0, None)
     if not (np.isfinite(e_raw.sum()) and np.isfinite(w).all()):
         # Outside the contract (intensities >= 0, finite): the reference's nan propagation.
@@ -855,12 +842,9 @@ def _take_subrays(ids: tuple, subray: np.ndarray, has: np.ndarray) -> tuple:
     return tuple(out)
 
 
-def _combine_returns_reference(ranges: np.ndarray, intensities: np.ndarray, *ids: np.ndarray,
-                               mode: str = "strongest", mixed_pixel: bool = True,
-                               range_resolution: float = 0.5, edge_threshold: float = 0.02,
-                               weights: np.ndarray | None = None) -> CombinedReturns:
-    """The earlier implementation of ``combine_returns``, a loop over echoes, kept as the
-    reference twin that tests and benchmarks/effects_bench.py compare the fast one with."""
+def _combine_inputs(ranges, intensities, ids, weights, mode):
+    """Checked inputs of combine_returns: ranges and intensities (R, S) float64, weights (S,)
+    normalised; ValueError naming the argument otherwise."""
     _check_choice("combine_returns", "mode", mode, RETURN_MODES)
     r = np.asarray(ranges, dtype=np.float64)
     if r.ndim != 2:
@@ -875,7 +859,17 @@ def _combine_returns_reference(ranges: np.ndarray, intensities: np.ndarray, *ids
     w = np.full(n_sub, 1.0 / n_sub) if weights is None else np.asarray(weights, dtype=np.float64)
     if w.shape != (n_sub,) or not np.all(w >= 0) or w.sum() <= 0:
         raise ValueError(f"weights = {weights!r}: expected ({n_sub},) non-negative, not all zero")
-    w = w / w.sum()
+    return r, inten, w / w.sum()
+
+
+def _combine_returns_reference(ranges: np.ndarray, intensities: np.ndarray, *ids: np.ndarray,
+                               mode: str = "strongest", mixed_pixel: bool = True,
+                               range_resolution: float = 0.5, edge_threshold: float = 0.02,
+                               weights: np.ndarray | None = None) -> CombinedReturns:
+    """The earlier implementation of ``combine_returns``, a loop over echoes, kept as the
+    reference twin that tests and benchmarks/effects_bench.py compare the fast one with."""
+    r, inten, w = _combine_inputs(ranges, intensities, ids, weights, mode)
+    n_beams, n_sub = r.shape
 
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(r) & (r > 0)

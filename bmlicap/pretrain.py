@@ -1,0 +1,230 @@
+"""Pretrain the PointNet++ encoder on single synthetic frames (after DAPT): joint regression and
+body-part segmentation from simlidar's labels, saving an encoder checkpoint that
+``python -m bmlicap.train --init-encoder`` loads.
+
+Command line::
+
+    python -m bmlicap.pretrain --data A.h5 [--data B.h5 ...] --out runs/P [--encoder small|paper]
+        [--points 256] [--epochs 10] [--batch-size 32] [--lr 1e-3] [--seg-weight 0.1]
+        [--max-minutes M] [--seed 0] [--quiet]
+
+Data: simlidar dataset files only (they carry ``body_part``). Each frame with measured points is
+one sample: its measured crop rows (``bmlicap.readers.simlidar``) fixed to P points (random
+subset, or all then random repeats), centred on their centroid; targets the frame's 24 joints
+minus that centroid (metres) and each point's SMPL part (0..23, 24 for points off the body).
+Augmentation: a random turn about the vertical (points and joints together) and 1 cm jitter.
+
+Network: the encoder's global feature (B, D) feeds a joint head (Linear D -> 72) and a per-point
+segmentation head (a shared MLP over each point's xyz concatenated with the global feature,
+25 classes). The segmentation head is lighter than a PointNet++ feature-propagation decoder: the
+point of it is to make the *global* feature carry where each body part is, which is what the
+temporal model downstream reads. Loss: MSE on joints + ``seg_weight`` x cross-entropy.
+
+Writes ``encoder.pt`` (``kind="encoder"``: ``encoder_config``, ``encoder``; see
+``bmlicap.checkpoint``), ``log.csv`` and ``config.json`` into ``--out``; the encoder of the
+last epoch is kept. Bad input: one line on stderr and exit status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import pathlib
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from bmlicap.baselines import make_config
+from bmlicap.checkpoint import save_checkpoint
+from bmlicap.configs import to_dict
+from bmlicap.pointnet2 import PointNet2Config, PointNet2Encoder
+from simlidar.skeleton import NUM_JOINTS
+
+__all__ = ["PretrainConfig", "FrameSet", "PretrainNet", "pretrain_loss", "main"]
+
+NUM_PARTS = NUM_JOINTS + 1  # SMPL parts, then "off the body"
+
+
+@dataclass(frozen=True)
+class PretrainConfig:
+    encoder: str = "small"  # "small" | "paper": the encoder of that LiDARCap configuration
+    points: int = 256
+    epochs: int = 10
+    batch_size: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    seg_weight: float = 0.1
+    jitter: float = 0.01  # metres
+
+    def encoder_config(self) -> PointNet2Config:
+        return make_config("lidarcap", self.encoder).encoder
+
+
+class FrameSet:
+    """Single frames of simlidar files with joints and per-point parts.
+
+    ``sample(i, rng)`` -> points (P, 3) float32 centred, joints (24, 3) float32 centred, parts
+    (P,) int64 in [0, 24]; ``len`` counts the frames with at least one measured point.
+    """
+
+    def __init__(self, paths, points: int):
+        from bmlicap.readers.simlidar import is_simlidar_hdf5, read_simlidar_hdf5
+        import h5py
+
+        self.P = int(points)
+        self.frames = []  # (points (n, 3), parts (n,), joints (24, 3))
+        for path in paths:
+            try:
+                with h5py.File(path, "r") as f:
+                    ok = is_simlidar_hdf5(dict(f.attrs))
+            except (OSError, ValueError) as e:
+                raise ValueError(f"{path}: not a readable HDF5 file ({e})") from None
+            if not ok:
+                raise ValueError(f"{path}: not a simlidar dataset (pretraining needs its body_part labels)")
+            for s in read_simlidar_hdf5(path):
+                for t, pts in enumerate(s.points):
+                    if len(pts):
+                        parts = s.extras["body_part"][t, :len(pts)].astype(np.int64)
+                        self.frames.append((pts, np.where(parts < 0, NUM_JOINTS, parts), s.joints[t]))
+        if not self.frames:
+            raise ValueError(f"{', '.join(map(str, paths))}: no frame with measured points")
+
+    def __len__(self):
+        return len(self.frames)
+
+    def sample(self, i: int, rng: np.random.Generator, augment: bool = True):
+        pts, parts, joints = self.frames[i]
+        n = len(pts)
+        idx = rng.choice(n, self.P, replace=False) if n >= self.P else \
+            np.concatenate([np.arange(n), rng.integers(0, n, self.P - n)])
+        p, lab = pts[idx], parts[idx]
+        c = pts.mean(0)
+        p, j = p - c, joints - c
+        if augment:
+            a = rng.uniform(0, 2 * np.pi)
+            R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]], np.float32)
+            p, j = p @ R.T, j @ R.T
+        return p.astype(np.float32), j.astype(np.float32), lab
+
+
+class PretrainNet(nn.Module):
+    """Encoder + joint head + per-point segmentation head (see the module docstring).
+
+    ``forward(points)``: (B, N, 3) -> joints (B, 24, 3), part logits (B, N, 25).
+    """
+
+    def __init__(self, enc: PointNet2Config):
+        super().__init__()
+        self.encoder = PointNet2Encoder(enc)
+        D = enc.out_features
+        self.joint_head = nn.Sequential(nn.Linear(D, D), nn.ReLU(inplace=True), nn.Linear(D, NUM_JOINTS * 3))
+        self.seg_head = nn.Sequential(nn.Linear(D + 3, 128), nn.ReLU(inplace=True), nn.Linear(128, NUM_PARTS))
+
+    def forward(self, points: torch.Tensor):
+        B, N, _ = points.shape
+        g = self.encoder(points)  # (B, D)
+        joints = self.joint_head(g).view(B, NUM_JOINTS, 3)
+        x = torch.cat((points, g[:, None].expand(-1, N, -1)), -1)  # (B, N, 3 + D)
+        return joints, self.seg_head(x)  # (B, N, 25)
+
+
+def pretrain_loss(joints, logits, gt_joints, gt_parts, seg_weight: float):
+    """(total, {"joints": MSE m^2, "seg": cross-entropy, "acc": part accuracy})."""
+    mse = F.mse_loss(joints, gt_joints)
+    ce = F.cross_entropy(logits.reshape(-1, NUM_PARTS), gt_parts.reshape(-1))
+    acc = (logits.argmax(-1) == gt_parts).float().mean()
+    return mse + seg_weight * ce, {"joints": mse.detach(), "seg": ce.detach(), "acc": acc.detach()}
+
+
+def _parser():
+    p = argparse.ArgumentParser(prog="python -m bmlicap.pretrain", description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", action="append", required=True, help="simlidar dataset file, repeatable")
+    p.add_argument("--out", required=True)
+    d = PretrainConfig()
+    p.add_argument("--encoder", choices=("small", "paper"), default=d.encoder)
+    p.add_argument("--points", type=int, default=d.points)
+    p.add_argument("--epochs", type=int, default=d.epochs)
+    p.add_argument("--batch-size", type=int, default=d.batch_size)
+    p.add_argument("--lr", type=float, default=d.lr)
+    p.add_argument("--seg-weight", type=float, default=d.seg_weight)
+    p.add_argument("--max-minutes", type=float, default=None)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quiet", action="store_true")
+    return p
+
+
+def run(args) -> dict:
+    cfg = PretrainConfig(encoder=args.encoder, points=args.points, epochs=args.epochs, batch_size=args.batch_size,
+                         lr=args.lr, seg_weight=args.seg_weight)
+    if cfg.points < 1 or cfg.epochs < 1 or cfg.batch_size < 1 or not cfg.lr > 0:
+        raise ValueError("--points, --epochs, --batch-size must be >= 1 and --lr > 0")
+    frames = FrameSet(args.data, cfg.points)
+    torch.manual_seed(args.seed)
+    net = PretrainNet(cfg.encoder_config())
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    steps = cfg.epochs * -(-len(frames) // cfg.batch_size)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=steps, pct_start=0.1)
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps({"config": to_dict(cfg), "seed": args.seed, "data": args.data,
+                                                 "frames": len(frames), "argv": sys.argv}, indent=2) + "\n")
+    from tqdm import tqdm
+    t0 = time.monotonic()
+    log = []
+    for epoch in range(cfg.epochs):
+        rng = np.random.default_rng((args.seed, epoch))
+        order = rng.permutation(len(frames))
+        sums, count = {"loss": 0.0, "joints": 0.0, "seg": 0.0, "acc": 0.0}, 0
+        net.train()
+        for a in tqdm(range(0, len(order), cfg.batch_size), disable=True if args.quiet else None, leave=False,
+                      desc=f"pretrain epoch {epoch + 1}/{cfg.epochs}"):
+            items = [frames.sample(int(i), rng) for i in order[a:a + cfg.batch_size]]
+            if len(items) < 2:
+                continue  # batch norm needs two samples
+            pts, jts, parts = (torch.from_numpy(np.stack(x)) for x in zip(*items))
+            loss, terms = pretrain_loss(*net(pts), jts, parts, cfg.seg_weight)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+            opt.step()
+            sched.step()
+            sums["loss"] += loss.item()
+            for k, v in terms.items():
+                sums[k] += v.item()
+            count += 1
+        means = {k: v / max(count, 1) for k, v in sums.items()}
+        minutes = (time.monotonic() - t0) / 60
+        log.append({"epoch": epoch + 1, **means, "minutes": round(minutes, 3)})
+        print(f"pretrain epoch {epoch + 1}/{cfg.epochs}  loss {means['loss']:.4f}  joints RMSE "
+              f"{1000 * means['joints'] ** 0.5:.0f} mm  part accuracy {means['acc']:.3f}  {minutes:.1f} min")
+        if args.max_minutes is not None and minutes > args.max_minutes:
+            print(f"stopped by --max-minutes after epoch {epoch + 1}")
+            break
+    with open(out / "log.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(log[0]))
+        w.writeheader()
+        w.writerows(log)
+    save_checkpoint(out / "encoder.pt", {"kind": "encoder", "encoder_config": to_dict(cfg.encoder_config()),
+                                         "encoder": net.encoder.state_dict(), "pretrain_config": to_dict(cfg),
+                                         "seed": args.seed, "epochs_done": len(log), "log": log})
+    print(f"wrote {out / 'encoder.pt'}")
+    return log[-1]
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        run(args)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -183,7 +183,7 @@ def test_corrupt_and_foreign_files_give_one_clear_error(tmp_path):
     other = tmp_path / "sim.h5"
     with h5py.File(other, "w") as f:
         f["something"] = np.zeros(3)
-    with pytest.raises(DatasetFormatError, match="TODO"):
+    with pytest.raises(DatasetFormatError, match="simlidar-dataset"):
         data.read(other)
     junk = tmp_path / "x_labels.pkl"
     junk.write_bytes(b"\x80\x04garbage")

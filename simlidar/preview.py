@@ -62,7 +62,7 @@ def draw_frame(fig, sweep: dict | None, crop: dict, title: str = ""):
     half = 1.6
     axes = fig.subplots(1, 4 if sweep is not None else 2)
     axes = np.atleast_1d(axes)
-    k = 0
+    k = 1  # without a sweep: the crop from above, then from the side
     if sweep is not None:
         ax = axes[0]
         _scatter_labels(ax, sweep["points"], sweep["semantic"], sweep["instance"], 0, 1, 0.3)
@@ -107,11 +107,17 @@ def draw_frame(fig, sweep: dict | None, crop: dict, title: str = ""):
     if sweep is None:
         ax = axes[0]
         if n > 0:
-            ax.scatter(pts[:, 0], pts[:, 1], s=4, c=np.where(crop["body_label"] > 0, 1, 0), cmap="coolwarm",
+            on = crop["body_label"] > 0
+            ax.scatter(pts[~on, 0], pts[~on, 1], s=4, c="#999999", linewidths=0)
+            ax.scatter(pts[on, 0], pts[on, 1], s=4, c=crop["body_part"][on], cmap="tab20", vmin=0, vmax=23,
                        linewidths=0)
         _skeleton(ax, joints, 0, 1)
         ax.set_aspect("equal")
+        ax.set_xlim(centre[0] - half, centre[0] + half)
+        ax.set_ylim(centre[1] - half, centre[1] + half)
         ax.set_title("stored crop from above")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
     if title:
         fig.suptitle(title, fontsize=9)
     return fig

@@ -23,6 +23,7 @@ Frames: world is z up (MuJoCo's); the sensor frame is the mount site's (x forwar
 """
 from __future__ import annotations
 
+import functools
 import os
 import time
 from dataclasses import dataclass, field
@@ -108,6 +109,14 @@ class Actor:
     start: float = 0.0
     path_offset: float = 0.0
 
+    @functools.cached_property
+    def _drift_and_facing(self) -> tuple[np.ndarray, float]:
+        """The motion's mean horizontal velocity (3,) m/s and mean facing yaw, computed once."""
+        m = self.motion
+        drift = (m.trans[-1] - m.trans[0]) / max(m.duration, 1e-9)
+        drift[2] = 0.0
+        return drift, float(np.angle(np.exp(1j * facing_yaw(m.pose[:, 0])).mean()))
+
     def world_smpl(self, times, pelvis_rest) -> tuple[np.ndarray, np.ndarray]:
         """SMPL pose (N, 24, 3) and trans (N, 3) in the world at scene times (N,) s."""
         t = np.asarray(times, dtype=np.float64)
@@ -116,9 +125,7 @@ class Actor:
             return pose, trans
         m = self.motion
         p0 = m.trans[0] + pelvis_rest
-        drift = (m.trans[-1] - m.trans[0]) / max(m.duration, 1e-9)
-        drift[2] = 0.0
-        yaw0 = float(np.angle(np.exp(1j * facing_yaw(m.pose[:, 0])).mean()))
+        drift, yaw0 = self._drift_and_facing
         rel = trans + pelvis_rest - (p0 + np.outer(np.clip(t - self.start, 0, m.duration), drift))
         rel[:, 2] = trans[:, 2] + pelvis_rest[2]  # height of the pelvis above the ground
         tp = t + self.path_offset
@@ -128,6 +135,40 @@ class Actor:
         pose = pose.copy()
         pose[:, 0] = rot.matrix_to_axis_angle(turn @ root)
         return pose, pelvis - pelvis_rest
+
+
+class PerRayDraws:
+    """A stand-in for a numpy Generator whose draws belong to rays, not to the order of casting.
+
+    Each call draws for all ``total`` rays of a sweep (the leading axis) from ``rng`` and returns
+    the rows ``index``. Calls are numbered; ``shared`` lets several stand-ins (one per sector)
+    reuse the same full draws for their own rays. Supports what the effects use: ``spawn``,
+    ``random`` and ``standard_normal``.
+    """
+
+    def __init__(self, rng: np.random.Generator, total: int, index, shared: list | None = None):
+        self.rng, self.total, self.index = rng, int(total), np.asarray(index)
+        self.shared = [] if shared is None else shared
+        self.calls = 0
+
+    def _draw(self, method: str, size):
+        size = (size,) if np.isscalar(size) else tuple(size)
+        if size[0] != len(self.index):
+            raise ValueError(f"a draw of shape {size} for {len(self.index)} rays")
+        if self.calls == len(self.shared):
+            self.shared.append(getattr(self.rng, method)((self.total,) + size[1:]))
+        full = self.shared[self.calls]
+        self.calls += 1
+        return full[self.index]
+
+    def random(self, size):
+        return self._draw("random", size)
+
+    def standard_normal(self, size):
+        return self._draw("standard_normal", size)
+
+    def spawn(self, n: int) -> list["PerRayDraws"]:
+        return [PerRayDraws(child, self.total, self.index) for child in self.rng.spawn(n)]
 
 
 # ----------------------------------------------------------------------------- results
@@ -170,6 +211,8 @@ class Scan:
     semantic : (N,) int16 Semantic; part : (N,) int16 body part, -1 off people
     mixed : (N,) bool, a mixed pixel blending depths at an edge
     triangle : (N,) int32, triangle of the hit surface in its mesh (people: the body's faces)
+    label_offset : (N,) float32 metres between the return and the surface it is labelled with,
+        along the beam: range noise, and the blend of a mixed pixel
     timestamp : float seconds, the frame's time (mid-sweep)
     sensor_rotation : (3, 3) sensor -> world at the timestamp; sensor_origin : (3,) metres
     people : list of PersonTruth
@@ -187,6 +230,7 @@ class Scan:
     part: np.ndarray
     mixed: np.ndarray
     triangle: np.ndarray
+    label_offset: np.ndarray
     timestamp: float
     sensor_rotation: np.ndarray
     sensor_origin: np.ndarray
@@ -356,6 +400,10 @@ class Capture:
         n_sub = cfg.divergence.sub_rays
         divergence = sensor.divergence if cfg.divergence.divergence is None else cfg.divergence.divergence
         sub_rng, clutter_rng, effect_rng = rng.spawn(3)
+        # Random draws are made for every ray of the sweep and taken at the rays cast, so a ray's
+        # noise, dropout and jitter do not depend on how many others were cast: a region of
+        # interest gives what a full sweep gives for its rays, with effects on too.
+        jitter_draws: list = []
         selector = self._selector(pattern)
 
         # Per sector: the rays cast and their sub-ray results, joined after the loop (a region
@@ -410,7 +458,8 @@ class Capture:
             d_world = pattern.directions[rays].astype(np.float64) @ r_s.T
             if n_sub > 1:
                 d_cast = fx.subray_directions(d_world, divergence, n_sub, cfg.divergence.pattern,
-                                              rng=sub_rng).reshape(-1, 3)
+                                              rng=PerRayDraws(sub_rng, pattern.n_rays, rays, jitter_draws)
+                                              ).reshape(-1, 3)
             else:
                 d_cast = d_world
             origins = np.broadcast_to(o_s, d_cast.shape)
@@ -462,22 +511,28 @@ class Capture:
                                       range_resolution=cfg.divergence.range_resolution,
                                       edge_threshold=cfg.divergence.edge_threshold)
             r_true, coverage, mixed = comb.range, comb.coverage, comb.mixed
+            # The true range of the surface a return is labelled with (its strongest sub-ray):
+            # a mixed pixel can sit well off it.
+            r_label = np.where(comb.subray >= 0, rng_c[np.arange(len(rng_c)), np.maximum(comb.subray, 0)], np.inf)
             inc, refl = comb.ids[0], comb.ids[1]
             beam_ids = dict(zip(ids_c, comb.ids[2:]))
         else:
             r_true, inc, refl = rng_c[:, 0], inc_c[:, 0], refl_c[:, 0]
+            r_label = r_true
             coverage, mixed = None, np.zeros(len(cast_idx), bool)
             beam_ids = {k: v[:, 0] for k, v in ids_c.items()}
         hit = np.isfinite(r_true)
         eff = fx.apply_point_effects(np.where(hit, r_true, np.inf), np.nan_to_num(inc).astype(np.float32),
-                                     np.nan_to_num(refl).astype(np.float32), pattern.ring[cast_idx], cfg, effect_rng,
+                                     np.nan_to_num(refl).astype(np.float32), pattern.ring[cast_idx], cfg,
+                                     PerRayDraws(effect_rng, pattern.n_rays, cast_idx),
                                      sensor=sensor, coverage=coverage, bias=self._bias)
         keep_c = eff.keep & hit
         keep = cast_idx[keep_c]  # indices into the pattern's rays
         r_meas = np.asarray(eff.ranges)[keep_c].astype(np.float32)
         points = pattern.directions[keep] * r_meas[:, None]
+        label_offset = np.abs(r_meas - r_label[keep_c]).astype(np.float32)
 
-        people = self._truth(stamp, r_gt, o_gt, verts_stamp, joints[:, n_sec],
+        people = self._truth(pose_w[:, n_sec], trans_w[:, n_sec], r_gt, o_gt, verts_stamp, joints[:, n_sec],
                              list(range(n_act)) if truth_actors is None else list(truth_actors))
         order_truth = list(range(n_act)) if truth_actors is None else list(truth_actors)
         for k, (share, parts) in seen.items():
@@ -488,7 +543,8 @@ class Capture:
                     ring=pattern.ring[keep], column=pattern.column[keep],
                     time_offset=pattern.time_offset[keep], instance=beam_ids["instance"][keep_c],
                     semantic=beam_ids["semantic"][keep_c], part=beam_ids["part"][keep_c],
-                    mixed=mixed[keep_c], triangle=beam_ids["triangle"][keep_c], timestamp=stamp,
+                    mixed=mixed[keep_c], triangle=beam_ids["triangle"][keep_c], label_offset=label_offset,
+                    timestamp=stamp,
                     sensor_rotation=r_gt, sensor_origin=o_gt, people=people, rays_cast=rays_cast)
         if cfg.clutter.enabled and people:
             scan = _add_clutter(scan, cfg.clutter, clutter_rng)
@@ -567,14 +623,12 @@ class Capture:
         part_area = np.bincount(parts, weights=area, minlength=NUM_JOINTS)
         return share, (per_part / np.maximum(part_area, 1e-12)).astype(np.float32)
 
-    def _truth(self, stamp: float, r_gt, o_gt, verts_stamp: dict, joints_P243, actors) -> list[PersonTruth]:
-        """Ground truth of the given actors at ``stamp`` in the sensor frame, from the world pose."""
-        if not actors:
-            return []
-        pose_w, trans_w = self.people_smpl(np.array([stamp]))
+    def _truth(self, pose_P243, trans_P3, r_gt, o_gt, verts_stamp: dict, joints_P243, actors) -> list[PersonTruth]:
+        """Ground truth of the given actors at the stamp in the sensor frame, from the world pose."""
         out = []
         for k in actors:
-            pose, trans = transform_smpl(pose_w[k], trans_w[k], self._pelvis_rest[k], r_gt.T, -r_gt.T @ o_gt)
+            pose, trans = transform_smpl(pose_P243[k][None], trans_P3[k][None], self._pelvis_rest[k], r_gt.T,
+                                         -r_gt.T @ o_gt)
             v = (verts_stamp[k] - o_gt) @ r_gt  # world -> sensor: R^T (x - o), row vectors
             j = (joints_P243[k] - o_gt) @ r_gt
             out.append(PersonTruth(self.actors[k].instance, self.betas[k].copy(), pose[0].astype(np.float32),
@@ -610,5 +664,6 @@ def _add_clutter(scan: Scan, config: fx.ClutterConfig, rng: np.random.Generator)
                 time_offset=cat(scan.time_offset, np.zeros(n)), instance=cat(scan.instance, np.zeros(n)),
                 semantic=cat(scan.semantic, cl.label), part=cat(scan.part, np.full(n, -1)),
                 mixed=cat(scan.mixed, np.zeros(n, bool)), triangle=cat(scan.triangle, np.full(n, -1)),
+                label_offset=cat(scan.label_offset, np.zeros(n)),
                 timestamp=scan.timestamp, sensor_rotation=scan.sensor_rotation,
                 sensor_origin=scan.sensor_origin, people=scan.people, rays_cast=scan.rays_cast)

@@ -13,6 +13,8 @@ SAMPLING = ("fps", "random")
 # The box is grown by this much: a segmentation keeps the ground a few centimetres around
 # the feet and the points of loose clothing.
 CROP_MARGIN = 0.05
+# LiDARCap's body_label: a point within 0.1 m of the body's mesh (REFERENCE.md, section 1).
+BODY_LABEL_DISTANCE = 0.1
 
 
 class Crop(NamedTuple):
@@ -56,7 +58,7 @@ def resample_indices(n: int, k: int, points: np.ndarray, method: str, rng: np.ra
 
 
 def subject_crop(points, instance, part, box, subject_instance: int, size: int, method: str,
-                 rng: np.random.Generator, margin: float = CROP_MARGIN) -> Crop:
+                 rng: np.random.Generator, margin: float = CROP_MARGIN, label_offset=None) -> Crop:
     """Crop a scan to the subject's box and resample it.
 
     Parameters
@@ -66,6 +68,9 @@ def subject_crop(points, instance, part, box, subject_instance: int, size: int, 
     subject_instance : the subject's instance id
     size : P, points in the crop
     method : "fps" or "random"
+    label_offset : (N,) metres between each return and the surface it is labelled with, or None;
+        a subject return farther than ``BODY_LABEL_DISTANCE`` from the body (a mixed pixel
+        blending it with the background) is not labelled as the body, as in LiDARCap's files
 
     Returns
     -------
@@ -81,6 +86,7 @@ def subject_crop(points, instance, part, box, subject_instance: int, size: int, 
         return Crop(np.zeros((size, 3), np.float32), np.zeros(size, np.uint8), np.full(size, -1, np.int8), 0)
     idx = np.flatnonzero(inside)
     pick = idx[resample_indices(len(idx), size, pts[idx], method, rng)]
-    label = on_subject[pick].astype(np.uint8)
+    on_body = on_subject if label_offset is None else on_subject & (np.asarray(label_offset) <= BODY_LABEL_DISTANCE)
+    label = on_body[pick].astype(np.uint8)
     body_part = np.where(label > 0, np.asarray(part)[pick], -1).astype(np.int8)
     return Crop(pts[pick], label, body_part, int(len(idx)))

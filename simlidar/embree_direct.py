@@ -176,7 +176,11 @@ class DirectScene:
         ubuf[:, _W["flags"]:_W["flags"] + _LANES] = 0
         ubuf[:, _W["geomID"]:_W["geomID"] + _LANES] = _RTC_INVALID_GEOMETRY_ID
         ubuf[:, _W["instID"]:_W["instID"] + _LANES] = _RTC_INVALID_GEOMETRY_ID
-        valid = np.full((packets, _LANES), -1, np.int32)
+        # Embree wants the lane mask 64-byte aligned too.
+        raw_valid = np.empty(packets * _LANES * 4 + _ALIGN, np.uint8)
+        vstart = (-raw_valid.ctypes.data) % _ALIGN
+        valid = raw_valid[vstart:vstart + packets * _LANES * 4].view(np.int32).reshape(packets, _LANES)
+        valid[:] = -1
         if pad:
             valid[-1, _LANES - pad:] = 0
         fn, scene = self._lib.rtcIntersect16, self._scene

@@ -131,24 +131,91 @@ def parse_range(text: str, name: str) -> tuple[float, float]:
     return vals
 
 
+_INT_FIELDS = ("sequences", "frames", "points", "seed", "distortion")
+_FLOAT_FIELDS = ("fps", "occluders")
+_STR_FIELDS = ("scene", "sensor", "sensor_mode", "mount", "noise", "sampling", "smpl")
+
+
+def _coerce(name: str, value, kind, source: str):
+    if value is None:
+        return None
+    try:
+        if kind is int:
+            if isinstance(value, bool) or float(value) != int(float(value)):
+                raise ValueError
+            return int(float(value))
+        if kind is float:
+            if isinstance(value, bool):
+                raise ValueError
+            return float(value)
+        if kind is bool:
+            if not isinstance(value, bool):
+                raise ValueError
+            return value
+        if not isinstance(value, (str, os.PathLike)):
+            raise ValueError
+        return str(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{source}: {name} is {value!r}, expected {'a whole number' if kind is int else kind.__name__}") from None
+
+
+def _motions(value, source: str) -> tuple[tuple[str, float], ...]:
+    """Actions with weights from "walk:2,run", a {name: weight} mapping or a list of names/pairs."""
+    if isinstance(value, str):
+        return parse_motions(value)
+    try:
+        if isinstance(value, dict):
+            return tuple((str(k), float(v)) for k, v in value.items())
+        out = []
+        for m in value:
+            if isinstance(m, str):
+                out.append((m, 1.0))
+            else:
+                name, weight = m
+                out.append((str(name), float(weight)))
+        return tuple(out)
+    except (TypeError, ValueError):
+        raise ValueError(f"{source}: motions is {value!r}, expected names with optional weights, "
+                         f"e.g. 'walk:2,run', {{walk: 2, run: 1}} or [walk, [run, 0.5]]") from None
+
+
+def _range(value, name: str, source: str):
+    if value is None:
+        return None
+    if isinstance(value, str):
+        return parse_range(value, name)
+    try:
+        vals = tuple(float(x) for x in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{source}: {name} is {value!r}, expected two numbers LO, HI") from None
+    if len(vals) != 2:
+        raise ValueError(f"{source}: {name} is {value!r}, expected two numbers LO, HI")
+    return vals
+
+
 def config_from_mapping(data: dict, source: str) -> GenerateConfig:
-    """A GenerateConfig from a YAML/JSON mapping, unknown keys named in the error."""
+    """A GenerateConfig from a YAML/JSON mapping; a wrong key or value is named in the error."""
     known = {f.name for f in dataclasses.fields(GenerateConfig)}
     unknown = sorted(set(data) - known)
     if unknown:
         raise ValueError(f"{source}: unknown keys {', '.join(unknown)}; expected some of {', '.join(sorted(known))}")
     d = dict(data)
-    if isinstance(d.get("motions"), str):
-        d["motions"] = parse_motions(d["motions"])
-    elif isinstance(d.get("motions"), dict):
-        d["motions"] = tuple((k, float(v)) for k, v in d["motions"].items())
-    elif d.get("motions") is not None:
-        d["motions"] = tuple((m, 1.0) if isinstance(m, str) else (m[0], float(m[1])) for m in d["motions"])
+    for name in _INT_FIELDS:
+        if name in d:
+            d[name] = _coerce(name, d[name], int, source)
+    for name in _FLOAT_FIELDS:
+        if name in d:
+            d[name] = _coerce(name, d[name], float, source)
+    for name in _STR_FIELDS:
+        if name in d:
+            d[name] = _coerce(name, d[name], str, source)
+    if "full_scans" in d:
+        d["full_scans"] = _coerce("full_scans", d["full_scans"], bool, source)
+    if d.get("motions") is not None:
+        d["motions"] = _motions(d["motions"], source)
     for name in ("speed", "distance"):
-        if isinstance(d.get(name), str):
-            d[name] = parse_range(d[name], name)
-        elif d.get(name) is not None:
-            d[name] = tuple(float(x) for x in d[name])
+        if name in d:
+            d[name] = _range(d[name], name, source)
     return GenerateConfig(**d)
 
 
@@ -291,13 +358,13 @@ class Generator:
             t = time.perf_counter()
             truth = scan.people[0]
             crop = subject_crop(scan.points, scan.instance, scan.part, truth.box, 1, cfg.points,
-                                cfg.sampling, frame_rngs[f])
+                                cfg.sampling, frame_rngs[f], label_offset=scan.label_offset)
             rows.append(dict(pose=truth.pose.reshape(72), shape=truth.betas, trans=truth.trans,
                              full_joints=truth.joints - truth.trans, point_clouds=crop.points,
                              points_num=crop.points_num, body_label=crop.body_label, body_part=crop.body_part,
                              visible_share=truth.visible_share, joint_visibility=truth.part_visibility,
                              sensor_rotation=scan.sensor_rotation, sensor_origin=scan.sensor_origin,
-                             timestamp=f / self.fps, frame_index=f, sequence_index=index))
+                             timestamp=scan.timestamp - cap.start_time, frame_index=f, sequence_index=index))
             if cfg.full_scans:
                 scans.append(scan)
             self.timing["crop"] += time.perf_counter() - t

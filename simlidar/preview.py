@@ -140,12 +140,19 @@ def _sweep(ds, row: int, position: int, frame: int) -> dict:
     return dict(points=scan.points, semantic=scan.semantic, instance=scan.instance)
 
 
-def _save_figure(fig, out: Path):
+def _atomic(out: Path, write):
+    """Write ``out`` through ``write(tmp_path)`` to a temporary file renamed into place;
+    nothing is left behind if writing fails."""
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=out.suffix)
     os.close(fd)
-    fig.savefig(tmp, dpi=110)
-    os.replace(tmp, out)
+    try:
+        write(tmp)
+        os.replace(tmp, out)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 def preview(path, sequence: int = 0, frame: int | None = None, out="preview.png", gif: bool = False,
@@ -164,6 +171,9 @@ def preview(path, sequence: int = 0, frame: int | None = None, out="preview.png"
             raise ValueError(f"{p} holds no dataset (.h5) file")
         p = files[0]
     out = Path(out)
+    wanted = (".gif",) if gif else (".png", ".jpg", ".jpeg", ".pdf", ".svg")
+    if out.suffix.lower() not in wanted:
+        raise ValueError(f"--out {out}: expected a file ending in {' or '.join(wanted)}")
     with open_dataset(p) as ds:
         if not 0 <= sequence < len(ds.sequences):
             raise ValueError(f"sequence is {sequence}, expected 0..{len(ds.sequences) - 1} for {p}")
@@ -178,7 +188,7 @@ def preview(path, sequence: int = 0, frame: int | None = None, out="preview.png"
             fig = plt.figure(figsize=(17, 4.6))
             draw_frame(fig, _sweep(ds, row, sequence, frame), _frame_crop(ds, row), f"{title}, frame {frame}")
             fig.tight_layout()
-            _save_figure(fig, out)
+            _atomic(out, lambda tmp: fig.savefig(tmp, dpi=110))
             plt.close(fig)
             return out
         from PIL import Image
@@ -190,11 +200,8 @@ def preview(path, sequence: int = 0, frame: int | None = None, out="preview.png"
             fig.canvas.draw()
             images.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3]))
             plt.close(fig)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".gif")
-        os.close(fd)
-        images[0].save(tmp, save_all=True, append_images=images[1:], duration=int(1000 / (fps or info.fps)), loop=0)
-        os.replace(tmp, out)
+        _atomic(out, lambda tmp: images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],
+                                                duration=int(1000 / (fps or info.fps)), loop=0))
         return out
 
 

@@ -83,14 +83,16 @@ def test_background_is_labelled(body, street):
     assert np.all(scan.instance[bg & (scan.semantic != Semantic.CLUTTER)] >= 1000)
 
 
-def test_region_of_interest_equals_full_sweep(body, street):
-    cap = _subject_capture(body, street)
+@pytest.mark.parametrize("effects", ["clean", "realistic", "heavy"])
+def test_region_of_interest_equals_full_sweep(body, street, effects):
+    """Noise, dropout and sub-ray jitter belong to rays: the region gives the sweep's points."""
+    cap = _subject_capture(body, street, effects)
     full = cap.capture(0, np.random.default_rng(0))
     roi = cap.capture(0, np.random.default_rng(0), roi_only=True)
     assert roi.rays_cast < full.rays_cast / 20
     key = lambda s, m: {(int(r), int(c)): p for r, c, p in zip(s.ring[m], s.column[m], s.points[m])}
     a, b = key(full, full.instance == 1), key(roi, roi.instance == 1)
-    assert a.keys() == b.keys()
+    assert len(a) > 30 and a.keys() == b.keys()
     for k in a:
         np.testing.assert_array_equal(a[k], b[k])
 

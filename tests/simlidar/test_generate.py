@@ -162,3 +162,22 @@ def test_config_file_and_unknown_keys(tmp_path, capsys):
     assert main(["--config", str(cfg), "--out", str(tmp_path / "bad"), "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "flavour" in err[0]
+
+
+@pytest.mark.parametrize("text,needle", [
+    ("fps: fast\n", "fps"), ("occluders: lots\n", "occluders"), ("motions: [[walk]]\n", "motions"),
+    ("motions: 5\n", "motions"), ("motions: {walk: abc}\n", "motions"), ("frames: 2.5\n", "frames"),
+    ("speed: [1]\n", "speed"), ("full_scans: maybe\n", "full_scans"),
+])
+def test_config_values_of_the_wrong_type_are_one_line(tmp_path, capsys, text, needle):
+    cfg = tmp_path / "job.yaml"
+    cfg.write_text(text)
+    assert main(["--config", str(cfg), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0] and "Traceback" not in err[0]
+
+
+def test_timestamps_are_mid_sweep(small):
+    with open_dataset(small) as ds:
+        t = ds.sequence(0)["timestamp"]
+    np.testing.assert_allclose(t, 0.05 + 0.1 * np.arange(len(t)), atol=1e-9)

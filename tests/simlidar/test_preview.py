@@ -39,3 +39,9 @@ def test_bad_sequence_is_one_line(data, tmp_path, capsys):
     assert len(err) == 1 and "sequence" in err[0]
     assert main([str(tmp_path), "--out", str(tmp_path / "x.png")]) == 2
     assert "no dataset" in capsys.readouterr().err
+
+
+def test_unknown_image_type_leaves_nothing(data, tmp_path, capsys):
+    assert main([str(data / "crop"), "--out", str(tmp_path / "seq0.xyz")]) == 2
+    assert "expected a file ending in" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []

@@ -230,12 +230,16 @@ class Scan:
     part: np.ndarray
     mixed: np.ndarray
     triangle: np.ndarray
-    label_offset: np.ndarray
     timestamp: float
     sensor_rotation: np.ndarray
     sensor_origin: np.ndarray
     people: list = field(default_factory=list)
     rays_cast: int = 0
+    label_offset: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.label_offset is None:
+            self.label_offset = np.zeros(len(self.range), np.float32)
 
     def __len__(self) -> int:
         return len(self.range)

@@ -411,7 +411,7 @@ def run(args, log=print) -> dict:
     n_samples = cfg.samples_per_epoch or len(train_set)
     sampler = bdata.MixedSampler([len(p) for p in train_set.parts], ratios, n_samples, seed=seed)
     B = cfg.optim.batch_size
-    steps_per_epoch = math.ceil(len(range(rank, n_samples, world)) / B)
+    steps_per_epoch = math.ceil((n_samples // world) / B)
 
     from simlidar.body import load_body
     body = load_body()
@@ -494,7 +494,8 @@ def run(args, log=print) -> dict:
     while epoch < cfg.optim.epochs and not stopped:
         sampler.set_epoch(epoch)
         train_set.set_epoch(epoch)
-        idx = list(sampler)[rank::world]
+        idx = list(sampler)
+        idx = idx[:len(idx) - len(idx) % world][rank::world]  # every rank takes as many steps (DDP syncs each)
         batches = [idx[a:a + B] for a in range(0, len(idx), B)]
         if batch0 == 0:
             sums, count = {"loss": 0.0, "rot": 0.0, "fk": 0.0, "joints": 0.0}, 0

@@ -142,3 +142,21 @@ def test_config_round_trip_and_helpers():
     assert train.parse_data_spec("a/b.h5:0.3") == ("a/b.h5", 0.3) and train.parse_data_spec("x.h5") == ("x.h5", 1.0)
     with pytest.raises(ValueError, match="ratio"):
         train.parse_data_spec("x.h5:-1")
+
+
+@pytest.mark.slow
+def test_torchrun_two_cpu_processes(tiny, tmp_path):
+    """Under torchrun with WORLD_SIZE 2 (Gloo on the CPU): each rank takes half the windows."""
+    import os
+    import subprocess
+    import sys
+    out = tmp_path / "ddp"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+                        "-m", "bmlicap.train", "--data", str(tiny), "--out", str(out), "--epochs", "1", "--quiet"] + TINY,
+                       env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads((out / "config.json").read_text())["world_size"] == 2
+    ck = torch.load(out / "last.pt", weights_only=True)
+    n_windows = 3 * 4  # 3 training sequences of 10 frames, windows of 4 every 2 frames
+    assert ck["global_step"] == -(-(n_windows // 2) // 3)  # per rank: half the windows in batches of 3

@@ -57,7 +57,8 @@ from bmlicap.checkpoint import load_checkpoint, load_state_strict, save_checkpoi
 from bmlicap.configs import diff, from_dict, load_yaml, override, to_dict
 from bmlicap.losses import LossConfig, lidarcap_loss
 
-__all__ = ["OptimConfig", "TrainConfig", "preset", "parse_data_spec", "split_sequences", "build_datasets",
+__all__ = ["OptimConfig", "TrainConfig", "preset", "parse_data_spec", "split_sequences", "keep_observed",
+           "build_datasets",
            "model_joints", "validate", "main"]
 
 SCHEDULES = ("cosine", "step", "none")
@@ -104,6 +105,10 @@ class TrainConfig:
     loss, optim : see their classes
     val_fraction : share of each dataset's sequences held out when no ``--val`` is given
     samples_per_epoch : windows drawn per epoch (None: as many as the training sets hold)
+    min_observed : training windows need at least this share of frames with measured points (a
+        window the subject is hidden in throughout has nothing to learn from, and its centroid
+        is undefined: its joints would sit metres from the origin); 0 keeps all. Validation and
+        evaluation keep every window.
     """
     model: str = "lidarcap"
     size: str = "small"
@@ -114,6 +119,7 @@ class TrainConfig:
     optim: OptimConfig = field(default_factory=OptimConfig)
     val_fraction: float = 0.15
     samples_per_epoch: int | None = None
+    min_observed: float = 0.5
 
     def __post_init__(self):
         if self.model not in MODELS:
@@ -194,6 +200,15 @@ class _Concat:
         return self.parts[k].window(int(i - self.offsets[k]))
 
 
+def keep_observed(ds: bdata.WindowDataset, share: float) -> None:
+    """Drop from ``ds`` the windows with fewer than ``share`` of their frames holding points."""
+    if share <= 0:
+        return
+    T = ds.cfg.frames
+    seen = [np.array([len(p) > 0 for p in s.points]) for s in ds.sequences]
+    ds.index = [(q, s) for q, s in ds.index if seen[q][s:s + T].mean() >= share]
+
+
 def build_datasets(cfg: TrainConfig, data_specs, val_paths, seed: int, log=print):
     """(train _Concat, its ratios, val WindowDataset, training sequences) from the command's specs."""
     rng = np.random.default_rng(seed)
@@ -203,6 +218,11 @@ def build_datasets(cfg: TrainConfig, data_specs, val_paths, seed: int, log=print
         seqs = bdata.read(path)
         tr, va = (seqs, []) if val_paths else split_sequences(seqs, cfg.val_fraction, rng)
         ds = bdata.WindowDataset(tr, cfg.window, augment=aug, seed=seed)
+        before = len(ds)
+        keep_observed(ds, cfg.min_observed)
+        if len(ds) < before:
+            log(f"data {path}: {before - len(ds)} training windows dropped (under {cfg.min_observed:.0%} of "
+                "frames observed)")
         if len(ds) == 0:
             raise ValueError(f"--data {path}: no training window of {cfg.window.frames} frames (sequences too short)")
         log(f"data {path}: {len(seqs)} sequences, {len(tr)} train ({len(ds)} windows), {len(va)} held out, "

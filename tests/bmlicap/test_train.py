@@ -160,3 +160,15 @@ def test_torchrun_two_cpu_processes(tiny, tmp_path):
     ck = torch.load(out / "last.pt", weights_only=True)
     n_windows = 3 * 4  # 3 training sequences of 10 frames, windows of 4 every 2 frames
     assert ck["global_step"] == -(-(n_windows // 2) // 3)  # per rank: half the windows in batches of 3
+
+
+def test_windows_without_points_are_not_trained_on():
+    from bmlicap import data as bdata
+    pts = [np.zeros((0, 3), np.float32)] * 6 + [np.ones((5, 3), np.float32)] * 6
+    seq = bdata.Sequence("s", "test", 10.0, np.zeros((12, 72)), np.zeros((12, 10)), np.zeros((12, 3)), pts,
+                         np.zeros((12, 24, 3)))
+    ds = bdata.WindowDataset([seq], bdata.WindowConfig(frames=4, stride=1, points=8))
+    train.keep_observed(ds, 0.5)
+    assert [s for _, s in ds.index] == [4, 5, 6, 7, 8]  # at least 2 of 4 frames with points
+    train.keep_observed(ds, 0.0)
+    assert len(ds) == 5

@@ -8,8 +8,9 @@ Train checkpoints (``bmlicap.train``): ``model_name``, ``config`` (the whole Tra
 dict), ``seed``, ``data`` (the data specs), ``model`` (state dict), ``optimizer``,
 ``scheduler``, ``scaler``, ``rng`` (torch and CUDA generator states), ``epoch`` and ``batch``
 (where training stands: ``batch`` batches of epoch ``epoch`` are done), ``global_step``,
-``best`` (best validation MPJPE, mm), ``val_mpjpe`` (this one's), ``mean_pose`` (24, 3)
-axis-angle and ``mean_betas`` (10,) of the training frames (the trivial baseline).
+``world_size`` (processes that trained it), ``best`` (best validation MPJPE, mm), ``val_mpjpe``
+(this one's), ``mean_pose`` (24, 3) axis-angle and ``mean_betas`` (10,) of the training frames
+(the trivial baseline), ``partial`` (the running loss sums of an unfinished epoch).
 
 Encoder checkpoints (``bmlicap.pretrain``): ``encoder_config`` (a PointNet2Config dict) and
 ``encoder`` (the PointNet2Encoder's state dict).

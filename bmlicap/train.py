@@ -407,6 +407,13 @@ def run(args, log=print) -> dict:
             raise ValueError(f"--resume: --seed {args.seed} but the run used seed {seed}")
         if "data" in given and given["data"] != [list(x) for x in data_specs]:
             raise ValueError(f"--resume: --data differs from the run's {[f'{p}:{r}' for p, r in data_specs]}")
+        if given["init_encoder"] is not None and given["init_encoder"] != init_encoder:
+            raise ValueError(f"--resume: --init-encoder {args.init_encoder} but the run started from {init_encoder}")
+        # the epoch's draw is split over ranks, so another world size would take other steps
+        ran = int(resume_ckpt.get("world_size", 1))
+        if ran != int(os.environ.get("WORLD_SIZE", "1")):
+            raise ValueError(f"--resume: the run used {ran} process(es), this is {os.environ.get('WORLD_SIZE', '1')}"
+                             " (WORLD_SIZE); resume it with the same number")
     else:
         if last_path.exists():
             raise ValueError(f"--out {out_dir}: holds a run already (last.pt); pass --resume or another --out")
@@ -495,7 +502,8 @@ def run(args, log=print) -> dict:
             "model": net.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
             "scaler": scaler.state_dict(),
             "rng": {"torch": torch.get_rng_state(), "cuda": cuda_states, "python": random.getstate()},
-            "epoch": epoch_, "batch": batch_, "global_step": global_step, "best": best, "val_mpjpe": val,
+            "epoch": epoch_, "batch": batch_, "global_step": global_step, "world_size": world,
+            "best": best, "val_mpjpe": val,
             "mean_pose": mpose, "mean_betas": mbetas, "partial": {"sums": dict(sums), "count": count}})
 
     log_path = out_dir / "log.csv"

@@ -172,3 +172,10 @@ def test_windows_without_points_are_not_trained_on():
     assert [s for _, s in ds.index] == [4, 5, 6, 7, 8]  # at least 2 of 4 frames with points
     train.keep_observed(ds, 0.0)
     assert len(ds) == 5
+
+
+def test_resume_refuses_another_world_size(straight, monkeypatch, capsys):
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    assert train.main(["--out", str(straight), "--resume", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "WORLD_SIZE" in err, err

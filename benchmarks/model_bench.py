@@ -1,0 +1,200 @@
+"""Model throughput: training samples/s, inference windows/s, streaming frames/s, PointNet++ ops.
+
+CPU section, small configuration (``bmlicap.train.preset("lidarcap", "small")``: 16-frame windows
+of 256 points, batch 8), on ``--threads`` torch threads (default 2, the issue's 2 cores):
+
+- training: one optimiser step (forward, LiDARCap loss, backward, AdamW) per batch -> samples/s
+- inference: the batch model plus forward kinematics over a batch of windows -> windows/s
+- streaming: ``bmlicap.infer.StreamingInference.push`` per frame (one frame's set abstraction,
+  the global level over the window, the temporal model and IK) -> frames/s, against the
+  yardstick of re-encoding the whole window for every new frame (the batch model on one window)
+- PointNet++ farthest-point sampling and ball query against their loop twins
+  (``*_naive`` in ``bmlicap.pointnet2``) on one small cloud (the twins are slow), plus the fast
+  ops alone at the small configuration's first level (16 frames of 256 points, 128 centres).
+
+Inputs are synthetic: per frame 60-200 points scattered (0.4 m) about a body 8 m away.
+A and B alternate for ``--rounds`` rounds (at least 5); medians are printed, ratios last.
+CUDA section (when ``torch.cuda.is_available()``): the paper configuration (16 x 512 points,
+LiDARCap's sizes), training / inference / streaming on the GPU, synchronised timings.
+
+    python benchmarks/model_bench.py [--rounds 5] [--threads 2] [--no-cuda]
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+
+def _time(fn, repeats: int = 1, sync=None) -> float:
+    """Seconds per call of ``fn`` (mean over ``repeats``)."""
+    if sync:
+        sync()
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    if sync:
+        sync()
+    return (time.perf_counter() - t0) / repeats
+
+
+def _clouds(n: int, rng) -> list[np.ndarray]:
+    out = []
+    for t in range(n):
+        c = np.array([8.0 + 0.02 * t, 1.0, 0.0])
+        out.append((c + 0.4 * rng.normal(size=(int(rng.integers(60, 200)), 3))).astype(np.float32))
+    return out
+
+
+class Setup:
+    """A network of one configuration with the inputs each measurement needs, on a device."""
+
+    def __init__(self, size: str, device, seed: int = 0):
+        import torch
+
+        from bmlicap import infer
+        from bmlicap.baselines import LiDARCap
+        from bmlicap.train import preset
+        from simlidar.body import load_body
+
+        torch.manual_seed(seed)
+        self.torch, self.device = torch, torch.device(device)
+        self.cfg = preset("lidarcap", size)
+        self.T, self.P, self.B = self.cfg.window.frames, self.cfg.window.points, self.cfg.optim.batch_size
+        self.net = LiDARCap(self.cfg.net).to(self.device)
+        self.body = load_body()
+        self.pred = infer.Predictor(self.net, np.zeros(10, np.float32), self.body, self.device)
+        rng = np.random.default_rng(seed)
+        self.clouds = _clouds(self.T * self.B, rng)
+        r = np.random.default_rng(seed)
+        self.frames = [infer.prepare_frame(c, self.P, r) for c in self.clouds]
+        wins = [infer.window_points(self.frames[i * self.T:(i + 1) * self.T]) for i in range(self.B)]
+        self.points = torch.from_numpy(np.stack([w[0] for w in wins])).to(self.device)  # (B, T, P, 3)
+        self.centres = torch.from_numpy(np.stack([w[1] for w in wins])).to(self.device)
+        self.gt = {"pose": torch.from_numpy((0.2 * rng.normal(size=(self.B, self.T, 24, 3))).astype(np.float32)),
+                   "betas": torch.zeros(self.B, self.T, 10),
+                   "joints": torch.from_numpy((0.3 * rng.normal(size=(self.B, self.T, 24, 3))).astype(np.float32))}
+        self.gt = {k: v.to(self.device) for k, v in self.gt.items()}
+        self.opt = torch.optim.AdamW(self.net.parameters(), lr=1e-4)
+        self.stream = infer.StreamingInference(self.pred, self.T, self.P, self.cfg.window.sampling)
+        self.sync = torch.cuda.synchronize if self.device.type == "cuda" else None
+        self.k = 0
+
+    def train_step(self):
+        from bmlicap.losses import lidarcap_loss
+
+        self.net.train()
+        loss, _ = lidarcap_loss(self.net(self.points), self.gt, self.cfg.loss, body=self.body)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+
+    def infer_batch(self):
+        self.net.eval()
+        with self.torch.no_grad():
+            self.pred.to_smpl(self.net(self.points), self.centres)
+
+    def stream_frame(self):
+        self.net.eval()
+        self.stream.push_frame(self.frames[self.k % len(self.frames)])
+        self.k += 1
+
+    def reencode_frame(self):
+        """The yardstick: the whole window ending at the new frame through the batch model."""
+        from bmlicap import infer
+
+        self.net.eval()
+        s = self.k % (len(self.frames) - self.T)
+        self.k += 1
+        pts, c = infer.window_points(self.frames[s:s + self.T])
+        with self.torch.no_grad():
+            self.pred.to_smpl(self.net(self.torch.from_numpy(pts)[None].to(self.device)),
+                              self.torch.from_numpy(c)[None].to(self.device))
+
+    def fill_stream(self):
+        self.net.eval()
+        for f in self.frames[:self.T]:
+            self.stream.push_frame(f)
+
+
+def _model_section(s: Setup, rounds: int, label: str) -> dict:
+    s.train_step(), s.infer_batch(), s.fill_stream(), s.reencode_frame()  # warm-up
+    n_stream = 2 * s.T
+    res = {"train": [], "infer": [], "stream": [], "reencode": []}
+    for _ in range(rounds):
+        res["train"].append(s.B / _time(s.train_step, 1, s.sync))
+        res["infer"].append(s.B / _time(s.infer_batch, 1, s.sync))
+        res["stream"].append(1.0 / _time(s.stream_frame, n_stream, s.sync))
+        res["reencode"].append(1.0 / _time(s.reencode_frame, 4, s.sync))
+    med = {k: statistics.median(v) for k, v in res.items()}
+    ratio = statistics.median(a / b for a, b in zip(res["stream"], res["reencode"]))
+    print(f"[{label}] window {s.T} x {s.P} points, batch {s.B}, encoder {s.cfg.net.encoder.out_features}-d")
+    print(f"  training      {med['train']:8.1f} samples/s (windows of {s.T} frames)")
+    print(f"  inference     {med['infer']:8.1f} windows/s  ({med['infer'] * s.T:.0f} frames/s, non-overlapping)")
+    print(f"  streaming     {med['stream']:8.1f} frames/s  (StreamingInference.push, window {s.T})")
+    print(f"  re-encoding   {med['reencode']:8.1f} frames/s  (whole window per new frame, the yardstick)")
+    return {"stream_vs_reencode": ratio, **med}
+
+
+def _ops_section(rounds: int, seed: int = 0) -> dict:
+    import torch
+
+    from bmlicap.pointnet2 import ball_query, ball_query_naive, farthest_point_sample, farthest_point_sample_naive
+
+    g = torch.Generator().manual_seed(seed)
+    small = torch.randn(1, 256, 3, generator=g) * 0.4  # (1, 256, 3) metres
+    centres = small[:, :32]
+    real = torch.randn(16, 256, 3, generator=g) * 0.4  # the small config's first level, one window
+    fps, fpsn, bq, bqn, fps_real, bq_real = [], [], [], [], [], []
+    farthest_point_sample(small, 32), ball_query(small, centres, 0.2, 32)
+    for _ in range(rounds):
+        fps.append(1.0 / _time(lambda: farthest_point_sample(small, 32), 10))
+        fpsn.append(1.0 / _time(lambda: farthest_point_sample_naive(small, 32), 1))
+        bq.append(1.0 / _time(lambda: ball_query(small, centres, 0.2, 32), 10))
+        bqn.append(1.0 / _time(lambda: ball_query_naive(small, centres, 0.2, 32), 1))
+        fps_real.append(16.0 / _time(lambda: farthest_point_sample(real, 128), 3))
+        c = real[:, :128]
+        bq_real.append(16.0 / _time(lambda: ball_query(real, c, 0.2, 32), 3))
+    m = statistics.median
+    print("[pointnet2 ops, CPU] one cloud of 256 points, 32 centres, radius 0.2 m, 32 neighbours")
+    print(f"  FPS           {m(fps):10.1f} clouds/s   naive loop {m(fpsn):8.2f} clouds/s")
+    print(f"  ball query    {m(bq):10.1f} clouds/s   naive loop {m(bqn):8.2f} clouds/s")
+    print(f"  at the small config's first level (16 x 256 points, 128 centres): FPS {m(fps_real):.0f} frames/s, "
+          f"ball query {m(bq_real):.0f} frames/s")
+    return {"fps": m(a / b for a, b in zip(fps, fpsn)), "ball_query": m(a / b for a, b in zip(bq, bqn))}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rounds", type=int, default=5, help="A/B rounds (at least 5)")
+    ap.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
+    ap.add_argument("--no-cuda", action="store_true", help="skip the CUDA section")
+    args = ap.parse_args(argv)
+    if args.rounds < 5:
+        ap.error("--rounds must be at least 5")
+    if args.threads < 1:
+        ap.error("--threads must be at least 1")
+    import torch
+
+    torch.set_num_threads(args.threads)
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} CPU threads, {args.rounds} rounds")
+    cpu = _model_section(Setup("small", "cpu"), args.rounds, "small, CPU")
+    ops = _ops_section(args.rounds)
+    gpu = None
+    if torch.cuda.is_available() and not args.no_cuda:
+        gpu = _model_section(Setup("paper", "cuda"), args.rounds, f"paper, CUDA {torch.cuda.get_device_name()}")
+    else:
+        print("[paper, CUDA] skipped (no CUDA device)" if not args.no_cuda else "[paper, CUDA] skipped (--no-cuda)")
+    goal = "met" if cpu["stream"] >= 10 else "NOT met"
+    print(f"goal: streaming >= 10 frames/s on {args.threads} threads, small config: {cpu['stream']:.1f} ({goal})")
+    print("ratios (median over rounds): "
+          f"streaming / re-encoding {cpu['stream_vs_reencode']:.2f}, FPS fast / naive {ops['fps']:.1f}, "
+          f"ball query fast / naive {ops['ball_query']:.1f}"
+          + (f", CUDA paper streaming / re-encoding {gpu['stream_vs_reencode']:.2f}" if gpu else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

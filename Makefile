@@ -38,6 +38,7 @@ bench: setup
 	$(PY) benchmarks/effects_bench.py
 	$(PY) benchmarks/generate_bench.py
 	$(PY) benchmarks/bezier_bench.py
+	$(PY) benchmarks/model_bench.py
 
 # The paper's Fig. 2 on the procedural motions (add ARGS="--amass DIR" for AMASS files).
 study-repr: setup

@@ -248,7 +248,7 @@ class EmbreeMesh:
 
         A mesh rebuilt every frame has only a few hit triangles: those are computed, not all.
         """
-        if "all" in self._normal_cache or len(triangles) > len(self.mesh.faces) // 8:
+        if "all" in self._normal_cache or len(triangles) > len(self.mesh.faces) // 2:
             return self.normals[triangles]
         return _unit_normals(self.mesh.vertices, self.mesh.faces[triangles])
 

@@ -435,6 +435,13 @@ class Scene:
         if not np.isfinite(t) or t < 0:
             raise ValueError(f"t must be finite and >= 0, got {t}")
         dt = self.model.opt.timestep
+        if self.model.nv == 0:
+            # Nothing moves under physics (only mocap bodies on their paths): the state at t is
+            # their placement at t, whatever came before, so there is nothing to step or replay.
+            self.data.time = t
+            self._place_mocap(t)
+            mujoco.mj_forward(self.model, self.data)
+            return
         if t < self.data.time - 1e-9:
             self.reset()
         while self.data.time + dt <= t + 1e-9:

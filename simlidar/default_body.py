@@ -330,9 +330,8 @@ def load(rebuild: bool = False) -> dict[str, np.ndarray]:
         except (OSError, ValueError, KeyError) as exc:
             print(f"[simlidar.default_body] cache {path} unreadable ({exc}); rebuilding", file=sys.stderr)
     data = build()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez(tmp, **data)
-    os.replace(tmp, path)
+    from simlidar.atomic import atomic_path
+    with atomic_path(path) as tmp:
+        np.savez(tmp, **data)
     print(f"[simlidar.default_body] cached at {path}", file=sys.stderr)
     return data

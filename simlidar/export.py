@@ -26,6 +26,8 @@ from typing import Mapping
 
 import numpy as np
 
+from simlidar.atomic import atomic_path
+
 
 # dtype -> (PLY type, PCD TYPE letter); bool is stored as one unsigned byte
 _TYPES = {
@@ -84,16 +86,9 @@ def _ascii_rows(cols) -> bytes:
 
 
 def _atomic_write(path: Path, header: bytes, body: bytes) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(header)
-            fh.write(body)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        fh.write(header)
+        fh.write(body)
     return path
 
 

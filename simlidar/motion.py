@@ -20,13 +20,13 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from simlidar import rotations as rot
+from simlidar.atomic import atomic_path
 from simlidar.skeleton import NUM_BETAS, NUM_JOINTS
 
 
@@ -164,17 +164,9 @@ class Motion:
     def save(self, path: str | os.PathLike) -> Path:
         """Write an .npz (pose (T,24,3), trans, betas, fps, name); atomic (temp file, rename)."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez(fh, pose=self.pose, trans=self.trans, betas=self.betas,
-                         fps=np.float64(self.fps), name=np.str_(self.name))
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, pose=self.pose, trans=self.trans, betas=self.betas,
+                     fps=np.float64(self.fps), name=np.str_(self.name))
         return path
 
     @classmethod

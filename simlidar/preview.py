@@ -14,13 +14,12 @@ All views are in the sensor frame (x forward, y left, z up), metres.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from simlidar.atomic import atomic_path
 from simlidar.labels import Semantic
 from simlidar.skeleton import PARENTS
 
@@ -55,7 +54,6 @@ def draw_frame(fig, sweep: dict | None, crop: dict, title: str = ""):
     crop : dict with point_clouds (P, 3), body_label (P,), body_part (P,), points_num, joints
         (24, 3) sensor-frame ground truth (``full_joints + trans``)
     """
-    import matplotlib.pyplot as plt
 
     joints = crop["joints"]
     centre = joints.mean(0)
@@ -141,18 +139,9 @@ def _sweep(ds, row: int, position: int, frame: int) -> dict:
 
 
 def _atomic(out: Path, write):
-    """Write ``out`` through ``write(tmp_path)`` to a temporary file renamed into place;
-    nothing is left behind if writing fails."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=out.suffix)
-    os.close(fd)
-    try:
+    """Write ``out`` through ``write(tmp_path)``, atomically."""
+    with atomic_path(out) as tmp:
         write(tmp)
-        os.replace(tmp, out)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def preview(path, sequence: int = 0, frame: int | None = None, out="preview.png", gif: bool = False,

@@ -33,9 +33,7 @@ import argparse
 import csv
 import io
 import json
-import os
 import sys
-import tempfile
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -43,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from bmlicap import bezier
+from simlidar.atomic import atomic_path
 from bmlicap.representations import REPRESENTATIONS
 
 RATIOS = (1.0, 1 / 2, 1 / 4, 1 / 8, 1 / 16)
@@ -240,17 +239,9 @@ def evaluate_all(cfg: Config, J: np.ndarray, fps: float) -> tuple[list[dict], di
 
 def _atomic_write(path: Path, write) -> None:
     """Write through ``write(fileobj)`` into a temp file beside ``path``, then rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
     binary = path.suffix == ".png"
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"newline": ""})) as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "wb" if binary else "w", **({} if binary else {"newline": ""})) as f:
+        write(f)
 
 
 def _winners(rows: list[dict], metric: str, tie_mm: float = 1e-6) -> dict:

@@ -7,11 +7,11 @@ from __future__ import annotations
 
 import io
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from simlidar.atomic import atomic_path
 from simlidar.motion import Motion
 from simlidar.skeleton import PARENTS
 
@@ -77,10 +77,7 @@ def render_preview(motion: Motion, out: str | os.PathLike, *, skeleton: bool = F
     faces = body.faces
     pts = joints[:, :, :2].reshape(-1, 2)
     bounds = ((pts[:, 0].min() - 1.2, pts[:, 0].max() + 1.2), (pts[:, 1].min() - 1.2, pts[:, 1].max() + 1.2))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=out.name + ".", suffix=kind, dir=out.parent)
-    os.close(fd)
-    try:
+    with atomic_path(out) as tmp:
         if kind == ".png":
             idx = np.linspace(0, len(motion) - 1, frames).round().astype(int)
             fig = plt.figure(figsize=(2.6 * frames, 3.2), dpi=100)
@@ -106,8 +103,4 @@ def render_preview(motion: Motion, out: str | os.PathLike, *, skeleton: bool = F
                 images.append(Image.open(buf).convert("P", palette=Image.ADAPTIVE))
             images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],
                            duration=int(1000 * step / motion.fps), loop=0)
-        os.replace(tmp, out)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return out

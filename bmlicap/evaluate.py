@@ -47,6 +47,7 @@ from bmlicap.configs import from_dict
 from bmlicap.ik import forward_kinematics
 from bmlicap.rotation6d import axis_angle_to_matrix
 from bmlicap.train import TrainConfig, model_joints
+from bmlicap.cli import run_command
 
 __all__ = ["COLUMNS", "load_model", "predict", "metric_rows", "to_markdown", "main"]
 
@@ -189,13 +190,7 @@ def run(args) -> list[dict]:
 
 
 def main(argv=None) -> int:
-    args = _parser().parse_args(argv)
-    try:
-        run(args)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    return 0
+    return run_command(_parser(), run, argv)
 
 
 if __name__ == "__main__":

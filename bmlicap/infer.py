@@ -66,6 +66,7 @@ import torch
 from bmlicap import data as bdata
 from bmlicap.baselines import LiDARCap, LiDARCapOutput
 from bmlicap.pointcloud_io import list_frames, read_points
+from bmlicap.cli import run_command
 
 __all__ = ["FrameInput", "prepare_frame", "window_center", "Predictor", "StreamingInference",
            "predict_sequence", "stream_sequence", "write_mesh_ply", "main"]
@@ -351,13 +352,7 @@ def run(args) -> list[pathlib.Path]:
 
 
 def main(argv=None) -> int:
-    args = _parser().parse_args(argv)
-    try:
-        run(args)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    return 0
+    return run_command(_parser(), run, argv)
 
 
 if __name__ == "__main__":

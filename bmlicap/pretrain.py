@@ -43,6 +43,7 @@ from bmlicap.baselines import make_config
 from bmlicap.checkpoint import save_checkpoint
 from bmlicap.configs import to_dict
 from bmlicap.pointnet2 import PointNet2Config, PointNet2Encoder
+from bmlicap.cli import run_command
 from simlidar.skeleton import NUM_JOINTS
 
 __all__ = ["PretrainConfig", "FrameSet", "PretrainNet", "pretrain_loss", "main"]
@@ -217,13 +218,7 @@ def run(args) -> dict:
 
 
 def main(argv=None) -> int:
-    args = _parser().parse_args(argv)
-    try:
-        run(args)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    return 0
+    return run_command(_parser(), run, argv)
 
 
 if __name__ == "__main__":

@@ -56,6 +56,7 @@ from bmlicap.baselines import MODELS, SIZES, LiDARCap, LiDARCapConfig, make_conf
 from bmlicap.checkpoint import load_checkpoint, load_state_strict, save_checkpoint
 from bmlicap.configs import diff, from_dict, load_yaml, override, to_dict
 from bmlicap.losses import LossConfig, lidarcap_loss
+from bmlicap.cli import run_command
 
 __all__ = ["OptimConfig", "TrainConfig", "preset", "parse_data_spec", "split_sequences", "keep_observed",
            "build_datasets",
@@ -602,13 +603,7 @@ def run(args, log=print) -> dict:
 
 
 def main(argv=None) -> int:
-    args = _parser().parse_args(argv)
-    try:
-        run(args)
-    except ValueError as e:  # includes DatasetFormatError: bad input, one line
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    return 0
+    return run_command(_parser(), run, argv)
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ Semantics follow the reference CUDA ops that LiDARCap was trained with:
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import NamedTuple, Sequence
 
 import torch

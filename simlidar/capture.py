@@ -33,7 +33,7 @@ import numpy as np
 from simlidar import effects as fx
 from simlidar import rotations as rot
 from simlidar.body import Body
-from simlidar.labels import NO_HIT, Semantic
+from simlidar.labels import Semantic
 from simlidar.motion import Motion
 from simlidar.raycast import EmbreeMesh, Mesh, RoiSelector, angular_box, cast
 from simlidar.scene import Path, Scene
@@ -466,7 +466,6 @@ class Capture:
                                               ).reshape(-1, 3)
             else:
                 d_cast = d_world
-            origins = np.broadcast_to(o_s, d_cast.shape)
             tic = time.perf_counter()
             needed = [k for k in range(n_act) if len(person_rays[k])]
             verts_s = self._skin(needed, pose_w[needed, s], trans_w[needed, s])

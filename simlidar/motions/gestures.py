@@ -11,7 +11,7 @@ from simlidar import rotations as rot
 from simlidar.motion import Motion
 from simlidar.motions import upper
 from simlidar.motions.solver import left_of
-from simlidar.motions.standing import _finish, keyframes, noise, stand
+from simlidar.motions.standing import _finish, keyframes, stand
 
 _DEG = np.pi / 180
 

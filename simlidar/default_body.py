@@ -260,61 +260,63 @@ def build(log=None) -> dict[str, np.ndarray]:
     import anny
     import torch
 
-    torch.set_grad_enabled(False)
-    log("loading Anny's mesh and rig (its first start takes about a minute) ...")
-    model = anny.Anny()
-    rng = np.random.default_rng(BUILD_SEED)
-    phenotypes = np.vstack([TEMPLATE_PHENOTYPE, _sample_phenotypes(rng, NUM_SHAPE_SAMPLES)])
-    log(f"posing the template and {NUM_SHAPE_SAMPLES} sampled adult shapes into SMPL's T-pose ...")
-    rig = _AnnyRig(model, phenotypes)
-    posed, heads = rig.t_pose()
-    posed = _anny_to_smpl(posed)
-    heads = _anny_to_smpl(heads)
+    # Anny's forward passes need no graph; the scope keeps the caller's grad mode intact, because
+    # a global switch here broke every later backward pass on a machine with no cache.
+    with torch.no_grad():
+        log("loading Anny's mesh and rig (its first start takes about a minute) ...")
+        model = anny.Anny()
+        rng = np.random.default_rng(BUILD_SEED)
+        phenotypes = np.vstack([TEMPLATE_PHENOTYPE, _sample_phenotypes(rng, NUM_SHAPE_SAMPLES)])
+        log(f"posing the template and {NUM_SHAPE_SAMPLES} sampled adult shapes into SMPL's T-pose ...")
+        rig = _AnnyRig(model, phenotypes)
+        posed, heads = rig.t_pose()
+        posed = _anny_to_smpl(posed)
+        heads = _anny_to_smpl(heads)
 
-    joints = np.zeros((len(phenotypes), NUM_JOINTS, 3))
-    for j, name in enumerate(JOINT_NAMES):
-        joints[:, j] = np.mean([heads[:, rig.index[b]] for b in _joint_anchor_bones(name)], axis=0)
+        joints = np.zeros((len(phenotypes), NUM_JOINTS, 3))
+        for j, name in enumerate(JOINT_NAMES):
+            joints[:, j] = np.mean([heads[:, rig.index[b]] for b in _joint_anchor_bones(name)], axis=0)
 
-    log("merging 104 bones' skinning onto SMPL's 24 joints ...")
-    weights = np.zeros((rig.weights.shape[0], NUM_JOINTS))
-    covered = set()
-    for j, (name, bones) in enumerate(bone_groups().items()):
-        for b in bones:
-            weights[:, j] += rig.weights[:, rig.index[b]]
-            covered.add(b)
-    missing = [b for b in rig.labels if b not in covered]
-    if missing:
-        raise RuntimeError(f"Anny bones not mapped onto SMPL joints: {missing}")
+        log("merging 104 bones' skinning onto SMPL's 24 joints ...")
+        weights = np.zeros((rig.weights.shape[0], NUM_JOINTS))
+        covered = set()
+        for j, (name, bones) in enumerate(bone_groups().items()):
+            for b in bones:
+                weights[:, j] += rig.weights[:, rig.index[b]]
+                covered.add(b)
+        missing = [b for b in rig.labels if b not in covered]
+        if missing:
+            raise RuntimeError(f"Anny bones not mapped onto SMPL joints: {missing}")
 
-    log("shape space: PCA over the sampled shapes ...")
-    template = posed[0]
-    samples = posed[1:]
-    diff = (samples - template).reshape(NUM_SHAPE_SAMPLES, -1)
-    _, sing, vt = np.linalg.svd(diff, full_matrices=False)
-    total = float((sing**2).sum())
-    scale = sing[:NUM_BETAS] / np.sqrt(NUM_SHAPE_SAMPLES)
-    shapedirs = (vt[:NUM_BETAS] * scale[:, None]).reshape(NUM_BETAS, -1, 3).transpose(1, 2, 0)
-    explained = sing[:NUM_BETAS] ** 2 / total
+        log("shape space: PCA over the sampled shapes ...")
+        template = posed[0]
+        samples = posed[1:]
+        diff = (samples - template).reshape(NUM_SHAPE_SAMPLES, -1)
+        _, sing, vt = np.linalg.svd(diff, full_matrices=False)
+        total = float((sing**2).sum())
+        scale = sing[:NUM_BETAS] / np.sqrt(NUM_SHAPE_SAMPLES)
+        shapedirs = (vt[:NUM_BETAS] * scale[:, None]).reshape(NUM_BETAS, -1, 3).transpose(1, 2, 0)
+        explained = sing[:NUM_BETAS] ** 2 / total
 
-    log("fitting a sparse joint regressor over the sampled shapes ...")
-    regressor = _fit_joint_regressor(posed, joints, template, joints[0])
+        log("fitting a sparse joint regressor over the sampled shapes ...")
+        regressor = _fit_joint_regressor(posed, joints, template, joints[0])
 
-    kintree = np.stack([PARENTS, np.arange(NUM_JOINTS)]).astype(np.int64)
-    kintree[0, 0] = -1
-    data = {
-        "v_template": template.astype(np.float32),
-        "shapedirs": shapedirs.astype(np.float32),
-        "J_regressor": regressor.astype(np.float32),
-        "weights": weights.astype(np.float32),
-        "kintree_table": kintree,
-        "f": rig.faces.astype(np.int64),
-        "part_labels": weights.argmax(1).astype(np.int64),
-        "explained_variance": explained.astype(np.float32),
-        "template_joints": joints[0].astype(np.float32),
-        "build_version": np.array(BUILD_VERSION),
-        "build_seed": np.array(BUILD_SEED),
-        "anny_version": np.array(getattr(anny, "__version__", "unknown")),
-    }
+        kintree = np.stack([PARENTS, np.arange(NUM_JOINTS)]).astype(np.int64)
+        kintree[0, 0] = -1
+        data = {
+            "v_template": template.astype(np.float32),
+            "shapedirs": shapedirs.astype(np.float32),
+            "J_regressor": regressor.astype(np.float32),
+            "weights": weights.astype(np.float32),
+            "kintree_table": kintree,
+            "f": rig.faces.astype(np.int64),
+            "part_labels": weights.argmax(1).astype(np.int64),
+            "explained_variance": explained.astype(np.float32),
+            "template_joints": joints[0].astype(np.float32),
+            "build_version": np.array(BUILD_VERSION),
+            "build_seed": np.array(BUILD_SEED),
+            "anny_version": np.array(getattr(anny, "__version__", "unknown")),
+        }
     log(f"built in {time.time() - t0:.0f} s: {template.shape[0]} vertices, {rig.faces.shape[0]} triangles, "
         f"10 shape directions explaining {100 * explained.sum():.1f} % of the sampled variance")
     return data

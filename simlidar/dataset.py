@@ -68,9 +68,10 @@ Writing (atomic, resumable, sharded)
 >>> final_path = w.finalize(expected=shard_indices(num_sequences, w.shard))
 
 Each finished sequence is written atomically as its own part, ``<dir>/.<name>.parts/
-seq-<index>.h5`` (temp file + ``os.replace``), carrying the config hash. ``finalize`` copies the
-parts in sequence order into ``<dir>/.<name>.tmp-<pid>``, renames it onto the final name and
-removes the parts folder. Nothing half-written ever has the final name, and an existing final
+seq-<index>.h5`` (through ``simlidar.atomic.atomic_path``), carrying the config hash. ``finalize``
+copies the parts in sequence order into the temporary ``<dir>/.<name>.tmp-<pid>.h5``, renames it
+onto the final name and removes the parts folder. A resume refuses parts of another
+configuration, naming the options that differ, rather than throwing finished work away. Nothing half-written ever has the final name, and an existing final
 file (``overwrite=True``) is replaced only by the complete new one.
 
 ``frames`` maps every name of ``FRAME_KEYS`` to an array with T leading rows (``stack_frames``
@@ -101,6 +102,7 @@ Command line::
 from __future__ import annotations
 
 import argparse
+import errno
 import hashlib
 import json
 import os
@@ -111,6 +113,8 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
+
+from simlidar.atomic import atomic_path, sweep_temporaries
 
 FORMAT = "simlidar-dataset"
 FORMAT_VERSION = 1
@@ -153,6 +157,29 @@ SCAN_KEYS: dict[str, tuple[tuple, np.dtype]] = {
 
 class DatasetError(ValueError):
     """A dataset file or a writer argument is wrong; the message names the file or argument."""
+
+
+class DiskFullError(DatasetError):
+    """The disk filled up while writing; ``kept`` finished sequence parts stay for a resume."""
+
+    def __init__(self, message: str, kept: int = 0):
+        super().__init__(message)
+        self.kept = kept
+
+
+def _is_disk_full(e: OSError) -> bool:
+    # h5py reports a failed write as OSError whose errno is often unset but whose text holds
+    # the C library's message
+    return e.errno in (errno.ENOSPC, errno.EDQUOT) or "No space left on device" in str(e) \
+        or "Disk quota exceeded" in str(e)
+
+
+def _write_error(path: Path, what: str, e: OSError, kept: int | None = None) -> DatasetError:
+    """The one-line error of a failed write; a full disk says how many parts are kept."""
+    if _is_disk_full(e):
+        tail = f", {kept} parts kept, rerun with --resume" if kept is not None else ""
+        return DiskFullError(f"{path}: no space left on device{tail}", kept or 0)
+    return DatasetError(f"{path}: {what} ({e})")
 
 
 @dataclass(frozen=True)
@@ -319,16 +346,6 @@ def _cast(name: str, value, tail: tuple, dtype: np.dtype, rows: int | None, wher
     return a.astype(dtype)
 
 
-def _commit(tmp: Path, final: Path) -> None:
-    """Make tmp durable, then give it the final name in one step."""
-    fd = os.open(tmp, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-    os.replace(tmp, final)
-
-
 # ----------------------------------------------------------------------------- writing
 
 class _MemorySource:
@@ -442,8 +459,9 @@ class DatasetWriter:
     generator_version : recorded in the file; defaults to the installed package's version
     overwrite : replace an existing final file (only once the new one is complete), and
         discard an unfinished run's parts unless ``resume``
-    resume : keep the parts of an unfinished run with the same config hash; ``done`` says
-        which sequence indices they hold
+    resume : keep the parts of an unfinished run; ``done`` says which sequence indices they
+        hold. Parts of another configuration are refused (DatasetError naming the options
+        that differ), damaged ones are dropped and made again
     compression : h5py filter of the final file ("gzip", "lzf" or None); parts are raw
 
     One writer per final file at a time: the parts folder is its own.
@@ -505,16 +523,7 @@ class DatasetWriter:
 
     def _remove_stale_temps(self) -> None:
         """Delete final-file temps of killed finalize() calls (their process is gone)."""
-        for p in self.path.parent.glob(f".{self.path.name}.tmp-*"):
-            try:
-                pid = int(p.name.rsplit("-", 1)[1])
-                os.kill(pid, 0)
-                continue  # its writer is still running
-            except (ValueError, ProcessLookupError):
-                pass
-            except PermissionError:
-                continue  # someone else's live process
-            p.unlink(missing_ok=True)
+        sweep_temporaries(self.path.parent, self.path.name)
 
     # attributes every file (part or final) of this writer carries
     def _attrs(self, shard_text: str | None = None) -> dict:
@@ -531,14 +540,20 @@ class DatasetWriter:
     def _scan_parts(self) -> None:
         for p in sorted(self.parts_dir.iterdir()):
             if p.name.endswith(".h5") and p.name.startswith("seq-"):
+                differs = None
                 try:
                     with open_dataset(p) as ds:
-                        ok = (ds.attrs.get("config_hash") == self.config_hash
-                              and ds.shard == "%d/%d" % self.shard and len(ds.sequences) == 1
-                              and p == self._part_path(ds.sequences[0].index))
+                        if ds.attrs.get("config_hash") != self.config_hash:
+                            differs = self._differences(ds)
+                        ok = (differs is None and ds.shard == "%d/%d" % self.shard
+                              and len(ds.sequences) == 1 and p == self._part_path(ds.sequences[0].index))
                         index = ds.sequences[0].index if ok else None
                 except DatasetError:
-                    ok = False
+                    ok = False  # a damaged part: made again
+                if differs is not None:
+                    raise DatasetError(
+                        f"{self.path}: cannot resume, the unfinished run in {self.parts_dir} used other "
+                        f"options ({differs}); rerun with those options, or --overwrite to start again")
                 if ok:
                     self.done.add(index)
                     continue
@@ -548,6 +563,17 @@ class DatasetWriter:
                 shutil.rmtree(p)
             else:
                 p.unlink()
+
+    def _differences(self, ds: "Dataset") -> str:
+        """"noise: realistic -> heavy, seed: 1 -> 2": the options where part ``ds`` differs."""
+        theirs = dict(ds.config, seed=ds.seed, points=ds.points, full_scans=ds.has_full_scans,
+                      generator_version=ds.generator_version)
+        ours = dict(self.config, seed=self.seed, points=self.points, full_scans=self.full_scans,
+                    generator_version=self.generator_version)
+        keys = sorted(k for k in set(theirs) | set(ours)
+                      if k != "shard" and _canonical(theirs.get(k)) != _canonical(ours.get(k)))
+        return ", ".join(f"{k}: {_canonical(theirs.get(k))} -> {_canonical(ours.get(k))}"
+                         for k in keys) or "the format version"
 
     def _check_open(self):
         if self._finalized:
@@ -599,13 +625,11 @@ class DatasetWriter:
         scan_arrays, offsets = self._check_scans(scans, t, where)
         part = self._part_path(info.index)
         try:
-            self.parts_dir.mkdir(parents=True, exist_ok=True)
-            tmp = part.with_name(part.name + f".tmp-{os.getpid()}")
-            _write_file(tmp, self._attrs(), [_MemorySource(info, arrays, scan_arrays, offsets)],
-                        self.points, self.full_scans, compression=None)
-            _commit(tmp, part)
+            with atomic_path(part, sweep=False) as tmp:
+                _write_file(tmp, self._attrs(), [_MemorySource(info, arrays, scan_arrays, offsets)],
+                            self.points, self.full_scans, compression=None)
         except OSError as e:
-            raise DatasetError(f"{part}: cannot write the sequence part ({e})") from None
+            raise _write_error(part, "cannot write the sequence part", e, kept=len(self.done)) from None
         self.done.add(info.index)
         return part
 
@@ -691,21 +715,18 @@ class DatasetWriter:
         if self.path.exists() and not self.overwrite:
             raise DatasetError(f"{self.path}: appeared while writing; pass overwrite=True to "
                                "replace it")
-        tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
         opened = []
         try:
             for index in sorted(self.done):
                 opened.append(open_dataset(self._part_path(index)))
-            _write_file(tmp, self._attrs(), [_FileSource(ds, 0) for ds in opened],
-                        self.points, self.full_scans, self.compression)
-            _commit(tmp, self.path)
+            with atomic_path(self.path) as tmp:
+                _write_file(tmp, self._attrs(), [_FileSource(ds, 0) for ds in opened],
+                            self.points, self.full_scans, self.compression)
         except OSError as e:
-            raise DatasetError(f"{self.path}: cannot write the dataset ({e})") from None
+            raise _write_error(self.path, "cannot write the dataset", e, kept=len(self.done)) from None
         finally:
             for ds in opened:
                 ds.close()
-            if tmp.exists():
-                tmp.unlink()
         shutil.rmtree(self.parts_dir, ignore_errors=True)
         self._finalized = True
         return self.path
@@ -755,7 +776,6 @@ def merge(paths: Sequence[str | os.PathLike], out: str | os.PathLike, *,
     if compression not in (None, "gzip", "lzf"):
         raise DatasetError(f"compression: got {compression!r}, expected 'gzip', 'lzf' or None")
     opened = []
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     try:
         for p in paths:
             opened.append(open_dataset(p))
@@ -790,16 +810,13 @@ def merge(paths: Sequence[str | os.PathLike], out: str | os.PathLike, *,
                  ("format", "format_version", "generator_version", "config_hash", "seed",
                   "points", "full_scans")}
         attrs.update(config=_canonical(config), shard=shard_text)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        _write_file(tmp, attrs, sources, first.points, first.has_full_scans, compression)
-        _commit(tmp, out)
+        with atomic_path(out) as tmp:
+            _write_file(tmp, attrs, sources, first.points, first.has_full_scans, compression)
     except OSError as e:
-        raise DatasetError(f"{out}: cannot write the merged dataset ({e})") from None
+        raise _write_error(out, "cannot write the merged dataset", e) from None
     finally:
         for ds in opened:
             ds.close()
-        if tmp.exists():
-            tmp.unlink()
     return out
 
 

@@ -192,9 +192,12 @@ def test_leftover_parts_need_resume_or_overwrite(tmp_path):
     again = DatasetWriter(tmp_path / "d.h5", config=CONFIG, seed=SEED, points=P,
                           generator_version="t", resume=True)
     assert again.done == {0}
-    other = DatasetWriter(tmp_path / "d.h5", config=dict(CONFIG, noise="heavy"), seed=SEED,
-                          points=P, generator_version="t", resume=True)
-    assert other.done == set() and len(other.discarded) == 1  # another config's part is dropped
+    # another configuration's finished parts are not thrown away: the resume is refused,
+    # naming what differs
+    with pytest.raises(DatasetError, match=r"cannot resume.*noise: \"realistic\" -> \"heavy\".*seed: 7 -> 8"):
+        DatasetWriter(tmp_path / "d.h5", config=dict(CONFIG, noise="heavy"), seed=SEED + 1,
+                      points=P, generator_version="t", resume=True)
+    assert (tmp_path / ".d.h5.parts" / "seq-00000000.h5").exists()
 
 
 def test_temp_of_a_killed_finalize_is_removed_by_the_next_writer(tmp_path):
@@ -208,17 +211,17 @@ def test_temp_of_a_killed_finalize_is_removed_by_the_next_writer(tmp_path):
 
 def _child_main(path: str, block_at: int) -> None:
     """Run in a subprocess: write sequences 0..4 and block inside the commit of block_at."""
-    real_commit = D._commit
+    real_write = D._write_file
 
-    def commit(tmp, final):
-        if f"seq-{block_at:08d}" in str(final):
+    def write_file(tmp, *args, **kw):
+        real_write(tmp, *args, **kw)
+        if f"seq-{block_at:08d}" in str(tmp):
             print("blocking", flush=True)
             import time
             time.sleep(600)  # the parent SIGKILLs us here, the part still under its temp name
-        real_commit(tmp, final)
-        print("wrote", final, flush=True)
+        print("wrote", tmp, flush=True)
 
-    D._commit = commit
+    D._write_file = write_file
     write_run(path, scans=True)
 
 
@@ -242,7 +245,7 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(tmp_path):
     assert proc.returncode == -signal.SIGKILL
     parts = killed.parent / ".d.h5.parts"
     assert not killed.exists()
-    assert sorted(p.name for p in parts.iterdir() if p.name.endswith(".h5")) == \
+    assert sorted(p.name for p in parts.iterdir() if p.name.startswith("seq-")) == \
         [f"seq-{k:08d}.h5" for k in range(3)]
     assert any(".tmp-" in p.name for p in parts.iterdir())  # the interrupted part
 

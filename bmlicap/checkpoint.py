@@ -22,6 +22,8 @@ import pathlib
 
 import torch
 
+from simlidar.atomic import atomic_path
+
 __all__ = ["FORMAT", "VERSION", "save_checkpoint", "load_checkpoint", "load_state_strict"]
 
 FORMAT = "bmlicap-checkpoint"
@@ -29,20 +31,12 @@ VERSION = 1
 
 
 def save_checkpoint(path: str | os.PathLike, payload: dict) -> pathlib.Path:
-    """Write ``payload`` (with format and version added) to ``path`` atomically: a temp file in the
-    same folder, fsync, then ``os.replace``, so a reader never sees half a checkpoint."""
+    """Write ``payload`` (with format and version added) to ``path`` atomically
+    (``simlidar.atomic.atomic_path``: pid-tagged temp file, fsync, rename), so a reader never
+    sees half a checkpoint."""
     path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            torch.save({"format": FORMAT, "version": VERSION, **payload}, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        torch.save({"format": FORMAT, "version": VERSION, **payload}, f)
     return path
 
 

@@ -250,15 +250,10 @@ def stream_sequence(stream: StreamingInference, frames: list[FrameInput]) -> dic
 # ----------------------------------------------------------------------------- files
 
 def _atomic(path: pathlib.Path, write) -> pathlib.Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as fh:
-            write(fh)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    """Write ``path`` through ``write(binary file)`` with ``simlidar.atomic.atomic_path``."""
+    from simlidar.atomic import atomic_path
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        write(fh)
     return path
 
 

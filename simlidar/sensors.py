@@ -564,4 +564,8 @@ def save_sensor(sensor: Sensor, path: str | Path) -> None:
     """Write a sensor as YAML (radians) that :func:`load_sensor` reads back equal."""
     import yaml
 
-    Path(path).write_text(yaml.safe_dump(sensor_to_dict(sensor), sort_keys=False))
+    from simlidar.atomic import atomic_path
+
+    text = yaml.safe_dump(sensor_to_dict(sensor), sort_keys=False)
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)

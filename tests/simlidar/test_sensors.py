@@ -231,6 +231,19 @@ def test_yaml_round_trip(name, tmp_path):
     np.testing.assert_array_equal(back.pattern(2).directions, s.pattern(2).directions)
 
 
+def test_save_sensor_is_atomic(tmp_path, monkeypatch):
+    path = tmp_path / "s.yaml"
+    path.write_text("old: sensor\n")
+    import simlidar.atomic as atomic
+
+    def fail(*a):
+        raise OSError("disk gone")
+    monkeypatch.setattr(atomic.os, "replace", fail)
+    with pytest.raises(OSError):
+        save_sensor(get_sensor(SENSOR_NAMES[0]), path)
+    assert path.read_text() == "old: sensor\n" and [p.name for p in tmp_path.iterdir()] == ["s.yaml"]
+
+
 def test_example_custom_sensor_loads():
     s = load_sensor(REPO / "examples" / "custom_sensor.yaml")
     assert s.n_rings == 32 and s.columns == 1024 and s.mode == "1024x10"

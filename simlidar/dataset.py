@@ -1094,4 +1094,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Under ``python -m`` this file runs as ``__main__``, a second copy whose classes are not
+    # simlidar.dataset's (isinstance checks and pickling would fail): run the package module's main.
+    from simlidar.dataset import main as _main
+    raise SystemExit(_main())

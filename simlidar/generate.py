@@ -33,6 +33,15 @@ import numpy as np
 GENERATOR_VERSION = "0.1.0"
 NOISE_LEVELS = ("clean", "realistic", "heavy")
 
+# Bounds checked before any work starts, so a typo (an extra zero, 1e9) is one line, not an
+# out-of-memory kill or a hang hours later.
+MAX_SEQUENCES = 1_000_000
+MAX_FRAMES = 100_000      # per sequence; a sequence is held in memory until it is written
+MAX_POINTS = 65_536       # per crop
+MAX_FPS = 1_000.0         # Hz; motions are planned at max(fps, 30)
+MAX_DISTORTION = 360      # sectors per sweep: one per degree; each sector poses the scene again
+MAX_SEED = 2 ** 63 - 1
+
 
 @dataclass(frozen=True)
 class GenerateConfig:
@@ -69,31 +78,59 @@ class GenerateConfig:
             raise bad("scene", self.scene, f"one of {', '.join(available_scenes())} or an MJCF file")
         if self.sensor not in SENSOR_NAMES and not os.path.isfile(self.sensor):
             raise bad("sensor", self.sensor, f"one of {', '.join(SENSOR_NAMES)} or a sensor YAML file")
-        for name in ("sequences", "frames", "points"):
+        if self.sensor_mode is not None and os.path.isfile(self.sensor):
+            raise bad("sensor_mode", self.sensor_mode, f"no mode with the sensor YAML file {self.sensor}, "
+                      "which fixes its own columns and frame rate (modes are for catalog sensors)")
+        for name, limit in (("sequences", MAX_SEQUENCES), ("frames", MAX_FRAMES), ("points", MAX_POINTS)):
             v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or v < 1:
-                raise bad(name, v, "a whole number >= 1")
-        if self.fps is not None and not (np.isfinite(self.fps) and self.fps > 0):
-            raise bad("fps", self.fps, "a positive number of frames per second")
+            if not isinstance(v, (int, np.integer)) or not 1 <= v <= limit:
+                raise bad(name, v, f"a whole number from 1 to {limit:,} (the limit)")
+        if not isinstance(self.seed, (int, np.integer)) or not 0 <= self.seed <= MAX_SEED:
+            raise bad("seed", self.seed, "a whole number from 0 to 2**63 - 1")
+        if self.fps is not None and not (np.isfinite(self.fps) and 0 < self.fps <= MAX_FPS):
+            raise bad("fps", self.fps, f"frames per second > 0 and at most {MAX_FPS:g} (the limit)")
         if not self.motions:
             raise bad("motions", self.motions, "at least one action")
+        seen = set()
         for name, weight in self.motions:
             if name not in ACTIONS:
                 raise bad("motions", name, f"actions among {', '.join(ACTIONS)}")
-            if not weight > 0:
-                raise bad("motions", f"{name}:{weight}", "positive weights")
+            if not (np.isfinite(weight) and weight > 0):
+                raise bad("motions", f"{name}:{weight}", "finite positive weights")
+            if name in seen:
+                raise bad("motions", name, "each action once (give one weight per action)")
+            seen.add(name)
         for name, lo_limit in (("speed", 0.0), ("distance", 0.0)):
             v = getattr(self, name)
             if v is not None and not (len(v) == 2 and lo_limit < v[0] <= v[1] and np.all(np.isfinite(v))):
                 raise bad(name, v, f"a range LO,HI with {lo_limit:g} < LO <= HI")
+        if self.speed is not None:
+            self._check_speed()
         if not 0.0 <= self.occluders <= 1.0:
             raise bad("occluders", self.occluders, "a share between 0 and 1")
         if self.noise not in NOISE_LEVELS:
             raise bad("noise", self.noise, f"one of {', '.join(NOISE_LEVELS)}")
-        if self.distortion is not None and not (isinstance(self.distortion, (int, np.integer)) and self.distortion >= 1):
-            raise bad("distortion", self.distortion, "a whole number of sectors >= 1")
+        if self.distortion is not None and not (isinstance(self.distortion, (int, np.integer))
+                                                and 1 <= self.distortion <= MAX_DISTORTION):
+            raise bad("distortion", self.distortion, f"a whole number of sectors from 1 to {MAX_DISTORTION} "
+                      "(the limit: one per degree of the sweep)")
         if self.sampling not in ("fps", "random"):
             raise bad("sampling", self.sampling, "fps or random")
+
+    def _check_speed(self) -> None:
+        """A speed range every chosen locomotion action can walk; it is not clamped silently."""
+        from simlidar import motions
+        lo, hi = self.speed
+        moving = [n for n, _ in self.motions if n in motions.LOCOMOTION and n != "turn_in_place"]
+        if not moving:
+            raise ValueError(f"speed is {lo:g},{hi:g} m/s, but no locomotion action is among the motions "
+                             f"({', '.join(n for n, _ in self.motions)}): expected no --speed, or motions "
+                             f"with some of {', '.join(n for n in motions.LOCOMOTION if n != 'turn_in_place')}")
+        for n in moving:
+            a, b = motions.gait.GAITS[n].speeds
+            if hi < a or lo > b:
+                raise ValueError(f"speed is {lo:g},{hi:g} m/s, outside what {n} can do ({a:g} to {b:g} m/s): "
+                                 f"expected a range meeting every locomotion action's, or {n} left out of motions")
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -110,11 +147,13 @@ def parse_motions(text: str) -> tuple[tuple[str, float], ...]:
         item = item.strip()
         if not item:
             continue
-        name, _, weight = item.partition(":")
+        name, colon, weight = item.partition(":")
         try:
-            out.append((name, float(weight) if weight else 1.0))
+            if colon and not weight.strip():
+                raise ValueError
+            out.append((name.strip(), float(weight) if colon else 1.0))
         except ValueError:
-            raise ValueError(f"motions item {item!r}: expected NAME or NAME:WEIGHT") from None
+            raise ValueError(f"motions item {item!r}: expected NAME or NAME:WEIGHT with a number") from None
     return tuple(out)
 
 
@@ -241,10 +280,38 @@ class Generator:
                        else get_sensor(config.sensor, config.sensor_mode))
         self.fps = float(config.fps or self.sensor.frame_rate)
         self.threads = threads
+        if not self.scene.sensor_sites:
+            raise ValueError(f"scene {config.scene}: has no lidar_* site, expected at least one site named "
+                             "lidar_<something> to mount the sensor on")
         self.mount = config.mount or self.scene.sensor_sites[0]
         if self.mount not in self.scene.sensor_sites:
             raise ValueError(f"mount is {self.mount!r}, expected one of {', '.join(self.scene.sensor_sites)}")
+        if config.distance is not None:
+            self._check_distance()
         self.timing = {"planning": 0.0, "posing": 0.0, "building": 0.0, "casting": 0.0, "effects": 0.0, "crop": 0.0}
+
+    def _check_distance(self) -> None:
+        """Refuse up front a distance range with no ground in front of the mount, which the
+        per-sequence draw would only find out sequences into the run."""
+        self.scene.step_to(0.0)
+        r, o = self.scene.sensor_pose(self.mount)
+        yaw = float(np.arctan2(r[1, 0], r[0, 0]))
+        d, a = np.meshgrid(np.linspace(*self.config.distance, 33), yaw + np.radians(np.linspace(-40, 40, 33)))
+        x, y = o[0] + d.ravel() * np.cos(a.ravel()), o[1] + d.ravel() * np.sin(a.ravel())
+        if not np.isfinite(self.scene.ground_height(x, y)).any():
+            lo, hi = self.config.distance
+            raise ValueError(f"distance is {lo:g},{hi:g} m, but scene {self.scene.name} has no ground that far in "
+                             f"front of {self.mount}: expected a range inside the scene")
+
+    def memory_per_sequence(self) -> int:
+        """Bytes one sequence holds in memory before it is written (an estimate, on the high side):
+        the per-frame rows and their generators, and with full scans every sweep's points."""
+        cfg = self.config
+        per_frame = cfg.points * (3 * 8 + 2) * 2 + 4096 + 1024  # crop rows (float64 + copies), truth, rng
+        if cfg.full_scans:
+            per_frame += _rays_per_sweep(self.sensor) * 2 * 48  # two returns, every Scan field
+        motion_frames = (cfg.frames / self.fps + 1.0) * max(self.fps, 30.0)
+        return int(cfg.frames * per_frame + motion_frames * 24 * 3 * 8 * 4)
 
     def _effects(self, seed: int):
         from simlidar import effects as fx
@@ -399,16 +466,23 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, help="run seed (default 0)")
     ap.add_argument("--full-scans", action="store_true", default=None, help="also store whole labelled sweeps")
     ap.add_argument("--smpl", help="licensed SMPL model file or folder (default: the built-in body)")
-    ap.add_argument("--workers", type=int, default=1, help="processes generating sequences in parallel")
-    ap.add_argument("--shard", default="0/1", help="K/N: make only the sequences with index %% N == K")
+    ap.add_argument("--workers", type=int, help="processes generating sequences in parallel (default 1)")
+    ap.add_argument("--shard", help="K/N: make only the sequences with index %% N == K (default 0/1); "
+                    "the output is then shard-K-of-N.h5")
     ap.add_argument("--out", help="output folder (default data/<scene>)")
-    ap.add_argument("--overwrite", action="store_true", help="replace an existing output file")
-    ap.add_argument("--resume", action="store_true", help="continue an interrupted run")
-    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    ap.add_argument("--overwrite", action="store_true", default=None, help="replace an existing output file")
+    ap.add_argument("--resume", action="store_true", default=None, help="continue an interrupted run")
+    ap.add_argument("--quiet", action="store_true", default=None, help="no progress bar")
     return ap
 
 
-def build_config(args) -> GenerateConfig:
+# Options of the run rather than of the data: not part of the config hash, allowed in --config.
+RUN_OPTIONS = {"workers": 1, "shard": "0/1", "out": None, "overwrite": False, "resume": False, "quiet": False}
+
+
+def build_job(args) -> tuple[GenerateConfig, dict]:
+    """The GenerateConfig and the run options (``RUN_OPTIONS`` keys) from the flags and the
+    ``--config`` YAML file; a flag given on the command line wins over the file."""
     data = {}
     if args.config:
         import yaml
@@ -416,9 +490,24 @@ def build_config(args) -> GenerateConfig:
             with open(args.config) as fh:
                 data = yaml.safe_load(fh) or {}
         except (OSError, yaml.YAMLError) as exc:
-            raise ValueError(f"config file {args.config}: {exc}") from None
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ValueError(f"config file {args.config}: {first}") from None
         if not isinstance(data, dict):
             raise ValueError(f"config file {args.config}: expected a mapping of options")
+    source = args.config or "options"
+    run = dict(RUN_OPTIONS)
+    for key in RUN_OPTIONS:
+        if key in data:
+            value = data.pop(key)
+            kind = int if key == "workers" else bool if isinstance(RUN_OPTIONS[key], bool) else str
+            run[key] = _coerce(key, value, kind, source)
+        if getattr(args, key) is not None:
+            run[key] = getattr(args, key)
+    if not isinstance(run["workers"], int) or run["workers"] < 1:
+        raise ValueError(f"workers is {run['workers']}, expected a whole number >= 1")
+    if run["resume"] and run["overwrite"]:
+        raise ValueError("resume and overwrite were both given: expected --resume to continue the unfinished "
+                         "run or --overwrite to start it again, not both")
     flags = {k: getattr(args, k) for k in ("scene", "sequences", "frames", "fps", "sensor", "sensor_mode", "mount",
                                            "occluders", "noise", "distortion", "points", "sampling", "seed",
                                            "full_scans", "smpl")}
@@ -429,7 +518,36 @@ def build_config(args) -> GenerateConfig:
         data["speed"] = parse_range(args.speed, "speed")
     if args.distance is not None:
         data["distance"] = parse_range(args.distance, "distance")
-    return config_from_mapping(data, args.config or "options")
+    return config_from_mapping(data, source), run
+
+
+def build_config(args) -> GenerateConfig:
+    return build_job(args)[0]
+
+
+def _rays_per_sweep(sensor) -> int:
+    if sensor.scan == "spinning":
+        return max(1, len(sensor.elevations) * sensor.columns)
+    return max(1, int(sensor.points_per_second / sensor.frame_rate))
+
+
+def memory_limit() -> int:
+    """Bytes a run may plan to hold at once: half this machine's memory."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2
+    except (ValueError, OSError, AttributeError):
+        return 8 << 30
+
+
+def check_memory(gen: "Generator", workers: int) -> None:
+    """Refuse a run whose sequences would not fit in memory, before anything is written."""
+    need = gen.memory_per_sequence() * max(1, workers)
+    limit = memory_limit()
+    if need > limit:
+        raise ValueError(f"frames {gen.config.frames} x points {gen.config.points}"
+                         f"{' with full scans' if gen.config.full_scans else ''} x workers {workers} "
+                         f"needs about {need / 2**30:.1f} GiB at once, over the limit of {limit / 2**30:.1f} GiB "
+                         "(half this machine's memory): expected fewer frames, points or workers")
 
 
 def _worker(payload):
@@ -442,9 +560,13 @@ def _worker(payload):
 _WORKER_GEN = {}
 
 
-def _worker_generator(config, threads):
+def _init_worker():
+    """Pool initializer, run once in each worker process (whose global state it is)."""
     import torch
     torch.set_num_threads(1)  # one process per core: torch's own threads would only contend
+
+
+def _worker_generator(config, threads):
     key = json.dumps(config.to_dict(), sort_keys=True)
     if key not in _WORKER_GEN:
         _WORKER_GEN.clear()
@@ -454,36 +576,77 @@ def _worker_generator(config, threads):
     return gen
 
 
+def _make_folder(folder: Path) -> list[Path]:
+    """mkdir -p ``folder``; returns the folders it created, innermost first."""
+    made, p = [], folder
+    while not p.exists() and p != p.parent:
+        made.append(p)
+        p = p.parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"cannot create the output folder {folder}: {exc.strerror}") from None
+    return made
+
+
+def _remove_if_empty(folders: list[Path]) -> None:
+    """Undo ``_make_folder`` after a failure, for the folders nothing was written into."""
+    for p in folders:
+        try:
+            p.rmdir()
+        except OSError:
+            return
+
+
 def run(config: GenerateConfig, out_dir: Path, shard=(0, 1), workers: int = 1, overwrite: bool = False,
         resume: bool = False, quiet: bool = False) -> dict:
-    """Generate the shard's sequences into ``out_dir``; returns the summary."""
+    """Generate the shard's sequences into ``out_dir``; returns the summary.
+
+    Everything is checked before the output folder is made (scene, sensor, mount, distance,
+    body, memory); a second run on the same output file refuses while this one holds its lock.
+    A full disk raises DiskFullError (the finished parts stay for ``resume``).
+    """
+    from simlidar.dataset import default_path, shard_indices
+
+    if resume and overwrite:
+        raise ValueError("resume and overwrite were both given: expected one of them")
+    gen = Generator(config)
+    check_memory(gen, workers)
+    out_dir = Path(out_dir)
+    created = _make_folder(out_dir)
+    try:
+        if not os.access(out_dir, os.W_OK | os.X_OK):
+            raise ValueError(f"the output folder {out_dir} is not writable")
+        path = default_path(out_dir, shard)
+        from simlidar.lockfile import OutputLock
+        with OutputLock(path):
+            return _run_locked(gen, path, shard, workers, overwrite, resume, quiet, shard_indices)
+    except BaseException:
+        _remove_if_empty(created)
+        raise
+
+
+def _run_locked(gen: "Generator", path: Path, shard, workers, overwrite, resume, quiet, shard_indices) -> dict:
     from tqdm import tqdm
 
-    from simlidar.dataset import DatasetWriter, default_path, open_dataset, shard_indices
+    from simlidar.dataset import DatasetWriter, open_dataset
 
+    config = gen.config
     t_start = time.perf_counter()
-    out_dir = Path(out_dir)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ValueError(f"cannot create the output folder {out_dir}: {exc.strerror}") from None
-    if not os.access(out_dir, os.W_OK):
-        raise ValueError(f"the output folder {out_dir} is not writable")
-    path = default_path(out_dir, shard)
     writer = DatasetWriter(path, config=dict(config.to_dict(), shard=f"{shard[0]}/{shard[1]}"), seed=config.seed,
                            points=config.points, shard=shard, full_scans=config.full_scans,
                            generator_version=GENERATOR_VERSION, overwrite=overwrite, resume=resume)
     todo = [k for k in shard_indices(config.sequences, shard) if k not in writer.done]
     resumed = len(writer.done)
     total_frames = len(todo) * config.frames
-    bar = tqdm(total=total_frames, unit="frame", disable=quiet, desc=f"{config.scene} {len(todo)} seq",
+    bar = tqdm(total=total_frames, unit="frame", disable=quiet or not todo, desc=f"{config.scene} {len(todo)} seq",
                file=sys.stderr, dynamic_ncols=True)
     timing = {"planning": 0.0, "posing": 0.0, "building": 0.0, "casting": 0.0, "effects": 0.0, "crop": 0.0,
               "writing": 0.0}
     if workers > 1 and len(todo) > 1:
         import multiprocessing as mp
         ctx = mp.get_context("spawn")  # torch and embree threads do not survive fork well
-        with ctx.Pool(workers) as pool:
+        with ctx.Pool(workers, initializer=_init_worker) as pool:
             for index, frames, info, scans, t in pool.imap(_worker, [(config, k, 1) for k in todo]):
                 t0 = time.perf_counter()
                 writer.write_sequence(info, frames, scans)
@@ -492,7 +655,6 @@ def run(config: GenerateConfig, out_dir: Path, shard=(0, 1), workers: int = 1, o
                     timing[k_] += v
                 bar.update(config.frames)
     else:
-        gen = Generator(config)
         for k in todo:
             frames, info, scans = gen.sequence(k, progress=bar.update)
             t0 = time.perf_counter()
@@ -508,10 +670,10 @@ def run(config: GenerateConfig, out_dir: Path, shard=(0, 1), workers: int = 1, o
     with open_dataset(final) as ds:
         s = ds.summary()
     made = total_frames
-    fps = _frame_rate(config)
+    fps = float(gen.fps)
     summary = dict(path=str(final), sequences=s.get("sequences"), frames=s.get("frames"),
                    mean_points=s.get("points_num_mean"), hidden_frames=s.get("hidden_frames"),
-                   mean_visible_share=s.get("visible_share_mean"), seconds=elapsed,
+                   mean_visible_share=s.get("visible_share_mean"), seconds=elapsed, made_frames=made,
                    frames_per_second=made / elapsed if elapsed > 0 else float("nan"),
                    realtime_factor=(made / elapsed) / fps if elapsed > 0 and made else float("nan"),
                    resumed=resumed, timing=timing)
@@ -531,12 +693,10 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
         from simlidar.dataset import parse_shard
-        shard = parse_shard(args.shard)
-        if args.workers < 1:
-            raise ValueError(f"workers is {args.workers}, expected a whole number >= 1")
-        config = build_config(args)
-        out = Path(args.out) if args.out else Path("data") / Path(config.scene).stem
-        summary = run(config, out, shard, args.workers, args.overwrite, args.resume, args.quiet)
+        config, job = build_job(args)
+        shard = parse_shard(job["shard"])
+        out = Path(job["out"]) if job["out"] else Path("data") / Path(config.scene).stem
+        summary = run(config, out, shard, job["workers"], job["overwrite"], job["resume"], job["quiet"])
     except (ValueError, OSError) as exc:
         print(f"simlidar.generate: {exc}", file=sys.stderr)
         return 2
@@ -549,6 +709,10 @@ def main(argv=None) -> int:
     print(f"  sequences {summary['sequences']}, frames {summary['frames']}, "
           f"points per frame {summary['mean_points']:.0f} (hidden frames {summary['hidden_frames']}), "
           f"visible share of the body {summary['mean_visible_share']:.2f}")
+    if not summary["made_frames"]:
+        print(f"  nothing was left to generate: all {summary['resumed']} sequences were written by the earlier "
+              f"run; assembled them in {summary['seconds']:.1f} s")
+        return 0
     print(f"  {summary['seconds']:.1f} s, {summary['frames_per_second']:.1f} frames/s, "
           f"{summary['realtime_factor']:.1f}x real time" + (f" ({summary['resumed']} sequences resumed)" if summary['resumed'] else ""))
     print("  time: " + ", ".join(f"{k} {100 * v / total:.0f}%" for k, v in t.items()))
@@ -556,4 +720,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # Under ``python -m`` this file runs as ``__main__``, a second copy whose classes are not
+    # simlidar.generate's (isinstance checks and pickling would fail): run the package module's main.
+    from simlidar.generate import main as _main
+    raise SystemExit(_main())

@@ -278,4 +278,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Under ``python -m`` this file runs as ``__main__``, a second copy whose classes are not
+    # simlidar.motion's (isinstance checks and pickling would fail): run the package module's main.
+    from simlidar.motion import main as _main
+    raise SystemExit(_main())

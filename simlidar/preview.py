@@ -212,4 +212,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # Under ``python -m`` this file runs as ``__main__``, a second copy whose classes are not
+    # simlidar.preview's (isinstance checks and pickling would fail): run the package module's main.
+    from simlidar.preview import main as _main
+    raise SystemExit(_main())

@@ -555,8 +555,17 @@ def load_sensor(path: str | Path) -> Sensor:
     import yaml
 
     path = Path(path)
-    with path.open() as fh:
-        data = yaml.safe_load(fh)
+    try:
+        with path.open() as fh:
+            data = yaml.safe_load(fh)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or type(exc).__name__
+        raise ValueError(f"{path}: not valid YAML{where} ({problem}), expected a mapping of Sensor fields"
+                         ) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: cannot read the sensor file ({getattr(exc, 'strerror', None) or exc})") from None
     return sensor_from_dict(data if data is not None else {}, source=str(path))
 
 

@@ -980,6 +980,7 @@ class Dataset:
         """Sequences, frames, mean crop points per frame, hidden frames, mean visible share,
         shard, seed, config: what ``info`` prints."""
         num = self.array("points_num") if self._n else np.zeros(0)
+        self._check_points_num(num)
         vis = self.array("visible_share") if self._n else np.zeros(0)
         out = {"path": str(self.path), "sequences": len(self.sequences), "frames": self._n,
                "points": self.points,
@@ -995,6 +996,39 @@ class Dataset:
         if self.has_full_scans:
             out["sweep_points_mean"] = float(self._offsets[-1] / self._n) if self._n else 0.0
         return out
+
+    def _check_points_num(self, num: np.ndarray) -> None:
+        """Refuse counts no scan can have: negative ones, and more real points than the frame's
+        sweep holds (its stored sweep, else twice the catalog sensor's rays, for clutter)."""
+        bad = np.flatnonzero(num < 0)
+        if bad.size:
+            self._fail(f"points_num is {int(num[bad[0]])} at frame {int(bad[0])}, expected a count of "
+                       "real crop points >= 0; the file is damaged")
+        limit = np.diff(self._offsets) if self.has_full_scans else self._sweep_rays()
+        if limit is None:
+            return
+        bad = np.flatnonzero(num > limit)
+        if bad.size:
+            i = int(bad[0])
+            cap = int(np.broadcast_to(limit, num.shape)[i])
+            self._fail(f"points_num is {int(num[i])} at frame {i}, more than the {cap} points its sweep can "
+                       "hold; the file is damaged")
+
+    def _sweep_rays(self) -> int | None:
+        """Twice the rays of one sweep of the config's catalog sensor; None for other sensors."""
+        from simlidar.sensors import SENSOR_NAMES, get_sensor
+        name = self.config.get("sensor")
+        if name not in SENSOR_NAMES:
+            return None
+        try:
+            sensor = get_sensor(name, self.config.get("sensor_mode"))
+        except ValueError:
+            return None
+        if sensor.scan == "spinning":
+            rays = len(sensor.elevations) * sensor.columns
+        else:
+            rays = int(np.ceil(sensor.points_per_second / sensor.frame_rate))
+        return 2 * rays
 
     def close(self) -> None:
         self._f.close()

@@ -42,6 +42,8 @@ from typing import TYPE_CHECKING, Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
+from simlidar.labels import Semantic
+
 if TYPE_CHECKING:
     from simlidar.sensors import Sensor
 
@@ -970,9 +972,9 @@ def sector_times(frame_start_time: float, frame_period: float, n_sectors: int) -
 # --------------------------------------------------------------------------------------------
 # Clutter
 
-# Semantic class of clutter points, following the order (ground 0, building 1,
-# vehicle 2, vegetation 3, pole 4, person 5, clutter 6); the capture may pass its own id.
-CLUTTER_CLASS_ID = 6
+# Semantic class of clutter points: simlidar.labels owns the numbering (there 6 is PERSON, so a
+# hand-copied 6 labelled clutter as people); the capture may pass its own id.
+CLUTTER_CLASS_ID = int(Semantic.CLUTTER)
 CLUTTER_BALL, CLUTTER_BOX = 0, 1
 
 

@@ -329,7 +329,7 @@ class HumanTrackingEnv(gym.Env):
         others, other_betas = self._others(rng, duration)
         self._capture = Capture(self.scene, self.sensor, self.body, [Actor(subject, 1)] + others,
                                 betas=np.stack([betas] + other_betas), effects=self.effects,
-                                threads=self.threads)
+                                threads=self.threads, torch_threads=self.torch_threads)
         pelvis = subject.trans + self._capture._pelvis_rest[0]
         self._base = self._place_base(rng, pelvis)
         self._steps = 0
@@ -341,7 +341,7 @@ class HumanTrackingEnv(gym.Env):
     def step(self, action):
         if self._capture is None:
             raise RuntimeError("call reset() before step()")
-        a = np.clip(np.asarray(action, np.float64).reshape(2), -self.action_max, self.action_max)
+        a = self._check_action(action)
         v, w = float(a[0]), float(a[1])
         start = self._base
         end = _Base(*unicycle(start.x, start.y, start.yaw, v, w, self.dt))
@@ -361,6 +361,21 @@ class HumanTrackingEnv(gym.Env):
         info = self._get_info(blocked=blocked, effort=effort)
         info.update(terms)
         return self._get_obs(), reward, terminated, truncated, info
+
+    def _check_action(self, action) -> np.ndarray:
+        """(2,) float64 (v m/s, w rad/s) clipped to the action space; ValueError naming what is
+        wrong for anything that is not two finite numbers (a NaN would reach the reward and the
+        ray caster)."""
+        try:
+            a = np.asarray(action, np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"action is {action!r}, expected two numbers (v m/s, w rad/s)") from None
+        if a.size != 2:
+            raise ValueError(f"action has shape {a.shape}, expected (2,): (v m/s, w rad/s)")
+        a = a.reshape(2)
+        if not np.isfinite(a).all():
+            raise ValueError(f"action is {a.tolist()}, expected finite numbers (v m/s, w rad/s)")
+        return np.clip(a, -self.action_max, self.action_max)
 
     # ----------------------------------------------------------------------------- sweeps
 

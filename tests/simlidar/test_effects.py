@@ -12,6 +12,7 @@ from simlidar.effects import (ClutterConfig, DivergenceConfig, DropoutConfig, Ef
                               combine_returns, compute_intensity, detection_probability,
                               effects_from_dict, effects_preset, effects_to_dict, keep_probability,
                               sector_of, sector_times, subray_directions)
+from simlidar.labels import Semantic
 from simlidar.sensors import get_sensor
 
 SENSOR = get_sensor("ouster-os1-128")
@@ -478,7 +479,7 @@ def test_clutter_points_lie_near_their_box_and_carry_the_label():
         assert np.all(ball >= boxes[b, 0] - 0.5 - 1e-6) and np.all(ball <= boxes[b, 1] + 0.5 + 1e-6)
         assert np.all(box >= boxes[b, 0] - 0.25 - 1e-6) and np.all(box <= boxes[b, 1] + 0.25 + 1e-6)
     default = clutter_points(boxes, cfg, np.random.default_rng(3))
-    assert np.all(default.label == fx.CLUTTER_CLASS_ID)
+    assert np.all(default.label == Semantic.CLUTTER)  # labels' constant, not effects' own copy
     with pytest.raises(ValueError, match="min corner"):
         clutter_points(boxes[:, ::-1], cfg, np.random.default_rng(0))
 

@@ -173,3 +173,33 @@ def test_bad_arguments_name_themselves():
         HumanTrackingEnv(effects="noisy")
     with pytest.raises(ValueError, match="points"):
         HumanTrackingEnv(points=0)
+
+
+@pytest.mark.parametrize("action,needle", [
+    ([np.nan, 0.0], "finite"), ([0.0, np.inf], "finite"), ([1.0], r"shape \(1,\)"),
+    ([1.0, 2.0, 3.0], "expected \\(2,\\)"), ("go", "two numbers"), (None, r"shape \(\)"),
+])
+def test_step_refuses_actions_that_are_not_two_finite_numbers(action, needle):
+    env = HumanTrackingEnv(**SMALL)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=needle):
+        env.step(action)
+    _, reward, *_ = env.step([0.5, 0.1])  # the refused action changed nothing
+    assert np.isfinite(reward)
+
+
+def test_torch_threads_reach_the_capture():
+    import torch
+    before = torch.get_num_threads()
+    seen = []
+    env = HumanTrackingEnv(**dict(SMALL, torch_threads=2))
+    env.reset(seed=0)
+    real = env._capture._capture
+
+    def spy(*a, **kw):
+        seen.append(torch.get_num_threads())
+        return real(*a, **kw)
+
+    env._capture._capture = spy
+    env.step([0.0, 0.0])
+    assert seen == [2] and torch.get_num_threads() == before

@@ -158,6 +158,9 @@ def preview(path, sequence: int = 0, frame: int | None = None, out="preview.png"
         files = sorted(p.glob("*.h5"))
         if not files:
             raise ValueError(f"{p} holds no dataset (.h5) file")
+        if len(files) > 1:
+            raise ValueError(f"{p} holds {len(files)} dataset files ({', '.join(f.name for f in files)}): "
+                             "expected the path of one of them")
         p = files[0]
     out = Path(out)
     wanted = (".gif",) if gif else (".png", ".jpg", ".jpeg", ".pdf", ".svg")
@@ -196,7 +199,7 @@ def preview(path, sequence: int = 0, frame: int | None = None, out="preview.png"
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m simlidar.preview", description=__doc__.split("\n\n")[0])
-    ap.add_argument("path", help="a dataset file, or a folder holding one")
+    ap.add_argument("path", help="a dataset file, or a folder holding exactly one")
     ap.add_argument("--sequence", type=int, default=0, help="position of the sequence in the file")
     ap.add_argument("--frame", type=int, help="frame to show (default: the middle one)")
     ap.add_argument("--out", default="preview.png", help="PNG (or GIF with --gif) to write")

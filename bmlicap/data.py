@@ -27,11 +27,12 @@ import numpy as np
 
 from bmlicap.readers import (DatasetFormatError, Sequence, read_lidarcap_hdf5, read_lidarhuman26m_raw,
                              read_livehps_pickle, read_sloper4d)
+from bmlicap.readers.base import require_finite
 from simlidar.skeleton import NUM_JOINTS
 
 __all__ = [
-    "Sequence", "Window", "WindowConfig", "DatasetFormatError", "read", "with_joints", "fix_point_count",
-    "normalise", "window_starts", "make_windows", "collate", "WindowDataset", "MixedSampler",
+    "Sequence", "Window", "WindowConfig", "DatasetFormatError", "read", "dataset_in_folder", "with_joints",
+    "fix_point_count", "normalise", "window_starts", "make_windows", "collate", "WindowDataset", "MixedSampler",
 ]
 
 NORMALISATIONS = ("centroid", "trans", "none")
@@ -113,16 +114,47 @@ def read(path: str | os.PathLike, **kwargs) -> list[Sequence]:
       points labelled on the subject; see ``bmlicap.readers.simlidar``).
     - ``*.hdf5`` / ``*.h5`` with LiDARCap's keys: LiDARHuman26M as LiDARCap packs it.
     - a folder holding ``labels/3d/pose/<seq>/``: the raw LiDARHuman26M layout, every sequence
-      (or ``seq=`` one).
+      (or ``seq=`` one); another folder holding one ``.h5`` file (``simlidar.generate --out``):
+      that file (several are refused, naming them).
+
+    NaN or inf in any sequence's pose, betas, trans or joints is refused (DatasetFormatError
+    naming the file, sequence, key and first bad frame); points holding NaN or inf are dropped
+    by the readers of real data (a sensor's missing returns), refused in simlidar files.
     - ``*_labels.pkl``, or a pickle whose top level is a dict with ``second_person``: SLOPER4D.
     - another pickle whose top level is a list of frame dicts: FreeMotion / NoiseMotion
       (``view=``, ``source=``).
     """
+    seqs = _read_any(path, **kwargs)
+    # Every format's ground truth must be finite: a NaN pose or translation would train NaN
+    # weights (or stop forward kinematics with a LinAlgError) far from its cause.
+    for s in seqs:
+        where = f"{path}: sequence {s.name!r}"
+        for key in ("pose", "betas", "trans", "joints"):
+            if getattr(s, key) is not None:
+                require_finite(where, key, getattr(s, key))
+    return seqs
+
+
+def dataset_in_folder(p: pathlib.Path) -> pathlib.Path | None:
+    """The one ``.h5`` / ``.hdf5`` file of a folder such as ``simlidar.generate --out`` writes
+    (None when it holds none; DatasetFormatError naming them when it holds several)."""
+    found = sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in (".h5", ".hdf5"))
+    if len(found) > 1:
+        raise DatasetFormatError(f"{p}: a folder holding {len(found)} dataset files "
+                                 f"({', '.join(f.name for f in found)}); name one of them")
+    return found[0] if found else None
+
+
+def _read_any(path, **kwargs) -> list[Sequence]:
     p = pathlib.Path(path)
     if p.is_dir():
         pose_root = p / "labels" / "3d" / "pose"
         if not pose_root.is_dir():
-            raise DatasetFormatError(f"{p}: a folder without labels/3d/pose/<seq>/ (the raw LiDARHuman26M layout)")
+            one = dataset_in_folder(p)
+            if one is not None:
+                return _read_any(one, **kwargs)
+            raise DatasetFormatError(f"{p}: a folder with neither a dataset file (.h5, as simlidar.generate "
+                                     "writes) nor labels/3d/pose/<seq>/ (the raw LiDARHuman26M layout)")
         seqs = [kwargs["seq"]] if "seq" in kwargs else sorted(d.name for d in pose_root.iterdir() if d.is_dir())
         return [read_lidarhuman26m_raw(p, s) for s in seqs]
     if not p.exists():

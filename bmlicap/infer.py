@@ -279,7 +279,7 @@ def _read_input(path: str, fps: float) -> list[tuple[str, float, list[np.ndarray
     p = pathlib.Path(path)
     if not p.exists():
         raise ValueError(f"--input {p}: no such file or folder")
-    if p.is_dir() and not (p / "labels" / "3d" / "pose").is_dir():
+    if p.is_dir() and not (p / "labels" / "3d" / "pose").is_dir() and bdata.dataset_in_folder(p) is None:
         return [(p.name, fps, [read_points(f) for f in list_frames(p)])]
     return [(s.name, float(s.fps), list(s.points)) for s in bdata.read(p)]
 

@@ -43,7 +43,9 @@ import math
 import os
 import pathlib
 import random
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field, replace
 
@@ -56,7 +58,8 @@ from bmlicap.baselines import MODELS, SIZES, LiDARCap, LiDARCapConfig, make_conf
 from bmlicap.checkpoint import load_checkpoint, load_state_strict, save_checkpoint
 from bmlicap.configs import diff, from_dict, load_yaml, override, to_dict
 from bmlicap.losses import LossConfig, lidarcap_loss
-from bmlicap.cli import run_command
+from simlidar.atomic import atomic_path
+from bmlicap.cli import RunError, check_out_dir, positive, run_command, sweep_temporaries
 
 __all__ = ["OptimConfig", "TrainConfig", "preset", "parse_data_spec", "split_sequences", "keep_observed",
            "build_datasets",
@@ -127,6 +130,8 @@ class TrainConfig:
             raise ValueError(f"model is {self.model!r}, expected one of {MODELS}")
         if not 0 <= self.val_fraction < 1:
             raise ValueError(f"val_fraction is {self.val_fraction}, expected in [0, 1)")
+        if self.samples_per_epoch is not None and not self.samples_per_epoch >= 1:
+            raise ValueError(f"samples_per_epoch is {self.samples_per_epoch}, expected >= 1 or null (all windows)")
 
 
 def preset(model: str = "lidarcap", size: str = "small") -> TrainConfig:
@@ -220,12 +225,18 @@ def build_datasets(cfg: TrainConfig, data_specs, val_paths, seed: int, log=print
         tr, va = (seqs, []) if val_paths else split_sequences(seqs, cfg.val_fraction, rng)
         ds = bdata.WindowDataset(tr, cfg.window, augment=aug, seed=seed)
         before = len(ds)
+        if before == 0:
+            raise ValueError(f"--data {path}: no training window of {cfg.window.frames} frames (sequences too short)")
         keep_observed(ds, cfg.min_observed)
         if len(ds) < before:
             log(f"data {path}: {before - len(ds)} training windows dropped (under {cfg.min_observed:.0%} of "
                 "frames observed)")
         if len(ds) == 0:
-            raise ValueError(f"--data {path}: no training window of {cfg.window.frames} frames (sequences too short)")
+            n_frames = sum(len(q) for q in tr)
+            empty = sum(len(p) == 0 for q in tr for p in q.points)
+            raise ValueError(f"--data {path}: all {before} training windows have under {cfg.min_observed:.0%} of "
+                             f"frames with a finite point ({empty} of {n_frames} frames hold none; NaN and inf "
+                             "points are dropped)")
         log(f"data {path}: {len(seqs)} sequences, {len(tr)} train ({len(ds)} windows), {len(va)} held out, "
             f"ratio {ratio}")
         train_parts.append(ds), ratios.append(ratio), val_seqs.extend(va), train_seqs.extend(ds.sequences)
@@ -380,8 +391,25 @@ def _make_config(args) -> TrainConfig:
     return cfg
 
 
-def run(args, log=print) -> dict:
-    out_dir = pathlib.Path(args.out)
+class _Interrupt:
+    """A SIGINT handler (see :func:`main`): while ``armed`` (the training loop) Ctrl-C only sets
+    ``asked``, so the loop stops after the current step with last.pt holding an exact place to
+    resume from; before that, or on a second Ctrl-C, it interrupts at once."""
+
+    def __init__(self):
+        self.asked, self.armed = False, False
+
+    def __call__(self, signum, frame):
+        if self.asked or not self.armed:
+            raise KeyboardInterrupt
+        self.asked = True
+
+
+def run(args, log=print, interrupt: _Interrupt | None = None) -> dict:
+    positive("--max-minutes", args.max_minutes)
+    if args.stop_after is not None and not args.stop_after >= 1:
+        raise ValueError(f"--stop-after is {args.stop_after}, expected an epoch >= 1")
+    out_dir = check_out_dir(args.out)
     last_path = out_dir / "last.pt"
     resume_ckpt = None
     if args.resume:
@@ -484,10 +512,15 @@ def run(args, log=print) -> dict:
               "data": {"train": [[p, r] for p, r in data_specs], "val": val_paths, "init_encoder": init_encoder},
               "world_size": world, "device": str(device), "torch": torch.__version__, "argv": sys.argv}
     tb = None
+    log_path = out_dir / "log.csv"
+    fields = ["epoch", "step", "lr", "loss", "rot", "fk", "joints", "val_mpjpe_mm", "minutes"]
     if main_rank:
         out_dir.mkdir(parents=True, exist_ok=True)
+        sweep_temporaries(out_dir)  # what a killed run's writers left
         if resume_ckpt is None:
-            (out_dir / "config.json").write_text(json.dumps(record, indent=2) + "\n")
+            with atomic_path(out_dir / "config.json") as tmp:
+                tmp.write_text(json.dumps(record, indent=2) + "\n")
+        _reset_log(log_path, fields, None if resume_ckpt is None else epoch)
         try:
             from torch.utils.tensorboard import SummaryWriter
             tb = SummaryWriter(str(out_dir / "tb"))
@@ -507,17 +540,15 @@ def run(args, log=print) -> dict:
             "best": best, "val_mpjpe": val,
             "mean_pose": mpose, "mean_betas": mbetas, "partial": {"sums": dict(sums), "count": count}})
 
-    log_path = out_dir / "log.csv"
-    fields = ["epoch", "step", "lr", "loss", "rot", "fk", "joints", "val_mpjpe_mm", "minutes"]
-    if main_rank and not log_path.exists():
-        with open(log_path, "w", newline="") as f:
-            csv.writer(f).writerow(fields)
-
     t0 = time.monotonic()
     deadline = None if args.max_minutes is None else t0 + 60.0 * args.max_minutes
     stopped = False
     val = float("nan")
     from tqdm import tqdm
+
+    interrupt = interrupt if interrupt is not None else _Interrupt()
+    interrupt.armed = True
+    log(f"training: {steps_per_epoch} steps per epoch, epochs {epoch + 1}..{cfg.optim.epochs}")
 
     net.train()
     while epoch < cfg.optim.epochs and not stopped:
@@ -538,9 +569,16 @@ def run(args, log=print) -> dict:
             loss, terms = lidarcap_loss(out, gt, cfg.loss, body=body)
             opt.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
+            grad_norm = None
             if cfg.optim.clip_grad > 0:
                 scaler.unscale_(opt)
-                torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.optim.clip_grad)
+                grad_norm = torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.optim.clip_grad)
+            # Stop before a non-finite step reaches the weights (the float16 scaler skips its own
+            # overflowing steps, so only its loss is checked).
+            bad = not math.isfinite(loss.item()) or (
+                grad_norm is not None and not scaler.is_enabled() and not math.isfinite(grad_norm.item()))
+            if _all_any(bad, world, device):
+                raise RunError(_diverged(loss.item(), epoch, k, global_step, last_path, main_rank))
             scaler.step(opt)
             scaler.update()
             sched.step()
@@ -552,7 +590,7 @@ def run(args, log=print) -> dict:
             bar.update(1)
             bar.set_postfix(loss=f"{sums['loss'] / count:.4f}")
             over = (deadline is not None and time.monotonic() > deadline)
-            if _all_any(over, world, device) and k + 1 < len(batches):
+            if _all_any(over or interrupt.asked, world, device) and k + 1 < len(batches):
                 stopped = True
                 batch0 = k + 1
                 break
@@ -560,12 +598,18 @@ def run(args, log=print) -> dict:
         if stopped:  # mid-epoch: keep the place, no validation (it belongs to whole epochs)
             if main_rank:
                 checkpoint(last_path, epoch, batch0, float("nan"))
-            log(f"stopped by --max-minutes in epoch {epoch + 1} after batch {batch0}; --resume continues")
+            why = "interrupted (Ctrl-C)" if interrupt.asked else "stopped by --max-minutes"
+            if main_rank:
+                print(f"{why} in epoch {epoch + 1} after batch {batch0}; {last_path} saved, --resume continues",
+                      file=sys.stderr if interrupt.asked else sys.stdout)
             break
         batch0 = 0
         epoch += 1
         val = validate(net, val_set, B, device, body) if main_rank else float("nan")
         val = _broadcast_float(val, world, device)
+        if len(val_set) and not math.isfinite(val):
+            raise RunError(f"epoch {epoch}: the validation MPJPE is {val} (the model's output is not finite); "
+                           f"stopped, {_kept(last_path)}")
         minutes = (time.monotonic() - t0) / 60.0
         if main_rank:
             means = {key: v / max(count, 1) for key, v in sums.items()}
@@ -579,31 +623,77 @@ def run(args, log=print) -> dict:
                 tb.add_scalar("val/mpjpe_mm", val, global_step)
                 tb.add_scalar("lr", sched.get_last_lr()[0], global_step)
             improved = math.isfinite(val) and val < best
-            if improved or not math.isfinite(val):  # without validation windows, best is the last
+            if improved or len(val_set) == 0:  # without validation windows, best is the last
                 best = val if improved else best
                 checkpoint(out_dir / "best.pt", epoch, 0, val)
             checkpoint(last_path, epoch, 0, val)
             log(f"epoch {epoch}/{cfg.optim.epochs}  loss {means['loss']:.4f} (rot {means['rot']:.4f} fk "
                 f"{means['fk']:.5f} joints {means['joints']:.5f})  val MPJPE {val:.1f} mm  best {best:.1f} mm  "
                 f"{minutes:.1f} min")
-        if args.stop_after is not None and epoch >= args.stop_after and epoch < cfg.optim.epochs:
+        if _all_any(interrupt.asked, world, device) and epoch < cfg.optim.epochs:
+            if main_rank:
+                print(f"interrupted (Ctrl-C) after epoch {epoch}; {last_path} saved, --resume continues",
+                      file=sys.stderr)
+            stopped = True
+        elif args.stop_after is not None and epoch >= args.stop_after and epoch < cfg.optim.epochs:
             log(f"stopped after epoch {epoch} (--stop-after); --resume continues")
             stopped = True
         elif deadline is not None and _all_any(time.monotonic() > deadline, world, device) \
                 and epoch < cfg.optim.epochs:
             log(f"stopped by --max-minutes after epoch {epoch}; --resume continues")
             stopped = True
+    interrupt.armed = False
     if tb is not None:
         tb.close()
     if world > 1:
         import torch.distributed as dist
         dist.barrier()
         dist.destroy_process_group()
-    return {"epoch": epoch, "best": best, "val_mpjpe": val, "stopped": stopped, "out": str(out_dir)}
+    return {"epoch": epoch, "best": best, "val_mpjpe": val, "stopped": stopped, "out": str(out_dir),
+            "interrupted": interrupt.asked and stopped}
+
+
+def _kept(last_path: pathlib.Path) -> str:
+    if last_path.is_file():
+        return f"{last_path} (epoch {int(torch.load(last_path, weights_only=True)['epoch'])}) kept"
+    return "no checkpoint was saved yet"
+
+
+def _diverged(loss: float, epoch: int, k: int, step: int, last_path: pathlib.Path, main_rank: bool) -> str:
+    what = f"the loss is {loss}" if not math.isfinite(loss) else "the gradient is not finite"
+    return (f"epoch {epoch + 1} batch {k + 1} (step {step + 1}): {what}; stopped before it reached the weights, "
+            f"{_kept(last_path) if main_rank else 'last.pt kept'} (try a lower optim.lr)")
+
+
+def _reset_log(path: pathlib.Path, fields: list, done_epochs: int | None) -> None:
+    """A new run's log.csv (header only), or a resumed run's: the rows of the ``done_epochs`` epochs
+    its checkpoint holds, dropping any a killed run wrote after it (so no epoch appears twice)."""
+    rows = []
+    if done_epochs is not None and path.is_file():
+        with open(path, newline="") as f:
+            r = list(csv.reader(f))
+        rows = [x for x in r[1:] if x and x[0].isdigit() and int(x[0]) <= done_epochs]
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(fields)
+        w.writerows(rows)
 
 
 def main(argv=None) -> int:
-    return run_command(_parser(), run, argv)
+    """The command; Ctrl-C while training stops after the step in progress (exit 130)."""
+    status = {}
+    interrupt = _Interrupt()
+
+    def go(args):
+        status.update(run(args, interrupt=interrupt))
+    in_main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, interrupt) if in_main else None
+    try:
+        rc = run_command(_parser(), go, argv)
+    finally:
+        if in_main:
+            signal.signal(signal.SIGINT, previous)
+    return 130 if rc == 0 and status.get("interrupted") else rc
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ import numpy as np
 
 from simlidar.skeleton import NUM_BETAS, NUM_JOINTS
 
-__all__ = ["Sequence", "DatasetFormatError", "safe_pickle_load", "clean_points"]
+__all__ = ["Sequence", "DatasetFormatError", "safe_pickle_load", "clean_points", "require_finite"]
 
 
 class DatasetFormatError(ValueError):
@@ -76,6 +76,18 @@ def clean_points(points) -> np.ndarray:
     """(n, 3) float -> (m, 3) float32 without the rows holding NaN or inf."""
     p = np.asarray(points, np.float32).reshape(-1, 3)
     return p[np.isfinite(p).all(1)]
+
+
+def require_finite(where: str, key: str, arr) -> None:
+    """Refuse per-frame data holding NaN or inf: DatasetFormatError naming ``where`` (file and
+    sequence), ``key`` and the first bad frame. ``arr`` is (N, ...) with frames first."""
+    a = np.asarray(arr)
+    if a.dtype.kind not in "fc" or a.size == 0:
+        return
+    bad = ~np.isfinite(a.reshape(len(a), -1)).all(1)
+    if bad.any():
+        raise DatasetFormatError(f"{where}: {key} holds NaN or inf at frame {int(np.argmax(bad))} "
+                                 f"({int(bad.sum())} of {len(a)} frames); expected finite numbers")
 
 
 # Globals a dataset pickle may need: numpy arrays and scalars. Anything else is refused, so

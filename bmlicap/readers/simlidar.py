@@ -24,7 +24,7 @@ import pathlib
 
 import numpy as np
 
-from bmlicap.readers.base import DatasetFormatError, Sequence, clean_points
+from bmlicap.readers.base import DatasetFormatError, Sequence, clean_points, require_finite
 
 __all__ = ["FORMAT", "is_simlidar_hdf5", "read_simlidar_hdf5"]
 
@@ -47,7 +47,8 @@ def read_simlidar_hdf5(path: str | os.PathLike, subject_only: bool = False) -> l
     Sequence names are ``"<file stem>/<global sequence index, 4 digits>"``; ``source`` is
     ``"simlidar"``; fps comes from the sequence table; joints are ``full_joints + trans`` (the
     sensor frame, as the points). The file is validated by ``simlidar.dataset.open_dataset``;
-    any problem is a :class:`DatasetFormatError` naming the file.
+    any problem is a :class:`DatasetFormatError` naming the file, and so is NaN or inf in the
+    ground truth or in a measured point (naming the sequence, key and frame).
     """
     from simlidar.dataset import DatasetError, open_dataset
 
@@ -70,6 +71,14 @@ def read_simlidar_hdf5(path: str | os.PathLike, subject_only: bool = False) -> l
         clouds = arr["point_clouds"][rows]  # (n, P, 3)
         num = np.minimum(arr["points_num"][rows].astype(np.int64), P)  # (n,)
         labels = arr["body_label"][rows]  # (n, P)
+        # The simulator writes only finite values (its writer refuses others), so a NaN here is
+        # a damaged or hand-made file: refused, not silently dropped or trained on.
+        where = f"{path}: sequence {s.index}"
+        for key in ("pose", "shape", "trans", "full_joints"):
+            require_finite(where, key, arr[key][rows])
+        measured = np.arange(P)[None] < num[:, None]  # (n, P)
+        require_finite(where, "point_clouds (measured rows)",
+                       np.where(measured[..., None], clouds, 0.0))
         points = []
         for t in range(s.length):
             keep = np.arange(P) < num[t]

@@ -90,7 +90,7 @@ def test_resume_between_epochs_continues_identically(tiny, straight, tmp_path):
 def test_resume_inside_an_epoch_continues_identically(tiny, straight, tmp_path):
     out = tmp_path / "cut"
     base = ["--data", str(tiny), "--out", str(out), "--epochs", "2", "--quiet", "--seed", "3"] + TINY
-    assert train.main(base + ["--max-minutes", "0"]) == 0  # stops after the first step
+    assert train.main(base + ["--max-minutes", "1e-9"]) == 0  # stops after the first step
     ck = torch.load(out / "last.pt", weights_only=True)
     assert (ck["epoch"], ck["batch"], ck["global_step"]) == (0, 1, 1)
     assert train.main(["--out", str(out), "--resume", "--quiet"]) == 0

@@ -26,6 +26,12 @@ __all__ = ["FORMAT", "VERSION", "save_checkpoint", "load_checkpoint", "load_stat
 
 FORMAT = "bmlicap-checkpoint"
 VERSION = 1
+# The keys each kind must hold (the module docstring's lists), checked on load so a damaged
+# file is one line rather than a KeyError deep in a command.
+REQUIRED = {"train": ("config", "seed", "data", "model", "optimizer", "scheduler", "scaler", "rng", "epoch",
+                      "batch", "global_step", "best", "mean_pose", "mean_betas"),
+            "encoder": ("encoder_config", "encoder")}
+STATE_KEYS = {"train": ("model", "optimizer"), "encoder": ("encoder",)}
 
 
 def save_checkpoint(path: str | os.PathLike, payload: dict) -> pathlib.Path:
@@ -63,6 +69,13 @@ def load_checkpoint(path: str | os.PathLike, kind: str | None = None, map_locati
         raise ValueError(f"{path}: checkpoint version {ckpt.get('version')!r}, this code reads {VERSION}")
     if kind is not None and ckpt.get("kind") != kind:
         raise ValueError(f"{path}: a {ckpt.get('kind')!r} checkpoint, expected a {kind!r} one")
+    missing = [k for k in REQUIRED.get(ckpt.get("kind"), ()) if k not in ckpt]
+    if missing:
+        raise ValueError(f"{path}: a {ckpt.get('kind')!r} checkpoint without {', '.join(map(repr, missing))} "
+                         "(damaged or not written by bmlicap)")
+    for k in STATE_KEYS.get(ckpt.get("kind"), ()):
+        if not isinstance(ckpt[k], dict):
+            raise ValueError(f"{path}: {k!r} is a {type(ckpt[k]).__name__}, expected a state dict")
     return ckpt
 
 

@@ -14,6 +14,7 @@ import errno
 import os
 import pathlib
 import sys
+import tempfile
 from typing import Callable
 
 __all__ = ["RunError", "run_command", "check_out_dir", "sweep_temporaries", "positive", "non_negative"]
@@ -58,8 +59,9 @@ def run_command(parser: argparse.ArgumentParser, run: Callable, argv=None) -> in
 
 def check_out_dir(path, flag: str = "--out") -> pathlib.Path:
     """Refuse (ValueError, one line) an output folder that cannot be made or written, without
-    creating anything: ``path`` must be a folder or not exist, and its nearest existing
-    ancestor must be a folder this process may write into."""
+    creating anything that stays: ``path`` must be a folder or not exist, and its nearest
+    existing ancestor a folder this process can create a file in (an unnamed temporary file
+    is made and closed there to find out)."""
     p = pathlib.Path(path)
     if p.exists() and not p.is_dir():
         raise ValueError(f"{flag} {p}: is a file, expected a folder")
@@ -70,8 +72,12 @@ def check_out_dir(path, flag: str = "--out") -> pathlib.Path:
         anc = anc.parent
     if not anc.is_dir():
         raise ValueError(f"{flag} {p}: {anc} is a file, so the folder cannot be made")
-    if not os.access(anc, os.W_OK | os.X_OK):
-        raise ValueError(f"{flag} {p}: {anc} is not writable")
+    # a real probe, not os.access: root passes os.access on read-only and pseudo file systems
+    try:
+        with tempfile.TemporaryFile(dir=anc):
+            pass
+    except OSError as e:
+        raise ValueError(f"{flag} {p}: cannot write in {anc} ({e.strerror or e})") from None
     return p
 
 
@@ -112,7 +118,8 @@ def sweep_temporaries(folder) -> list:
         from simlidar.atomic import sweep_stale
     except ImportError:
         sweep_stale = _local_sweep_stale
-    return list(sweep_stale(folder) or [])
+    removed = sweep_stale(folder)
+    return list(removed) if isinstance(removed, (list, tuple, set)) else []
 
 
 def positive(flag: str, value, integer: bool = False):

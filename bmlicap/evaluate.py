@@ -47,7 +47,8 @@ from bmlicap.configs import from_dict
 from bmlicap.ik import forward_kinematics
 from bmlicap.rotation6d import axis_angle_to_matrix
 from bmlicap.train import TrainConfig, model_joints
-from bmlicap.cli import run_command
+from bmlicap.cli import check_out_dir, run_command, sweep_temporaries
+from simlidar.atomic import atomic_path
 
 __all__ = ["COLUMNS", "load_model", "predict", "metric_rows", "to_markdown", "main"]
 
@@ -67,6 +68,11 @@ def load_model(path, device="cpu") -> tuple[LiDARCap, TrainConfig, dict]:
         raise ValueError(f"{path}: its configuration does not fit this code ({e})") from None
     net = LiDARCap(cfg.net)
     load_state_strict(net, ckpt["model"], str(path))
+    bad = [k for k, v in ckpt["model"].items() if torch.is_tensor(v) and v.is_floating_point()
+           and not torch.isfinite(v).all()]
+    if bad:
+        raise ValueError(f"{path}: the model's weights hold NaN or inf ({len(bad)} tensors, e.g. {bad[0]}); "
+                         "the run diverged before it was saved")
     return net.to(device).eval(), cfg, ckpt
 
 
@@ -162,6 +168,8 @@ def run(args) -> list[dict]:
     if args.device == "cuda" and not torch.cuda.is_available():
         raise ValueError("--device cuda: no CUDA device is available")
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    default_out = pathlib.Path(args.ckpt).parent / f"eval-{pathlib.Path(args.data[0]).stem}"
+    out = check_out_dir(args.out if args.out else default_out)
     net, cfg, ckpt = load_model(args.ckpt, device)
     seqs = [s for path in args.data for s in bdata.read(path)]
     windows = bdata.WindowDataset(seqs, replace(cfg.window, stride=None), augment=None, seed=int(ckpt["seed"]))
@@ -169,21 +177,29 @@ def run(args) -> list[dict]:
         raise ValueError(f"--data {' '.join(args.data)}: no window of {cfg.window.frames} frames (sequences too short)")
     from simlidar.body import load_body
     res = predict(net, cfg, ckpt, windows, args.batch_size, device, load_body(), not args.no_pve, not args.quiet)
+    for m in (k for k in res if k not in ("sequence", "gt")):
+        bad = ~np.isfinite(res[m]["joints"]).reshape(len(res[m]["joints"]), -1).all(1)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ValueError(f"{m}: non-finite joints in {int(bad.sum())} of {len(bad)} windows (first: "
+                             f"{res['sequence'][i]} from frame {windows.index[i][1]}); nothing scored")
     fps = {s.fps for s in seqs}
     rows = metric_rows(res, fps.pop() if len(fps) == 1 else None)
-    out = pathlib.Path(args.out) if args.out else pathlib.Path(args.ckpt).parent / f"eval-{pathlib.Path(args.data[0]).stem}"
     out.mkdir(parents=True, exist_ok=True)
+    sweep_temporaries(out)
     md = to_markdown(rows)
-    (out / "metrics.md").write_text(md)
-    with open(out / "metrics.csv", "w", newline="") as f:
+    with atomic_path(out / "metrics.md") as tmp:
+        tmp.write_text(md)
+    with atomic_path(out / "metrics.csv") as tmp, open(tmp, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow([h for _, h in COLUMNS])
         for r in rows:
             w.writerow([r[k] for k, _ in COLUMNS])
-    (out / "eval.json").write_text(json.dumps({
-        "ckpt": str(args.ckpt), "data": list(args.data), "epoch": ckpt.get("epoch"), "model": cfg.model,
-        "config": ckpt["config"], "seed": ckpt["seed"], "windows": len(windows), "units": dict(metrics.UNITS)},
-        indent=2) + "\n")
+    with atomic_path(out / "eval.json") as tmp:
+        tmp.write_text(json.dumps({
+            "ckpt": str(args.ckpt), "data": list(args.data), "epoch": ckpt.get("epoch"), "model": cfg.model,
+            "config": ckpt["config"], "seed": ckpt["seed"], "windows": len(windows), "units": dict(metrics.UNITS)},
+            indent=2) + "\n")
     print(md, end="")
     print(f"wrote {out / 'metrics.md'} and {out / 'metrics.csv'}", file=sys.stderr)
     return rows

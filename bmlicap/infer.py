@@ -66,7 +66,7 @@ import torch
 from bmlicap import data as bdata
 from bmlicap.baselines import LiDARCap, LiDARCapOutput
 from bmlicap.pointcloud_io import list_frames, read_points
-from bmlicap.cli import run_command
+from bmlicap.cli import check_out_dir, run_command, sweep_temporaries
 
 __all__ = ["FrameInput", "prepare_frame", "window_center", "Predictor", "StreamingInference",
            "predict_sequence", "stream_sequence", "write_mesh_ply", "main"]
@@ -309,6 +309,7 @@ def run(args) -> list[pathlib.Path]:
     if not args.fps > 0:
         raise ValueError(f"--fps is {args.fps}, expected > 0")
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    out_dir = check_out_dir(args.out)
     net, cfg, ckpt = load_model(args.ckpt, device)
     T = cfg.window.frames if args.window is None else args.window
     if T < 1:
@@ -321,8 +322,8 @@ def run(args) -> list[pathlib.Path]:
     seqs = _read_input(args.input, args.fps)
     body = load_body()
     pred = Predictor(net, ckpt["mean_betas"].float().numpy(), body, device)
-    out_dir = pathlib.Path(args.out)
     written = []
+    swept = False
     for name, fps, clouds in seqs:
         if not clouds:
             raise ValueError(f"--input {args.input}: sequence {name!r} has no frames")
@@ -333,6 +334,16 @@ def run(args) -> list[pathlib.Path]:
             res = stream_sequence(stream, frames)
         else:
             res = predict_sequence(pred, frames, T, args.stride, cfg.window.normalise)
+        for key in ("pose", "trans", "joints"):
+            bad = ~np.isfinite(res[key]).reshape(len(res[key]), -1).all(1)
+            if bad.any():
+                raise ValueError(f"--input {args.input}: sequence {name!r}: the model gave non-finite {key} in "
+                                 f"{int(bad.sum())} of {len(bad)} frames (first {int(np.argmax(bad))}); "
+                                 f"nothing written for it")
+        if not swept:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            sweep_temporaries(out_dir)  # what a killed run's writers left
+            swept = True
         stem = name.replace("/", "_").replace(os.sep, "_")
         meta = {"fps": np.float64(fps), "ckpt": np.str_(str(args.ckpt)), "config": np.str_(json.dumps(ckpt["config"])),
                 "mode": np.str_("stream" if args.stream else "batch"), "window": np.int64(T),

@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import pathlib
 import sys
 import time
@@ -43,10 +44,11 @@ from bmlicap.baselines import make_config
 from bmlicap.checkpoint import save_checkpoint
 from bmlicap.configs import to_dict
 from bmlicap.pointnet2 import PointNet2Config, PointNet2Encoder
-from bmlicap.cli import run_command
+from bmlicap.cli import RunError, check_out_dir, non_negative, positive, run_command, sweep_temporaries
+from simlidar.atomic import atomic_path
 from simlidar.skeleton import NUM_JOINTS
 
-__all__ = ["PretrainConfig", "FrameSet", "PretrainNet", "pretrain_loss", "main"]
+__all__ = ["PretrainConfig", "FrameSet", "PretrainNet", "pretrain_loss", "one_cycle", "main"]
 
 NUM_PARTS = NUM_JOINTS + 1  # SMPL parts, then "off the body"
 
@@ -142,6 +144,30 @@ def pretrain_loss(joints, logits, gt_joints, gt_parts, seg_weight: float):
     return mse + seg_weight * ce, {"joints": mse.detach(), "seg": ce.detach(), "acc": acc.detach()}
 
 
+def one_cycle(total_steps: int, pct_start: float = 0.1, div_factor: float = 25.0,
+              final_div_factor: float = 1e4):
+    """The learning-rate factor of step ``k`` (0-based) of a one-cycle schedule, for LambdaLR.
+
+    Linear warm-up from ``1 / div_factor`` to 1 over ``w = round(pct_start * total_steps)``
+    steps (at least 1 and at most ``total_steps - 1``; none for a single step), then a cosine
+    down to ``1 / (div_factor * final_div_factor)`` at the last step: the shape of torch's
+    OneCycleLR without its momentum cycling, defined for every ``total_steps >= 1`` (OneCycleLR
+    divides by zero when ``pct_start * total_steps`` is 1, e.g. 10 steps at 0.1).
+    """
+    total = int(total_steps)
+    if total < 1:
+        raise ValueError(f"total_steps is {total_steps}, expected >= 1")
+    warm = 0 if total == 1 else min(max(int(round(pct_start * total)), 1), total - 1)
+    start, end = 1.0 / div_factor, 1.0 / (div_factor * final_div_factor)
+
+    def f(k: int) -> float:
+        if k < warm:
+            return start + (1.0 - start) * k / warm
+        t = min(1.0, (k - warm) / max(1, total - 1 - warm))
+        return end + (1.0 - end) * 0.5 * (1.0 + math.cos(math.pi * t))
+    return f
+
+
 def _parser():
     p = argparse.ArgumentParser(prog="python -m bmlicap.pretrain", description=__doc__.split("\n\n")[0])
     p.add_argument("--data", action="append", required=True, help="simlidar dataset file, repeatable")
@@ -162,18 +188,29 @@ def _parser():
 def run(args) -> dict:
     cfg = PretrainConfig(encoder=args.encoder, points=args.points, epochs=args.epochs, batch_size=args.batch_size,
                          lr=args.lr, seg_weight=args.seg_weight)
-    if cfg.points < 1 or cfg.epochs < 1 or cfg.batch_size < 1 or not cfg.lr > 0:
-        raise ValueError("--points, --epochs, --batch-size must be >= 1 and --lr > 0")
+    if cfg.points < 1 or cfg.epochs < 1:
+        raise ValueError(f"--points {cfg.points} and --epochs {cfg.epochs}: expected whole numbers >= 1")
+    if cfg.batch_size < 2:
+        raise ValueError(f"--batch-size is {cfg.batch_size}, expected >= 2 (batch norm needs two samples)")
+    positive("--lr", cfg.lr)
+    non_negative("--seg-weight", cfg.seg_weight)
+    positive("--max-minutes", args.max_minutes)
+    out = check_out_dir(args.out)
     frames = FrameSet(args.data, cfg.points)
+    if len(frames) < 2:
+        raise ValueError(f"{', '.join(map(str, args.data))}: {len(frames)} frame(s) with measured points, "
+                         "expected at least 2 (batch norm needs two samples)")
     torch.manual_seed(args.seed)
     net = PretrainNet(cfg.encoder_config())
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps = cfg.epochs * -(-len(frames) // cfg.batch_size)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=steps, pct_start=0.1)
-    out = pathlib.Path(args.out)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, one_cycle(steps, pct_start=0.1))
     out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(json.dumps({"config": to_dict(cfg), "seed": args.seed, "data": args.data,
-                                                 "frames": len(frames), "argv": sys.argv}, indent=2) + "\n")
+    sweep_temporaries(out)  # what a killed run's writers left
+    with atomic_path(out / "config.json") as tmp:
+        tmp.write_text(json.dumps({"config": to_dict(cfg), "seed": args.seed, "data": args.data,
+                                   "frames": len(frames), "schedule": "one-cycle (pct_start 0.1, no momentum cycling)",
+                                   "argv": sys.argv}, indent=2) + "\n")
     from tqdm import tqdm
     t0 = time.monotonic()
     log = []
@@ -191,7 +228,12 @@ def run(args) -> dict:
             loss, terms = pretrain_loss(*net(pts), jts, parts, cfg.seg_weight)
             opt.zero_grad(set_to_none=True)
             loss.backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+            norm = torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+            if not (math.isfinite(loss.item()) and math.isfinite(norm.item())):
+                # nothing is saved: an encoder.pt holding NaN would poison every run started from it
+                what = f"the loss is {loss.item()}" if not math.isfinite(loss.item()) else "the gradient is not finite"
+                raise RunError(f"pretrain epoch {epoch + 1} batch {a // cfg.batch_size + 1}: {what}; stopped, "
+                               "no encoder written (try a lower --lr)")
             opt.step()
             sched.step()
             sums["loss"] += loss.item()
@@ -206,12 +248,16 @@ def run(args) -> dict:
         if args.max_minutes is not None and minutes > args.max_minutes:
             print(f"stopped by --max-minutes after epoch {epoch + 1}")
             break
-    with open(out / "log.csv", "w", newline="") as f:
+    state = net.encoder.state_dict()
+    bad = [k for k, v in state.items() if v.is_floating_point() and not torch.isfinite(v).all()]
+    if bad:
+        raise RunError(f"the trained encoder holds NaN or inf (e.g. {bad[0]}); no encoder written (try a lower --lr)")
+    with atomic_path(out / "log.csv") as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(log[0]))
         w.writeheader()
         w.writerows(log)
     save_checkpoint(out / "encoder.pt", {"kind": "encoder", "encoder_config": to_dict(cfg.encoder_config()),
-                                         "encoder": net.encoder.state_dict(), "pretrain_config": to_dict(cfg),
+                                         "encoder": state, "pretrain_config": to_dict(cfg),
                                          "seed": args.seed, "epochs_done": len(log), "log": log})
     print(f"wrote {out / 'encoder.pt'}")
     return log[-1]

@@ -42,6 +42,7 @@ import numpy as np
 
 from bmlicap import bezier
 from simlidar.atomic import atomic_path
+from bmlicap.cli import check_out_dir, run_command
 from bmlicap.representations import REPRESENTATIONS
 
 RATIOS = (1.0, 1 / 2, 1 / 4, 1 / 8, 1 / 16)
@@ -79,6 +80,8 @@ class Config:
             raise ValueError(f"representations: {unknown} unknown, expected some of {sorted(REPRESENTATIONS)}")
         if self.source not in ("auto", "procedural", "synthetic"):
             raise ValueError(f"source: was {self.source!r}, expected 'auto', 'procedural' or 'synthetic'")
+        if not self.amass_limit >= 0:
+            raise ValueError(f"amass_limit (--amass-limit): was {self.amass_limit}, expected >= 0 (0: all files)")
         if self.amass and not Path(self.amass).is_dir():
             raise ValueError(f"amass: {self.amass!r} is not a folder, expected a folder of AMASS .npz files")
         return self
@@ -364,7 +367,7 @@ def plot_boxes(per_window: dict, reps: tuple[str, ...], path: Path) -> None:
 def run(cfg: Config) -> dict:
     """Run the study; returns {"rows", "source", "counts", "out"}."""
     cfg.validate()
-    out = Path(cfg.out)
+    out = check_out_dir(cfg.out)  # before minutes of work, not after
     t0 = time.perf_counter()
     rows, per_window, counts, example, sources = [], {}, {}, None, set()
     for fps in cfg.fps:
@@ -438,13 +441,8 @@ def config_from_args(args: argparse.Namespace) -> Config:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    try:
-        run(config_from_args(args))
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+    """The command: bad input, an unwritable --out and Ctrl-C are one line (``bmlicap.cli``)."""
+    return run_command(_parser(), lambda args: run(config_from_args(args)), argv)
 
 
 if __name__ == "__main__":

@@ -148,23 +148,25 @@ def one_cycle(total_steps: int, pct_start: float = 0.1, div_factor: float = 25.0
               final_div_factor: float = 1e4):
     """The learning-rate factor of step ``k`` (0-based) of a one-cycle schedule, for LambdaLR.
 
-    Linear warm-up from ``1 / div_factor`` to 1 over ``w = round(pct_start * total_steps)``
-    steps (at least 1 and at most ``total_steps - 1``; none for a single step), then a cosine
-    down to ``1 / (div_factor * final_div_factor)`` at the last step: the shape of torch's
-    OneCycleLR without its momentum cycling, defined for every ``total_steps >= 1`` (OneCycleLR
-    divides by zero when ``pct_start * total_steps`` is 1, e.g. 10 steps at 0.1).
+    A cosine rise from ``1 / div_factor`` to 1 at step ``p = round(pct_start * total_steps) - 1``
+    (kept in ``[1, total_steps - 2]``), then a cosine fall to ``1 / (div_factor *
+    final_div_factor)`` at the last step: torch's OneCycleLR (without its momentum cycling),
+    defined for every ``total_steps >= 1``. OneCycleLR divides by zero when ``pct_start *
+    total_steps`` is 1 (10 steps at 0.1). One or two steps have no rise: 1, then the end.
     """
     total = int(total_steps)
     if total < 1:
         raise ValueError(f"total_steps is {total_steps}, expected >= 1")
-    warm = 0 if total == 1 else min(max(int(round(pct_start * total)), 1), total - 1)
+    peak = 0 if total <= 2 else min(max(int(round(pct_start * total)) - 1, 1), total - 2)
     start, end = 1.0 / div_factor, 1.0 / (div_factor * final_div_factor)
 
+    def cos(a: float, b: float, t: float) -> float:
+        return b + (a - b) * 0.5 * (1.0 + math.cos(math.pi * t))
+
     def f(k: int) -> float:
-        if k < warm:
-            return start + (1.0 - start) * k / warm
-        t = min(1.0, (k - warm) / max(1, total - 1 - warm))
-        return end + (1.0 - end) * 0.5 * (1.0 + math.cos(math.pi * t))
+        if k < peak:
+            return cos(start, 1.0, k / peak)
+        return cos(1.0, end, min(1.0, (k - peak) / max(1, total - 1 - peak)))
     return f
 
 

@@ -5,7 +5,8 @@ Command line::
     python -m bmlicap.evaluate --ckpt runs/X/best.pt --data FILE [--data FILE2 ...] [--out DIR]
         [--batch-size 8] [--no-pve] [--device cpu|cuda]
 
-Windows are cut as the run cut its validation windows (``config.window``, non-overlapping, the
+``--data`` is any file or folder ``bmlicap.data.read`` reads, a ``simlidar.generate`` output
+folder (holding one ``.h5``) included. Windows are cut as the run cut its validation windows (``config.window``, non-overlapping, the
 same normalisation; point sampling from a fixed seed, so scores repeat). Rows of the table:
 
 - the model (``lidarcap`` / ``lidarcap-transformer``): joints by forward kinematics of the

@@ -20,6 +20,9 @@ segmentation head (a shared MLP over each point's xyz concatenated with the glob
 point of it is to make the *global* feature carry where each body part is, which is what the
 temporal model downstream reads. Loss: MSE on joints + ``seg_weight`` x cross-entropy.
 
+Optimiser: AdamW with a one-cycle learning rate (:func:`one_cycle`). A loss or gradient that
+turns non-finite stops the run in one line, writing no encoder.
+
 Writes ``encoder.pt`` (``kind="encoder"``: ``encoder_config``, ``encoder``; see
 ``bmlicap.checkpoint``), ``log.csv`` and ``config.json`` into ``--out``; the encoder of the
 last epoch is kept. Bad input: one line on stderr and exit status 2.

@@ -24,8 +24,15 @@ Command line::
 - ``--resume``: continue the run in ``--out`` from ``last.pt`` (model, optimiser, scheduler, AMP
   scaler, generator states, position inside the epoch), with the configuration stored there; the
   result is the same as a run never stopped. A flag that contradicts the stored run is refused.
-- ``--max-minutes M``: stop after the step that passes M minutes (the schedule still spans
-  ``optim.epochs``; ``--resume`` finishes it). ``--stop-after E``: stop after epoch E (1-based).
+- ``--max-minutes M`` (M > 0): stop after the step that passes M minutes (the schedule still
+  spans ``optim.epochs``; ``--resume`` finishes it). ``--stop-after E``: stop after epoch E
+  (1-based). Ctrl-C: stop after the step in progress, saving ``last.pt`` there (exit 130; a
+  second Ctrl-C stops at once), so ``--resume`` continues exactly.
+- Faults: a non-finite loss (or gradient) stops the run in one line before that step reaches
+  the weights, keeping the last good ``last.pt`` / ``best.pt``; so does a non-finite validation
+  MPJPE, which never becomes ``best.pt``. A start sweeps the temporaries a killed run's writers
+  left in ``--out``; a resumed ``log.csv`` keeps only the epochs of its ``last.pt`` (so a run
+  killed between its log row and its checkpoint writes no duplicate row).
 - Mixed precision (bfloat16 autocast, float16 with a gradient scaler where bf16 is missing) on
   CUDA only; gradient clipping by global norm.
 - Under ``torchrun`` with ``WORLD_SIZE > 1``: DistributedDataParallel (NCCL on GPUs, Gloo on

@@ -3,7 +3,7 @@
 Command line::
 
     python -m bmlicap.evaluate --ckpt runs/X/best.pt --data FILE [--data FILE2 ...] [--out DIR]
-        [--batch-size 8] [--no-pve] [--device cpu|cuda]
+        [--batch-size 8] [--no-pve] [--betas auto|file|zero] [--device cpu|cuda]
 
 Windows are cut as the run cut its validation windows (``config.window``, non-overlapping, the
 same normalisation; point sampling from a fixed seed, so scores repeat). Rows of the table:
@@ -16,11 +16,20 @@ same normalisation; point sampling from a fixed seed, so scores repeat). Rows of
   the ground-truth betas, its pelvis at each frame's point centroid.
 
 Metrics (``bmlicap.metrics``, REFERENCE.md section 2): MPJPE, PA-MPJPE and PVE in mm (root
-aligned), acceleration error in mm/frame^2 (LiDARCap's, no fps scaling; differences inside each
-window), PCK@0.3 / PCK@0.5 as fractions of joints within 0.3 / 0.5 of a 0.5127 m torso. The
-ground truth is the file's joints; PVE's meshes (both sides) come from ``simlidar.body.load_body``
-(the licensed SMPL when ``SMPL_MODEL_DIR`` points at it, else the default body), which is the
-body the data were made with only if the generator used the same one.
+aligned), PCK@0.3 / PCK@0.5 as fractions of joints within 0.3 / 0.5 of a 0.5127 m torso, and
+two acceleration errors in mm/frame^2 (no fps scaling): ``Accel`` as LiDARCap computes it, each
+test sequence's windows laid end to end in frame order so the seams between windows count
+(with its m/s^2 conversion beside it when the data have one frame rate), and ``Accel
+in-window``, second differences inside each window only.
+
+Body and betas. Ground truth and prediction are both posed through the same body
+(``simlidar.body.load_body``: the licensed SMPL when ``SMPL_MODEL_DIR`` points at it, else the
+default body) with the same betas: the betas convention of the data's authors as its reader
+reports it (``Sequence.betas_convention``: LiDARCap's files are scored with zero betas, as
+LiDARCap's packer and metrics do; the others with the file's betas), or ``--betas`` to choose.
+Real (non-simlidar) data scored with the default body prints a one-line warning: its
+numbers are not comparable with published ones. PVE runs over all of the body's vertices
+(6,890 for SMPL), named in the table's ``PVE vertices`` column.
 
 Writes ``metrics.md``, ``metrics.csv`` and ``eval.json`` (checkpoint, data, configuration) into
 ``--out`` (default: ``<checkpoint folder>/eval-<data stem>``) and prints the markdown table.
@@ -54,8 +63,40 @@ __all__ = ["COLUMNS", "load_model", "predict", "metric_rows", "to_markdown", "ma
 # (key in the row dict, header with units)
 COLUMNS = (("method", "method"), ("sequence", "sequence"), ("windows", "windows"), ("frames", "frames"),
            ("mpjpe", "MPJPE (mm)"), ("pa_mpjpe", "PA-MPJPE (mm)"), ("pve", "PVE (mm)"),
-           ("accel", "Accel (mm/frame^2)"), ("pck30", "PCK@0.3 (fraction)"), ("pck50", "PCK@0.5 (fraction)"))
+           ("pve_vertices", "PVE vertices"),
+           ("accel", "Accel (mm/frame^2)"), ("accel_si", "Accel (m/s^2)"),
+           ("accel_window", "Accel in-window (mm/frame^2)"),
+           ("pck30", "PCK@0.3 (fraction)"), ("pck50", "PCK@0.5 (fraction)"))
 TRIVIAL = "trivial (mean pose at centroid)"
+BETAS = ("auto", "file", "zero")
+
+
+def scoring_sequences(seqs, betas: str = "auto") -> list:
+    """The sequences as they are scored: betas by their authors' convention, joints cleared.
+
+    ``betas``: "auto" takes each sequence's ``betas_convention`` (what its reader knows of the
+    format's authors), "file" / "zero" force one. Joints are cleared so that
+    ``bmlicap.data.with_joints`` poses the ground truth through the same body as the
+    prediction: a LiDARCap file's ``full_joints`` are SMPL's, and the loaded body may not be.
+    """
+    if betas not in BETAS:
+        raise ValueError(f"--betas is {betas!r}, expected one of {BETAS}")
+    out = []
+    for s in seqs:
+        conv = s.betas_convention if betas == "auto" else betas
+        b = np.zeros_like(s.betas) if conv == "zero" else s.betas
+        out.append(replace(s, betas=b, joints=None, betas_convention=conv))
+    return out
+
+
+def default_body_warning(seqs, body) -> str | None:
+    """The one-line warning for real data scored with the default body, or None."""
+    real = sorted({s.source for s in seqs if s.source != "simlidar"})
+    if not real or getattr(getattr(body, "source", None), "kind", "smpl") != "default":
+        return None
+    return (f"warning: scoring {', '.join(real)} with the default body, not SMPL (set SMPL_MODEL_DIR to the "
+            "licensed model): ground truth and prediction share the body, but the numbers are not "
+            "comparable with published ones")
 
 
 def load_model(path, device="cpu") -> tuple[LiDARCap, TrainConfig, dict]:
@@ -75,14 +116,14 @@ def predict(net, cfg: TrainConfig, ckpt: dict, windows, batch_size: int = 8, dev
             with_pve: bool = True, progress: bool = False):
     """Run the model and the baselines over ``windows`` (a WindowDataset).
 
-    Returns a dict: ``sequence`` (W,) names; ``gt`` (W, T, 24, 3); for each method name
+    Returns a dict: ``sequence`` (W,) names; ``start`` (W,) first frames; ``gt`` (W, T, 24, 3); for each method name
     ``{"joints": (W, T, 24, 3), "pve": (W, T) mm or None}``; all joints in metres.
     """
     from tqdm import tqdm
 
     name = cfg.model
     methods = {name: defaultdict(list), f"{name} (regressed joints)": defaultdict(list), TRIVIAL: defaultdict(list)}
-    gts, seqs = [], []
+    gts, seqs, starts = [], [], []
     mpose = ckpt["mean_pose"].float()
     for a in tqdm(range(0, len(windows), batch_size), disable=not progress, leave=False):
         ws = [windows.window(i) for i in range(a, min(a + batch_size, len(windows)))]
@@ -103,25 +144,43 @@ def predict(net, cfg: TrainConfig, ckpt: dict, windows, batch_size: int = 8, dev
                 methods[m]["pve"].append(metrics.pve(pv, gt_v, pj, gt_j))
         gts.append(b["joints"].numpy())
         seqs.extend(b["sequence"])
-    res = {"sequence": np.asarray(seqs), "gt": np.concatenate(gts)}
+        starts.extend(b["start"].tolist())
+    res = {"sequence": np.asarray(seqs), "start": np.asarray(starts, np.int64), "gt": np.concatenate(gts)}
     for m, d in methods.items():
         res[m] = {"joints": np.concatenate(d["joints"]), "pve": np.concatenate(d["pve"]) if d.get("pve") else None}
     return res
 
 
 def metric_rows(res: dict, fps: float | None = None) -> list[dict]:
-    """Rows (method x overall and each sequence) of the metric table from :func:`predict`'s result."""
+    """Rows (method x overall and each sequence) of the metric table from :func:`predict`'s result.
+
+    ``accel`` is LiDARCap's (each sequence's windows stitched in frame order, seams included;
+    the overall row averages every second difference of every sequence), ``accel_window`` the
+    same difference taken inside windows only; ``accel_si`` is ``accel`` in m/s^2 when ``fps``
+    is given. ``pve_vertices`` is ``res["pve_vertices"]`` (the body's vertex count) when set.
+    """
     rows = []
-    names = [k for k in res if k not in ("sequence", "gt")]
+    names = [k for k in res if k not in ("sequence", "start", "gt", "pve_vertices")]
     groups = [("all", np.ones(len(res["sequence"]), bool))]
     groups += [(s, res["sequence"] == s) for s in sorted(set(res["sequence"].tolist()))]
+    start = res.get("start")
+    gt_seq = metrics.stitch_windows(res["gt"], res["sequence"], start) if start is not None else None
     for m in names:
+        per_seq = {}
+        if gt_seq is not None:
+            pred_seq = metrics.stitch_windows(res[m]["joints"], res["sequence"], start)
+            per_seq = {k: metrics.accel_error(pred_seq[k], gt_seq[k]) for k in gt_seq if len(gt_seq[k]) >= 3}
         for seq, sel in groups:
             if not sel.any():
                 continue
-            r = metrics.evaluate(res[m]["joints"][sel], res["gt"][sel], fps=fps)
+            r = metrics.evaluate(res[m]["joints"][sel], res["gt"][sel])
+            r["accel_window"] = r.pop("accel")
+            errs = [v for k, v in per_seq.items() if seq == "all" or k == seq]
+            r["accel"] = float(np.concatenate(errs).mean()) if errs else float("nan")
+            r["accel_si"] = r["accel"] / metrics.M_TO_MM * fps ** 2 if fps else float("nan")
             pve = res[m]["pve"]
             r["pve"] = float(pve[sel].mean()) if pve is not None else float("nan")
+            r["pve_vertices"] = int(res.get("pve_vertices") or 0) if pve is not None else 0
             T = res["gt"].shape[1]
             rows.append({"method": m, "sequence": seq, "windows": int(sel.sum()), "frames": int(sel.sum()) * T, **r})
     return rows
@@ -130,6 +189,8 @@ def metric_rows(res: dict, fps: float | None = None) -> list[dict]:
 def _fmt(key, v) -> str:
     if isinstance(v, str):
         return v
+    if key == "pve_vertices":
+        return str(int(v)) if v else "-"
     if isinstance(v, (int, np.integer)):
         return str(int(v))
     if not np.isfinite(v):
@@ -151,6 +212,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output folder (default <ckpt folder>/eval-<data stem>)")
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--no-pve", action="store_true", help="skip the meshes (faster)")
+    p.add_argument("--betas", choices=BETAS, default="auto",
+                   help="betas both sides are posed with: the data's authors' convention (auto), the file's, or zero")
     p.add_argument("--device", choices=("cpu", "cuda"), default=None)
     p.add_argument("--quiet", action="store_true")
     return p
@@ -163,12 +226,18 @@ def run(args) -> list[dict]:
         raise ValueError("--device cuda: no CUDA device is available")
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
     net, cfg, ckpt = load_model(args.ckpt, device)
-    seqs = [s for path in args.data for s in bdata.read(path)]
-    windows = bdata.WindowDataset(seqs, replace(cfg.window, stride=None), augment=None, seed=int(ckpt["seed"]))
+    from simlidar.body import load_body
+    body = load_body()
+    seqs = scoring_sequences([s for path in args.data for s in bdata.read(path)], args.betas)
+    windows = bdata.WindowDataset(seqs, replace(cfg.window, stride=None), augment=None, seed=int(ckpt["seed"]),
+                                  body=body)
     if len(windows) == 0:
         raise ValueError(f"--data {' '.join(args.data)}: no window of {cfg.window.frames} frames (sequences too short)")
-    from simlidar.body import load_body
-    res = predict(net, cfg, ckpt, windows, args.batch_size, device, load_body(), not args.no_pve, not args.quiet)
+    warning = default_body_warning(seqs, body)
+    if warning:
+        print(warning, file=sys.stderr)
+    res = predict(net, cfg, ckpt, windows, args.batch_size, device, body, not args.no_pve, not args.quiet)
+    res["pve_vertices"] = int(body.num_vertices)
     fps = {s.fps for s in seqs}
     rows = metric_rows(res, fps.pop() if len(fps) == 1 else None)
     out = pathlib.Path(args.out) if args.out else pathlib.Path(args.ckpt).parent / f"eval-{pathlib.Path(args.data[0]).stem}"
@@ -182,7 +251,9 @@ def run(args) -> list[dict]:
             w.writerow([r[k] for k, _ in COLUMNS])
     (out / "eval.json").write_text(json.dumps({
         "ckpt": str(args.ckpt), "data": list(args.data), "epoch": ckpt.get("epoch"), "model": cfg.model,
-        "config": ckpt["config"], "seed": ckpt["seed"], "windows": len(windows), "units": dict(metrics.UNITS)},
+        "config": ckpt["config"], "seed": ckpt["seed"], "windows": len(windows), "units": dict(metrics.UNITS),
+        "body": body.source.kind, "pve_vertices": int(body.num_vertices),
+        "betas": {s.name: s.betas_convention for s in seqs}},
         indent=2) + "\n")
     print(md, end="")
     print(f"wrote {out / 'metrics.md'} and {out / 'metrics.csv'}", file=sys.stderr)

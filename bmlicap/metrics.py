@@ -12,6 +12,11 @@ fraction in [0, 1] for PCK.
   else by the vertices' mean.
 - :func:`accel_error`: per frame and joint, the norm of the difference of second differences
   ``x[t-1] - 2 x[t] + x[t+1]`` of root-aligned prediction and ground truth; mean over joints.
+  LiDARCap applies it to a whole test sequence, its windows' predictions laid end to end in
+  frame order (``metric.output_metric`` on the flattened predictions), so the jumps where one
+  window meets the next count: :func:`stitch_windows` builds those sequences, and
+  ``bmlicap.evaluate`` reports that figure as ``accel`` and the one computed inside each window
+  (no seams) as ``accel_window``.
 - :func:`pck`: fraction of root-aligned joints within ``threshold * TORSO_LENGTH``.
 
 Every per-frame function returns one value per frame (``(...,)``, or ``(..., T-2)`` for the
@@ -25,7 +30,7 @@ import numpy as np
 
 __all__ = [
     "TORSO_LENGTH", "M_TO_MM", "UNITS", "procrustes_align", "mpjpe", "pa_mpjpe", "pve",
-    "accel_error", "pck", "evaluate",
+    "accel_error", "pck", "evaluate", "stitch_windows",
 ]
 
 # LiDARCap's torso length in metres; PCK thresholds are fractions of it.
@@ -34,7 +39,7 @@ M_TO_MM = 1000.0
 
 UNITS: Mapping[str, str] = {
     "mpjpe": "mm", "pa_mpjpe": "mm", "pve": "mm", "accel": "mm/frame^2", "accel_si": "m/s^2",
-    "pck30": "fraction", "pck50": "fraction",
+    "accel_window": "mm/frame^2", "pck30": "fraction", "pck50": "fraction",
 }
 
 
@@ -226,4 +231,38 @@ def evaluate(pred_joints, gt_joints, pred_verts=None, gt_verts=None, fps: float 
         if not fps > 0:
             raise ValueError(f"fps is {fps}, expected a positive frame rate")
         out["accel_si"] = out["accel"] / M_TO_MM * fps ** 2
+    return out
+
+
+def stitch_windows(x, sequence, start) -> dict[str, np.ndarray]:
+    """Lay each sequence's windows end to end in frame order, as LiDARCap's evaluation does.
+
+    Parameters
+    ----------
+    x : (W, T, ...) per-window arrays (e.g. joints in metres)
+    sequence : (W,) the sequence each window belongs to
+    start : (W,) int, each window's first frame in its sequence
+
+    Returns
+    -------
+    dict sequence name -> (n_w * T, ...) array, that sequence's windows ordered by start.
+    The windows of a sequence must tile its frames from their first start without gaps or
+    overlaps (non-overlapping evaluation windows), else ValueError: a second difference across
+    a gap or an overlap would not be an acceleration.
+    """
+    a = np.asarray(x.detach().cpu().numpy() if hasattr(x, "detach") else x)
+    seq = np.asarray(sequence)
+    st = np.asarray(start, np.int64).reshape(-1)
+    if a.ndim < 2 or len(seq) != len(a) or len(st) != len(a):
+        raise ValueError(f"x has shape {a.shape}, sequence {seq.shape}, start {st.shape}; expected (W, T, ...), "
+                         "(W,), (W,)")
+    T = a.shape[1]
+    out = {}
+    for name in dict.fromkeys(seq.tolist()):
+        sel = np.flatnonzero(seq == name)
+        sel = sel[np.argsort(st[sel], kind="stable")]
+        if np.any(np.diff(st[sel]) != T):
+            raise ValueError(f"sequence {name!r}: window starts {st[sel][:6].tolist()}... are not every {T} "
+                             "frames; stitching needs non-overlapping, gap-free windows")
+        out[name] = a[sel].reshape((-1,) + a.shape[2:])
     return out

@@ -14,7 +14,10 @@ import numpy as np
 
 from simlidar.skeleton import NUM_BETAS, NUM_JOINTS
 
-__all__ = ["Sequence", "DatasetFormatError", "safe_pickle_load", "clean_points"]
+__all__ = ["Sequence", "DatasetFormatError", "BETAS_CONVENTIONS", "safe_pickle_load", "clean_points"]
+
+# "file": the betas stored per frame; "zero": SMPL's mean shape (what LiDARCap's full_joints use).
+BETAS_CONVENTIONS = ("file", "zero")
 
 
 class DatasetFormatError(ValueError):
@@ -37,6 +40,9 @@ class Sequence:
     joints : (N, 24, 3) float32 metres including ``trans`` (the frame of the points), or None
         when the file has none (``bmlicap.data.with_joints`` fills them by forward kinematics)
     extras : per-frame arrays a format carries besides these (name -> (N, ...))
+    betas_convention : how the file's authors scored it: "file" (through the file's betas) or
+        "zero" (SMPL with zero betas on both sides, LiDARCap's packer and metrics); see
+        :data:`BETAS_CONVENTIONS`
     """
     name: str
     source: str
@@ -47,8 +53,11 @@ class Sequence:
     points: list
     joints: np.ndarray | None = None
     extras: dict = field(default_factory=dict)
+    betas_convention: str = "file"
 
     def __post_init__(self):
+        if self.betas_convention not in BETAS_CONVENTIONS:
+            raise ValueError(f"betas_convention is {self.betas_convention!r}, expected one of {BETAS_CONVENTIONS}")
         n = len(self.points)
         self.pose = np.asarray(self.pose, np.float32).reshape(-1, NUM_JOINTS, 3)
         self.betas = np.asarray(self.betas, np.float32)

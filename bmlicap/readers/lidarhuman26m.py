@@ -22,9 +22,12 @@ import numpy as np
 
 from bmlicap.readers.base import DatasetFormatError, Sequence, clean_points
 
-__all__ = ["FPS", "read_lidarcap_hdf5", "read_lidarhuman26m_raw", "is_lidarcap_hdf5"]
+__all__ = ["FPS", "BETAS_CONVENTION", "distinct_points", "read_lidarcap_hdf5", "read_lidarhuman26m_raw", "is_lidarcap_hdf5"]
 
 FPS = 10.0  # unverified, see the module docstring
+# LiDARCap's packer computes full_joints with zero betas, and its metrics (poses_to_joints,
+# poses_to_vertices) run SMPL with zero betas on both sides: its numbers mean zero-beta bodies.
+BETAS_CONVENTION = "zero"
 _OPTIONAL = ("rotmats", "lidar_to_mocap_RT", "body_label", "backgrounds")
 
 
@@ -37,13 +40,44 @@ def _flat(arr: np.ndarray, n_lead: int) -> np.ndarray:
     return arr.reshape((-1,) + arr.shape[n_lead:]) if n_lead == 2 else arr
 
 
+def distinct_points(cloud: np.ndarray, num: int | None = None) -> np.ndarray:
+    """The distinct measured points of one packed frame, whatever its padding.
+
+    LiDARCap's packer turns a frame of n < 512 points into ``points.repeat(512 // n, axis=0)``
+    (each point k times in a row: p0, p0, ..., p1, p1, ...) followed by the first ``512 % n``
+    rows of that, and a frame of n >= 512 into 512 draws *with* replacement; other packers tile
+    (p0, p1, ..., p0, p1, ...) or fill with random repeats. Taking the first ``points_num`` rows
+    is right only for tiling: under repetition it keeps ``points_num / k`` distinct points.
+    Every scheme only ever repeats measured points, so the distinct rows are the measured
+    points; they are kept in order of first appearance, at most ``num`` of them (LiDARCap's
+    ``points_num = min(512, n)``).
+
+    Parameters
+    ----------
+    cloud : (P, 3) float metres, one frame's slots; non-finite rows are dropped
+    num : the file's ``points_num`` for the frame, or None (no cap)
+
+    Returns
+    -------
+    (m, 3) float32 metres, m <= min(P, num); (0, 3) when ``num`` is 0.
+    """
+    p = clean_points(cloud)
+    if num is not None and num <= 0:
+        return p[:0]
+    _, first = np.unique(p, axis=0, return_index=True)
+    p = p[np.sort(first)]
+    return p if num is None else p[:int(num)]
+
+
 def read_lidarcap_hdf5(path: str | os.PathLike, name: str | None = None) -> Sequence:
     """Read a LiDARCap-packed HDF5 into one :class:`Sequence` (the whole flat array, in order).
 
-    ``points_num[t]`` real points are taken from the front of frame ``t``'s 512 (the rest is the
-    packer's repetition padding; taking the front is *unverified* for every packer, and harmless
-    when wrong: the padding repeats real points). NaN points are dropped. Joints are
-    ``full_joints + trans``, the frame of the points.
+    Frame ``t``'s points are the distinct rows of its 512 slots, at most ``points_num[t]`` of
+    them (:func:`distinct_points`: the packer pads by repeating real points, so the distinct
+    rows are exactly the measured ones). NaN points are dropped. Joints are
+    ``full_joints + trans``, the frame of the points. ``betas_convention`` is "zero":
+    LiDARCap's packer makes ``full_joints`` through SMPL with zero betas and its metrics run
+    SMPL with zero betas on both sides, so ``bmlicap.evaluate`` scores this data that way.
     """
     import h5py
 
@@ -76,12 +110,13 @@ def read_lidarcap_hdf5(path: str | os.PathLike, name: str | None = None) -> Sequ
                                  "expected (N, 72) and (N, P, 3)")
     if num.shape != (n,):
         raise DatasetFormatError(f"{path}: points_num has shape {num.shape}, expected ({n},)")
-    points = [clean_points(clouds[t, :max(0, min(int(num[t]), clouds.shape[1]))]) for t in range(n)]
+    points = [distinct_points(clouds[t], min(int(num[t]), clouds.shape[1])) for t in range(n)]
     if joints is not None:
         if joints.shape != (n, 24, 3):
             raise DatasetFormatError(f"{path}: full_joints has shape {joints.shape}, expected ({n}, 24, 3)")
         joints = joints + trans.reshape(n, 1, 3)
-    return Sequence(name or path.stem, "lidarhuman26m", FPS, pose, betas, trans, points, joints, extras)
+    return Sequence(name or path.stem, "lidarhuman26m", FPS, pose, betas, trans, points, joints, extras,
+                    betas_convention=BETAS_CONVENTION)
 
 
 def _read_ply_points(path: pathlib.Path) -> np.ndarray:

@@ -57,7 +57,8 @@ def test_lidarcap_hdf5_round_trip(tmp_path, rng, masked, nested):
     np.testing.assert_allclose(seq.betas, betas, rtol=1e-6)
     np.testing.assert_allclose(seq.joints, full + trans[:, None], rtol=1e-5)  # full_joints lack trans
     assert seq.pose.dtype == np.float32 and seq.points[0].dtype == np.float32  # float64 files come in as float32
-    assert len(seq.points[0]) == num[0] - 1  # the NaN dropped
+    # the NaN is dropped; points_num distinct finite rows remain (the packer drops NaNs before counting)
+    assert len(seq.points[0]) == num[0] and np.isfinite(seq.points[0]).all()
     assert len(seq.points[1]) == 512
     np.testing.assert_allclose(seq.points[2], pts[2, :num[2]], rtol=1e-6)
     assert set(seq.extras) == {"rotmats", "lidar_to_mocap_RT", "body_label", "backgrounds"}

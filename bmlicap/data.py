@@ -111,7 +111,8 @@ def read(path: str | os.PathLike, **kwargs) -> list[Sequence]:
     - ``*.hdf5`` / ``*.h5`` with root attribute ``format == "simlidar-dataset"``: the simulator's
       files, one sequence per row of their sequence table (``subject_only=`` keeps only the
       points labelled on the subject; see ``bmlicap.readers.simlidar``).
-    - ``*.hdf5`` / ``*.h5`` with LiDARCap's keys: LiDARHuman26M as LiDARCap packs it.
+    - ``*.hdf5`` / ``*.h5`` with LiDARCap's keys: LiDARHuman26M as LiDARCap packs it, cut back
+      into its captures at the packer's seams (``bmlicap.readers.lidarhuman26m.split_at_seams``).
     - a folder holding ``labels/3d/pose/<seq>/``: the raw LiDARHuman26M layout, every sequence
       (or ``seq=`` one).
     - ``*_labels.pkl``, or a pickle whose top level is a dict with ``second_person``: SLOPER4D.
@@ -143,7 +144,8 @@ def read(path: str | os.PathLike, **kwargs) -> list[Sequence]:
         if is_simlidar_hdf5(attrs):
             return read_simlidar_hdf5(p, subject_only=kwargs.get("subject_only", False))
         if is_lidarcap_hdf5(keys):
-            return [read_lidarcap_hdf5(p)]
+            from bmlicap.readers.lidarhuman26m import split_at_seams
+            return split_at_seams(read_lidarcap_hdf5(p))  # one sequence per capture, padding dropped
         raise DatasetFormatError(f"{p}: an HDF5 file neither marked format='simlidar-dataset' nor holding "
                                  f"LiDARCap's keys (has {sorted(keys)})")
     if suffix in (".pkl", ".pickle"):

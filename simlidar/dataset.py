@@ -17,8 +17,9 @@ key                            shape         dtype     meaning
 ``trans``                      (N, 3)        float32   smplx translation, sensor frame, metres
 ``full_joints``                (N, 24, 3)    float32   sensor-frame joints minus ``trans``
 ``point_clouds``               (N, P, 3)     float32   subject crop resampled to P points, metres
-``points_num``                 (N,)          int32     real crop points before resampling; 0 = hidden
+``points_num``                 (N,)          int32     min(P, real crop points), LiDARCap's; 0 = hidden
 ``body_label``                 (N, P)        uint8     1 where the crop point lies on the subject
+``boundary_label``             (N, P)        uint8     a copy of ``body_label`` (LiDARCap's loader needs it)
 ``body_part``                  (N, P)        int8      SMPL part (0..23) of the point, -1 off the body
 ``visible_share``              (N,)          float32   share of the body surface seen, [0, 1]
 ``joint_visibility``           (N, 24)       float32   seen share of each SMPL part's surface, [0, 1]
@@ -52,6 +53,22 @@ The ``scans`` group exists only when full sweeps were asked for. Root attributes
 ``shard`` key, with seed, points, full_scans and generator version), ``seed`` (run seed),
 ``shard`` ("K/N"; a merge of shards K1, K2.. of N writes "K1,K2/N", of all of them "0/1"),
 ``points`` (P), ``full_scans`` (bool).
+
+LiDARCap compatibility. LiDARCap's loader (``datasets/lidarcap_dataset.py``) cuts the flat
+arrays into windows of 16 from row 0, asserts 512 points per frame, and reads
+``boundary_label`` unconditionally. So the writer stores each sequence padded to a multiple
+of ``pad_to`` rows (root attribute, 16; LiDARCap's packer pads the same way) with copies of its
+last frame: no window of 16 from row 0 spans two sequences. Padding rows lie between
+``start + length`` and the next sequence's ``start``; the table, ``sequence``, ``windows`` and
+the bmlicap reader never return them, ``len(ds)`` does not count them (``ds.rows`` does:
+``array``, ``frame`` and ``full_scan`` index flat rows), and their sweeps are empty. ``boundary_label``
+is written from ``body_label`` (LiDARCap's public code does not say what its own marks; with
+``use_boundary`` off it only multiplies the points into an unused ``human_boundary``). A file
+with ``--points`` other than 512 fails that loader's assertion. ``full_joints`` use the
+sequence's betas by default; ``DatasetWriter(full_joints_betas="zero")`` stores zero-beta
+joints instead (what LiDARCap's packer and loss assume), recorded in the root attribute
+``full_joints_betas`` ("file" or "zero"; absent means "file"). Files written before padding
+(no ``pad_to``) read as ``pad_to`` 1.
 
 A wholly hidden frame (``points_num`` 0) is kept with the placeholder crop: ``point_clouds``
 all zeros, ``body_label`` 0, ``body_part`` -1 (the writer checks this; ``placeholder_crop``
@@ -136,7 +153,10 @@ FRAME_KEYS: dict[str, tuple[tuple, np.dtype]] = {
     "sequence_index": ((), np.dtype(np.int32)),
 }
 # The keys LiDARCap's own loaders read.
-LIDARCAP_KEYS = ("pose", "shape", "trans", "full_joints", "point_clouds", "points_num")
+LIDARCAP_KEYS = ("pose", "shape", "trans", "full_joints", "point_clouds", "points_num", "boundary_label")
+# LiDARCap's window length: every sequence's rows are padded to a multiple of it.
+LIDARCAP_SEQLEN = 16
+FULL_JOINTS_BETAS = ("file", "zero")
 
 # Per-point arrays of a full sweep: name -> (shape after the point axis, dtype).
 SCAN_KEYS: dict[str, tuple[tuple, np.dtype]] = {
@@ -383,21 +403,36 @@ def _create(group, name: str, shape: tuple, dtype, compression: str | None):
     return group.create_dataset(name, shape=shape, dtype=dtype, **kw)
 
 
+def _padded(length: int, multiple: int) -> int:
+    """Rows a sequence of ``length`` frames takes in the flat arrays (a multiple of ``multiple``)."""
+    return -(-int(length) // int(multiple)) * int(multiple)
+
+
 def _write_file(tmp: Path, attrs: dict, sources: list, points: int, full_scans: bool,
                 compression: str | None) -> None:
-    """Write sources (ordered) into a new file tmp: flat arrays, table, sweeps, attributes."""
+    """Write sources (ordered) into a new file tmp: flat arrays (each sequence padded to a
+    multiple of ``LIDARCAP_SEQLEN`` rows with copies of its last frame), table, sweeps,
+    attributes."""
     import h5py
     lengths = [len(s) for s in sources]
-    n = int(sum(lengths))
-    starts = np.concatenate([[0], np.cumsum(lengths, dtype=np.int64)])[:-1].astype(np.int64)
+    rows = [_padded(k, LIDARCAP_SEQLEN) for k in lengths]
+    n = int(sum(rows))
+    starts = np.concatenate([[0], np.cumsum(rows, dtype=np.int64)])[:-1].astype(np.int64)
     with h5py.File(tmp, "w", libver="earliest") as f:
         for key, value in attrs.items():
             f.attrs[key] = value
+        f.attrs["pad_to"] = LIDARCAP_SEQLEN
         for name, (spec, dtype) in FRAME_KEYS.items():
             dset = _create(f, name, (n,) + _tail(spec, points), dtype, compression)
-            for s, a in zip(sources, starts):
+            boundary = (_create(f, "boundary_label", (n,) + _tail(spec, points), dtype, compression)
+                        if name == "body_label" else None)
+            for s, a, r in zip(sources, starts, rows):
                 if len(s):
-                    dset[a:a + len(s)] = s.frame_array(name)
+                    v = s.frame_array(name)
+                    v = np.concatenate([v, np.repeat(v[-1:], r - len(v), 0)])
+                    dset[a:a + r] = v
+                    if boundary is not None:
+                        boundary[a:a + r] = v
         g = f.create_group("sequences")
         infos = [s.info for s in sources]
         g.create_dataset("index", data=np.array([i.index for i in infos], np.int32).reshape(-1))
@@ -414,8 +449,9 @@ def _write_file(tmp: Path, attrs: dict, sources: list, points: int, full_scans: 
             sg = f.create_group("scans")
             offsets = [np.zeros(1, np.int64)]
             base = 0
-            for s, c in zip(sources, s_counts):
+            for s, c, r in zip(sources, s_counts, rows):
                 offsets.append(s.offsets[1:] + base)
+                offsets.append(np.full(r - len(s), base + c, np.int64))  # padding rows: empty sweeps
                 base += c
             sg.create_dataset("offsets", data=np.concatenate(offsets))
             for name, (spec, dtype) in SCAN_KEYS.items():
@@ -458,8 +494,11 @@ class DatasetWriter:
     def __init__(self, path, *, config: Mapping, seed: int, points: int = DEFAULT_POINTS,
                  shard: tuple[int, int] = (0, 1), full_scans: bool = False,
                  generator_version: str | None = None, overwrite: bool = False,
-                 resume: bool = False, compression: str | None = "gzip"):
+                 resume: bool = False, compression: str | None = "gzip", full_joints_betas: str = "file"):
         self.path = Path(path)
+        if full_joints_betas not in FULL_JOINTS_BETAS:
+            raise DatasetError(f"full_joints_betas: got {full_joints_betas!r}, expected one of {FULL_JOINTS_BETAS}")
+        self.full_joints_betas = full_joints_betas
         self.parts_dir = self.path.parent / f".{self.path.name}.parts"
         if int(points) < 1:
             raise DatasetError(f"points: got {points}, expected a positive number of crop points")
@@ -472,7 +511,9 @@ class DatasetWriter:
         self.compression = compression
         self.config = _jsonable(config)
         self.generator_version = generator_version or _package_version()
-        self.config_hash = config_hash(self.config, seed=self.seed, points=self.points,
+        # zero-beta joints make other files than the same config with real ones: hash them apart
+        hashed = self.config if full_joints_betas == "file" else {"config": self.config, "full_joints_betas": "zero"}
+        self.config_hash = config_hash(hashed, seed=self.seed, points=self.points,
                                        full_scans=self.full_scans,
                                        generator_version=self.generator_version)
         self.overwrite = bool(overwrite)
@@ -523,7 +564,7 @@ class DatasetWriter:
                 "generator_version": self.generator_version,
                 "config": _canonical(self.config), "config_hash": self.config_hash,
                 "seed": self.seed, "shard": shard_text or f"{k}/{n}", "points": self.points,
-                "full_scans": self.full_scans}
+                "full_scans": self.full_scans, "full_joints_betas": self.full_joints_betas}
 
     def _part_path(self, index: int) -> Path:
         return self.parts_dir / f"seq-{index:08d}.h5"
@@ -596,6 +637,12 @@ class DatasetWriter:
                 value = frames[name]
             arrays[name] = _cast(name, value, _tail(spec, self.points), dtype, t, where)
         self._check_frames(arrays, info, where)
+        # LiDARCap's points_num is min(512, n): the real points among the P stored rows
+        arrays["points_num"] = np.minimum(arrays["points_num"], self.points).astype(np.int32)
+        if self.full_joints_betas == "zero":
+            from simlidar.body import load_body
+            _, joints = load_body().forward(arrays["pose"].reshape(t, NUM_JOINTS, 3), np.zeros((t, 10), np.float32))
+            arrays["full_joints"] = np.asarray(joints, np.float32)
         scan_arrays, offsets = self._check_scans(scans, t, where)
         part = self._part_path(info.index)
         try:
@@ -789,6 +836,7 @@ def merge(paths: Sequence[str | os.PathLike], out: str | os.PathLike, *,
         attrs = {key: first.attrs[key] for key in
                  ("format", "format_version", "generator_version", "config_hash", "seed",
                   "points", "full_scans")}
+        attrs["full_joints_betas"] = first.full_joints_betas
         attrs.update(config=_canonical(config), shard=shard_text)
         out.parent.mkdir(parents=True, exist_ok=True)
         _write_file(tmp, attrs, sources, first.points, first.has_full_scans, compression)
@@ -828,6 +876,8 @@ class Dataset:
         self.points = int(self.attrs["points"])
         self.generator_version = str(self.attrs["generator_version"])
         self.has_full_scans = bool(self.attrs["full_scans"])
+        self.full_joints_betas = str(self.attrs.get("full_joints_betas", "file"))
+        self.pad_to = int(self.attrs.get("pad_to", 1))
 
     def _fail(self, what: str):
         raise DatasetError(f"{self.path}: {what}")
@@ -875,13 +925,29 @@ class Dataset:
         index = self._read("sequences/index").astype(np.int64)
         start = self._read("sequences/start").astype(np.int64)
         length = self._read("sequences/length").astype(np.int64)
-        if (length < 0).any() or not np.array_equal(start, np.cumsum(length) - length) \
-                or int(length.sum()) != n:
-            self._fail(f"sequence table (start, length) does not tile the {n} frames")
+        pad = int(a.get("pad_to", 1))
+        if pad < 1:
+            self._fail(f"attribute 'pad_to' is {pad}, expected >= 1")
+        rows = -(-length // pad) * pad  # each sequence's rows, padding included
+        if (length < 0).any() or not np.array_equal(start, np.cumsum(rows) - rows) \
+                or int(rows.sum()) != n:
+            self._fail(f"sequence table (start, length, padded to {pad}) does not tile the {n} frames")
         if np.any(np.diff(index) <= 0):
             self._fail("sequences/index is not strictly increasing")
-        if not np.array_equal(self._read("sequence_index"), np.repeat(index, length)):
+        if not np.array_equal(self._read("sequence_index"), np.repeat(index, rows)):
             self._fail("sequence_index does not match the sequence table")
+        if "boundary_label" in f and f["boundary_label"].shape != (n, p):
+            self._fail(f"'boundary_label' has shape {f['boundary_label'].shape}, expected {(n, p)}")
+        self._real = np.zeros(n, bool)  # rows holding a sequence's frames (not padding)
+        stamps = self._read("timestamp") if pad > 1 else None
+        for s0, l0, r0 in zip(start, length, rows):
+            self._real[s0:s0 + l0] = True
+            # the writer checks real timestamps increase and pads with copies of the last frame:
+            # a length that reaches into the padding, or stops short of it, breaks one of the two
+            if stamps is not None and l0 and (np.any(np.diff(stamps[s0:s0 + l0]) <= 0)
+                                             or np.any(stamps[s0 + l0:s0 + r0] != stamps[s0 + l0 - 1])):
+                self._fail(f"sequence table (start, length, padded to {pad}) does not tile the {n} frames "
+                           "(a length disagrees with the padding rows)")
         if a["full_scans"]:
             off = self._read("scans/offsets").astype(np.int64)
             m = f["scans/points"].shape[0]
@@ -901,6 +967,13 @@ class Dataset:
         self._n = n
 
     def __len__(self) -> int:
+        """Frames of all sequences (padding rows not counted; ``rows`` counts them)."""
+        return int(self._real.sum())
+
+    @property
+    def rows(self) -> int:
+        """Rows of the flat arrays, padding included: what ``array``, ``frame`` and ``full_scan``
+        index (sequence ``k``'s frames are rows ``start:start + length``)."""
         return self._n
 
     def keys(self) -> list[str]:
@@ -962,13 +1035,13 @@ class Dataset:
     def summary(self) -> dict:
         """Sequences, frames, mean crop points per frame, hidden frames, mean visible share,
         shard, seed, config: what ``info`` prints."""
-        num = self.array("points_num") if self._n else np.zeros(0)
-        vis = self.array("visible_share") if self._n else np.zeros(0)
-        out = {"path": str(self.path), "sequences": len(self.sequences), "frames": self._n,
+        num = self.array("points_num")[self._real] if self._n else np.zeros(0)
+        vis = self.array("visible_share")[self._real] if self._n else np.zeros(0)
+        out = {"path": str(self.path), "sequences": len(self.sequences), "frames": int(len(num)),
                "points": self.points,
-               "points_num_mean": float(num.mean()) if self._n else 0.0,
+               "points_num_mean": float(num.mean()) if len(num) else 0.0,
                "hidden_frames": int((num == 0).sum()),
-               "visible_share_mean": float(vis.mean()) if self._n else 0.0,
+               "visible_share_mean": float(vis.mean()) if len(num) else 0.0,
                "full_scans": self.has_full_scans, "shard": self.shard, "seed": self.seed,
                "generator_version": self.generator_version,
                "scenes": sorted({s.scene for s in self.sequences}),
@@ -976,7 +1049,7 @@ class Dataset:
                "motions": sorted({s.motion for s in self.sequences}),
                "config": self.config}
         if self.has_full_scans:
-            out["sweep_points_mean"] = float(self._offsets[-1] / self._n) if self._n else 0.0
+            out["sweep_points_mean"] = float(self._offsets[-1] / len(num)) if len(num) else 0.0
         return out
 
     def close(self) -> None:
@@ -990,7 +1063,7 @@ class Dataset:
         return False
 
     def __repr__(self) -> str:
-        return f"Dataset({str(self.path)!r}, sequences={len(self.sequences)}, frames={self._n})"
+        return f"Dataset({str(self.path)!r}, sequences={len(self.sequences)}, frames={len(self)})"
 
 
 _TABLE_KEYS = ("index", "start", "length", "fps", "seed", "scene", "sensor", "motion")

@@ -14,6 +14,7 @@ Capture rate: 10 Hz (*unverified*: LiveHPS's jitter metric assumes it).
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import pathlib
@@ -22,12 +23,17 @@ import numpy as np
 
 from bmlicap.readers.base import DatasetFormatError, Sequence, clean_points
 
-__all__ = ["FPS", "BETAS_CONVENTION", "distinct_points", "read_lidarcap_hdf5", "read_lidarhuman26m_raw", "is_lidarcap_hdf5"]
+__all__ = ["FPS", "BETAS_CONVENTION", "SEQLEN", "distinct_points", "split_at_seams", "read_lidarcap_hdf5", "read_lidarhuman26m_raw", "is_lidarcap_hdf5"]
 
 FPS = 10.0  # unverified, see the module docstring
 # LiDARCap's packer computes full_joints with zero betas, and its metrics (poses_to_joints,
 # poses_to_vertices) run SMPL with zero betas on both sides: its numbers mean zero-beta bodies.
 BETAS_CONVENTION = "zero"
+# LiDARCap's packer pads every sequence to a multiple of its window (16 frames) with copies of
+# the last frame, then lays the sequences end to end: seams fall on multiples of 16.
+SEQLEN = 16
+# Faster than any person moves in one frame (10 m/s at 10 Hz): a seam between two captures.
+SEAM_STEP = 1.0
 _OPTIONAL = ("rotmats", "lidar_to_mocap_RT", "body_label", "backgrounds")
 
 
@@ -117,6 +123,45 @@ def read_lidarcap_hdf5(path: str | os.PathLike, name: str | None = None) -> Sequ
         joints = joints + trans.reshape(n, 1, 3)
     return Sequence(name or path.stem, "lidarhuman26m", FPS, pose, betas, trans, points, joints, extras,
                     betas_convention=BETAS_CONVENTION)
+
+
+def split_at_seams(seq: Sequence, seqlen: int = SEQLEN, max_step: float = SEAM_STEP) -> list[Sequence]:
+    """Cut a LiDARCap file's flat frames back into its captures, dropping the packer's padding.
+
+    The file does not mark where one capture ends, but the packer's layout does: a seam lies
+    on a multiple of ``seqlen`` frames, and it shows either as padding (the frames before it
+    repeat the last real frame exactly: pose, translation and points) or as a jump of the
+    translation beyond ``max_step`` metres between two frames. Cut there, no window built from
+    the pieces spans two captures. Names are ``"<name>/<k>"`` when there are several pieces.
+    """
+    n = len(seq)
+
+    def same(a, b):
+        return (np.array_equal(seq.pose[a], seq.pose[b]) and np.array_equal(seq.trans[a], seq.trans[b])
+                and np.array_equal(seq.points[a], seq.points[b]))
+
+    cuts, ends = [0], []
+    for b in range(seqlen, n, seqlen):
+        end = b
+        while end - 1 > cuts[-1] and same(end - 1, end - 2):  # trailing copies of the last frame
+            end -= 1
+        jump = float(np.linalg.norm(seq.trans[b] - seq.trans[b - 1]))
+        if end < b or jump > max_step:
+            ends.append(end)
+            cuts.append(b)
+    end = n
+    while end - 1 > cuts[-1] and same(end - 1, end - 2):
+        end -= 1
+    ends.append(end)
+    if len(cuts) == 1 and ends[0] == n:
+        return [seq]
+    out = []
+    for k, (a, e) in enumerate(zip(cuts, ends)):
+        out.append(dataclasses.replace(
+            seq, name=f"{seq.name}/{k}" if len(cuts) > 1 else seq.name, pose=seq.pose[a:e], betas=seq.betas[a:e],
+            trans=seq.trans[a:e], points=seq.points[a:e], joints=None if seq.joints is None else seq.joints[a:e],
+            extras={key: v[a:e] for key, v in seq.extras.items()}))
+    return out
 
 
 def _read_ply_points(path: pathlib.Path) -> np.ndarray:

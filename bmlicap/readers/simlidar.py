@@ -46,7 +46,8 @@ def read_simlidar_hdf5(path: str | os.PathLike, subject_only: bool = False) -> l
 
     Sequence names are ``"<file stem>/<global sequence index, 4 digits>"``; ``source`` is
     ``"simlidar"``; fps comes from the sequence table; joints are ``full_joints + trans`` (the
-    sensor frame, as the points). The file is validated by ``simlidar.dataset.open_dataset``;
+    sensor frame, as the points), or None when the file's ``full_joints_betas`` is "zero" (then
+    ``betas_convention`` is "zero" too). Padding rows between sequences are never read. The file is validated by ``simlidar.dataset.open_dataset``;
     any problem is a :class:`DatasetFormatError` naming the file.
     """
     from simlidar.dataset import DatasetError, open_dataset
@@ -63,6 +64,7 @@ def read_simlidar_hdf5(path: str | os.PathLike, subject_only: bool = False) -> l
         except DatasetError as e:
             raise DatasetFormatError(str(e)) from None
         infos = list(ds.sequences)
+        zero = ds.full_joints_betas == "zero"
     P = arr["point_clouds"].shape[1]
     out = []
     for s in infos:
@@ -80,6 +82,8 @@ def read_simlidar_hdf5(path: str | os.PathLike, subject_only: bool = False) -> l
         out.append(Sequence(
             name=f"{path.stem}/{s.index:04d}", source="simlidar", fps=float(s.fps),
             pose=arr["pose"][rows], betas=arr["shape"][rows], trans=trans, points=points,
-            joints=arr["full_joints"][rows] + trans[:, None],
-            extras={k: arr[k][rows] for k in _EXTRAS}))
+            # zero-beta full_joints are not the joints of the file's betas: forward kinematics
+            # (bmlicap.data.with_joints) recomputes those, and scoring follows the file's convention
+            joints=None if zero else arr["full_joints"][rows] + trans[:, None],
+            extras={k: arr[k][rows] for k in _EXTRAS}, betas_convention="zero" if zero else "file"))
     return out

@@ -26,6 +26,8 @@ def _cloud(rng, n, centre):
 
 def _write_lidarcap(path, rng, n=20, dtype=np.float64, masked=False, nested=False, extra=True):
     pose, betas, trans = _smpl(rng, n)
+    # one capture: a person walking 5 cm a frame (a jump of metres would be a seam between two)
+    trans = (trans[0] + 0.05 * np.arange(n)[:, None]).astype(np.float32)
     full = rng.normal(scale=0.5, size=(n, 24, 3))
     pts = np.stack([_cloud(rng, 512, t) for t in trans])
     num = rng.integers(100, 513, n)

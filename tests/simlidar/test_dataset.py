@@ -125,6 +125,8 @@ def test_round_trip_of_every_array_and_metadata(tmp_path):
                 (info.scene, info.sensor, info.motion, info.fps, info.seed)
             got = ds.sequence(pos)
             for name, value in frames.items():
+                if name == "points_num":  # stored as LiDARCap defines it, min(P, n)
+                    value = np.minimum(value, P)
                 np.testing.assert_array_equal(got[name], np.asarray(value).astype(got[name].dtype))
             np.testing.assert_array_equal(got["frame_index"], np.arange(s.length))
             assert (got["sequence_index"] == s.index).all()
@@ -425,7 +427,7 @@ def test_frames_as_a_list_and_sweeps_as_scan_objects(tmp_path):
                                       frames["visible_share"].astype(np.float32))
         s = ds.summary()
         assert s["frames"] == t and s["sequences"] == 1 and s["hidden_frames"] == 1
-        assert s["points_num_mean"] == pytest.approx(frames["points_num"].mean())
+        assert s["points_num_mean"] == pytest.approx(np.minimum(frames["points_num"], P).mean())  # min(P, n)
         assert s["sweep_points_mean"] == pytest.approx(sum(len(x["range"]) for x in sweeps) / t)
 
 

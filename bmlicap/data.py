@@ -34,7 +34,7 @@ __all__ = [
     "normalise", "window_starts", "make_windows", "collate", "WindowDataset", "MixedSampler",
 ]
 
-NORMALISATIONS = ("centroid", "trans", "none")
+NORMALISATIONS = ("centroid", "trans", "none", "frame")
 SAMPLINGS = ("random", "fps")
 
 
@@ -46,7 +46,9 @@ class WindowConfig:
     stride : frames between window starts; None for ``frames`` (non-overlapping, start ``T * i``)
     points : P, points per frame (512 LiDARCap, 256 LiveHPS)
     sampling : "random" (uniform without replacement) or "fps" (farthest-point) above P
-    normalise : "centroid" (default), "trans" (published protocol, uses ground truth) or "none"
+    normalise : "centroid" (default), "trans" (published protocol, uses ground truth), "none",
+        or "frame" (each frame minus the mean of its own measured points, LiveHPS's; a frame
+        without points takes the window's centroid)
     """
     frames: int = 16
     stride: int | None = None
@@ -232,7 +234,8 @@ def normalise(points: np.ndarray, mask: np.ndarray, trans: np.ndarray, mode: str
         points of the window stacked (M, 3)); mask : points.shape[:-1] bool, the measured ones
     trans : (T, 3) float metres
     mode : "centroid" (mean of the measured points; zeros when there are none),
-        "trans" (each frame's ground-truth translation, the published protocol) or "none"
+        "trans" (each frame's ground-truth translation, the published protocol), "none", or
+        "frame" (LiveHPS's: each frame's own measured centroid; points must be (T, P, 3))
 
     Returns
     -------
@@ -245,6 +248,17 @@ def normalise(points: np.ndarray, mask: np.ndarray, trans: np.ndarray, mode: str
             raise ValueError(f"mask has shape {m.shape}, expected points' {np.shape(points)[:-1]}")
         c = np.asarray(points, np.float64)[m].mean(0) if m.any() else np.zeros(3)
         return np.broadcast_to(np.asarray(c, np.float32), (T, 3)).copy()
+    if mode == "frame":  # (T, P, 3) points: each frame's own measured centroid, else the window's
+        m = np.asarray(mask, bool)
+        pts = np.asarray(points, np.float64)
+        if pts.ndim != 3 or m.shape != pts.shape[:-1] or len(pts) != T:
+            raise ValueError(f"mode 'frame' needs points (T, P, 3) and mask (T, P) for {T} frames, got "
+                             f"{pts.shape} and {m.shape}")
+        c = np.tile(normalise(pts, m, trans, "centroid")[:1], (T, 1)).astype(np.float64)
+        for t in range(T):
+            if m[t].any():
+                c[t] = pts[t][m[t]].mean(0)
+        return c.astype(np.float32)
     if mode == "trans":
         return np.asarray(trans, np.float32).reshape(T, 3).copy()
     if mode == "none":
@@ -280,7 +294,11 @@ def make_windows(seq: Sequence, cfg: WindowConfig = WindowConfig(), rng: np.rand
         # The centroid of every measured point, before sampling thins them: steadier than the
         # centroid of the P kept per frame, and the same one a streaming reader can compute.
         raw = np.concatenate([seq.points[t] for t in range(s, s + T)] + [np.zeros((0, 3), np.float32)])
-        c = normalise(raw, np.ones(len(raw), bool), trans, cfg.normalise)  # (T, 3)
+        c = normalise(raw, np.ones(len(raw), bool), trans, "centroid" if cfg.normalise == "frame" else cfg.normalise)
+        if cfg.normalise == "frame":  # LiveHPS centres each frame on its own points, before sampling
+            for i, t in enumerate(range(s, s + T)):
+                if len(seq.points[t]):
+                    c[i] = np.asarray(seq.points[t], np.float64).mean(0)
         pts = pts - c[:, None]
         pts[~mask.any(-1)] = 0.0  # placeholders sit at the centre
         yield Window(points=pts.astype(np.float32), mask=mask, pose=seq.pose[s:s + T].copy(),

@@ -89,6 +89,36 @@ def scoring_sequences(seqs, betas: str = "auto") -> list:
     return out
 
 
+LIVEHPS_SOURCES = ("freemotion", "noisemotion")
+
+
+def _has_view(paths, view: int) -> bool:
+    """Whether every FreeMotion / NoiseMotion pickle among ``paths`` holds LiDAR view ``view``."""
+    for path in paths:
+        try:
+            seqs = bdata.read(path, view=view)
+        except bdata.DatasetFormatError:
+            return False
+        if not seqs:
+            return False
+    return True
+
+
+def average_rows(per_view: list[list[dict]]) -> list[dict]:
+    """The rows of several views' tables (same methods and sequences, same order) averaged
+    field by field, as LiveHPS's test averages its three views; one table passes through."""
+    if len(per_view) == 1:
+        return per_view[0]
+    out = []
+    for group in zip(*per_view):
+        row = dict(group[0])
+        for k, v in row.items():
+            if isinstance(v, float):
+                row[k] = float(np.mean([g[k] for g in group]))
+        out.append(row)
+    return out
+
+
 def default_body_warning(seqs, body) -> str | None:
     """The one-line warning for real data scored with the default body, or None."""
     real = sorted({s.source for s in seqs if s.source != "simlidar"})
@@ -229,17 +259,27 @@ def run(args) -> list[dict]:
     from simlidar.body import load_body
     body = load_body()
     seqs = scoring_sequences([s for path in args.data for s in bdata.read(path)], args.betas)
-    windows = bdata.WindowDataset(seqs, replace(cfg.window, stride=None), augment=None, seed=int(ckpt["seed"]),
-                                  body=body)
-    if len(windows) == 0:
-        raise ValueError(f"--data {' '.join(args.data)}: no window of {cfg.window.frames} frames (sequences too short)")
+    # LiveHPS's test scores every LiDAR view of FreeMotion / NoiseMotion and averages them
+    views = [1]
+    if any(s.source in LIVEHPS_SOURCES for s in seqs):
+        views += [v for v in cfg.eval_views if v != 1 and _has_view(args.data, v)]
     warning = default_body_warning(seqs, body)
     if warning:
         print(warning, file=sys.stderr)
-    res = predict(net, cfg, ckpt, windows, args.batch_size, device, body, not args.no_pve, not args.quiet)
-    res["pve_vertices"] = int(body.num_vertices)
-    fps = {s.fps for s in seqs}
-    rows = metric_rows(res, fps.pop() if len(fps) == 1 else None)
+    per_view = []
+    for v in views:
+        if v != 1:
+            seqs = scoring_sequences([s for path in args.data for s in bdata.read(path, view=v)], args.betas)
+        windows = bdata.WindowDataset(seqs, replace(cfg.window, stride=None), augment=None, seed=int(ckpt["seed"]),
+                                      body=body)
+        if len(windows) == 0:
+            raise ValueError(f"--data {' '.join(args.data)}: no window of {cfg.window.frames} frames "
+                             "(sequences too short)")
+        res = predict(net, cfg, ckpt, windows, args.batch_size, device, body, not args.no_pve, not args.quiet)
+        res["pve_vertices"] = int(body.num_vertices)
+        fps = {s.fps for s in seqs}
+        per_view.append(metric_rows(res, fps.pop() if len(fps) == 1 else None))
+    rows = average_rows(per_view)
     out = pathlib.Path(args.out) if args.out else pathlib.Path(args.ckpt).parent / f"eval-{pathlib.Path(args.data[0]).stem}"
     out.mkdir(parents=True, exist_ok=True)
     md = to_markdown(rows)
@@ -253,7 +293,7 @@ def run(args) -> list[dict]:
         "ckpt": str(args.ckpt), "data": list(args.data), "epoch": ckpt.get("epoch"), "model": cfg.model,
         "config": ckpt["config"], "seed": ckpt["seed"], "windows": len(windows), "units": dict(metrics.UNITS),
         "body": body.source.kind, "pve_vertices": int(body.num_vertices),
-        "betas": {s.name: s.betas_convention for s in seqs}},
+        "betas": {s.name: s.betas_convention for s in seqs}, "views": views},
         indent=2) + "\n")
     print(md, end="")
     print(f"wrote {out / 'metrics.md'} and {out / 'metrics.csv'}", file=sys.stderr)

@@ -2,7 +2,7 @@
 
 Command line::
 
-    python -m bmlicap.train --model lidarcap|lidarcap-transformer --config small|paper|FILE.yaml
+    python -m bmlicap.train --model lidarcap|lidarcap-transformer --config small|paper|lidarcap|livehps|FILE.yaml
         --data A.h5 [--data B.h5:0.3 ...] [--val V.h5 ...] [--init-encoder ENC.pt] --out runs/X
         [--epochs N] [--max-minutes M] [--stop-after E] [--resume] [--seed S] [--set KEY=VALUE ...]
         [--device cpu|cuda] [--quiet]
@@ -55,6 +55,7 @@ from bmlicap.augment import AugmentConfig, Augment
 from bmlicap.baselines import MODELS, SIZES, LiDARCap, LiDARCapConfig, make_config, mean_pose
 from bmlicap.checkpoint import load_checkpoint, load_state_strict, save_checkpoint
 from bmlicap.configs import diff, from_dict, load_yaml, override, to_dict
+from bmlicap.configs.presets import PROTOCOLS, protocol
 from bmlicap.losses import LossConfig, lidarcap_loss
 from bmlicap.cli import run_command
 
@@ -62,17 +63,23 @@ __all__ = ["OptimConfig", "TrainConfig", "preset", "parse_data_spec", "split_seq
            "build_datasets",
            "model_joints", "validate", "main"]
 
-SCHEDULES = ("cosine", "step", "none")
+SCHEDULES = ("cosine", "step", "none", "plateau")
+OPTIMIZERS = ("adamw", "adam")
+SELECTIONS = ("val_mpjpe", "train_loss")
 
 
 @dataclass(frozen=True)
 class OptimConfig:
-    """AdamW and its schedule.
+    """The optimiser and its schedule.
 
-    lr, weight_decay : AdamW's; batch_size : windows per step (per rank under DDP)
+    optimizer : "adamw" (decoupled weight decay) or "adam" (L2 in the gradient, LiDARCap's)
+    lr, weight_decay : its; batch_size : windows per step (per rank under DDP)
     epochs : passes over ``samples_per_epoch`` windows
     schedule : "cosine" (linear warm-up, then cosine to ``min_lr_ratio * lr``, per step),
-        "step" (times ``gamma`` every ``step_epochs``) or "none"
+        "step" (times ``gamma`` every ``step_epochs``), "none", or "plateau" (LiDARCap's
+        ReduceLROnPlateau on the epoch's mean training loss: times ``plateau_factor`` after
+        ``plateau_patience`` epochs without a relative improvement of ``plateau_threshold``,
+        never below ``min_lr``)
     clip_grad : maximum global gradient norm (0: off); amp : mixed precision on CUDA
     """
     lr: float = 1e-4
@@ -86,8 +93,15 @@ class OptimConfig:
     gamma: float = 0.5
     clip_grad: float = 1.0
     amp: bool = True
+    optimizer: str = "adamw"
+    plateau_factor: float = 0.9
+    plateau_patience: int = 1
+    plateau_threshold: float = 0.01
+    min_lr: float = 0.0
 
     def __post_init__(self):
+        if self.optimizer not in OPTIMIZERS:
+            raise ValueError(f"optim.optimizer is {self.optimizer!r}, expected one of {OPTIMIZERS}")
         if self.schedule not in SCHEDULES:
             raise ValueError(f"optim.schedule is {self.schedule!r}, expected one of {SCHEDULES}")
         if self.batch_size < 1 or self.epochs < 1:
@@ -110,6 +124,10 @@ class TrainConfig:
         window the subject is hidden in throughout has nothing to learn from, and its centroid
         is undefined: its joints would sit metres from the origin); 0 keeps all. Validation and
         evaluation keep every window.
+    select : which epoch ``best.pt`` keeps: "val_mpjpe" (lowest validation MPJPE) or
+        "train_loss" (lowest mean training loss, LiDARCap's ``best-train-loss.pth``)
+    eval_views : the LiDAR views ``bmlicap.evaluate`` scores and averages on FreeMotion /
+        NoiseMotion pickles (LiveHPS's test averages views 1, 2, 3)
     """
     model: str = "lidarcap"
     size: str = "small"
@@ -121,12 +139,21 @@ class TrainConfig:
     val_fraction: float = 0.15
     samples_per_epoch: int | None = None
     min_observed: float = 0.5
+    select: str = "val_mpjpe"
+    eval_views: tuple[int, ...] = (1,)
 
     def __post_init__(self):
+        if self.select not in SELECTIONS:
+            raise ValueError(f"select is {self.select!r}, expected one of {SELECTIONS}")
+        if not self.eval_views or any(v not in (1, 2, 3) for v in self.eval_views):
+            raise ValueError(f"eval_views is {self.eval_views!r}, expected views among 1, 2, 3")
         if self.model not in MODELS:
             raise ValueError(f"model is {self.model!r}, expected one of {MODELS}")
         if not 0 <= self.val_fraction < 1:
             raise ValueError(f"val_fraction is {self.val_fraction}, expected in [0, 1)")
+
+
+PROTOCOL_NAMES = tuple(PROTOCOLS)
 
 
 def preset(model: str = "lidarcap", size: str = "small") -> TrainConfig:
@@ -134,8 +161,18 @@ def preset(model: str = "lidarcap", size: str = "small") -> TrainConfig:
 
     paper: REFERENCE.md section 3 (16 frames of 512 points, batch 8, lr 1e-4, weight decay 1e-4,
     200 epochs; AdamW in place of Adam). small: 16 frames of 256 points, windows every 4 frames,
-    batch 8, lr 1e-3, 30 epochs, sized for 2 CPU cores.
+    batch 8, lr 1e-3, 30 epochs, sized for 2 CPU cores. lidarcap, livehps: the protocols of
+    those papers' code (``bmlicap.configs.presets``), laid over paper.
     """
+    if size in PROTOCOLS:
+        import dataclasses
+        base, raw = protocol(size, [f.name for f in dataclasses.fields(LiDARCapConfig)])
+
+        def merge(a, b):
+            for k, v in b.items():
+                a[k] = merge(a[k], v) if isinstance(v, dict) and isinstance(a.get(k), dict) else v
+            return a
+        return from_dict(TrainConfig, merge(to_dict(preset(model, base)), {**raw, "size": size}))
     net = make_config(model, size)
     if size == "paper":
         return TrainConfig(model=model, size=size, net=net, window=bdata.WindowConfig(16, None, 512),
@@ -268,7 +305,7 @@ def _schedule(cfg: OptimConfig, steps_per_epoch: int):
     total = max(1, cfg.epochs * steps_per_epoch)
 
     def f(step: int) -> float:
-        if cfg.schedule == "none":
+        if cfg.schedule in ("none", "plateau"):  # plateau: ReduceLROnPlateau sets the rate
             return 1.0
         if cfg.schedule == "step":
             return cfg.gamma ** (step // max(1, cfg.step_epochs * steps_per_epoch))
@@ -338,7 +375,8 @@ def _broadcast_float(x: float, world: int, device) -> float:
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m bmlicap.train", description=__doc__.split("\n\n")[0])
     p.add_argument("--model", choices=MODELS, default=None, help="network (default lidarcap)")
-    p.add_argument("--config", default=None, help="small | paper | a YAML file (default small)")
+    p.add_argument("--config", default=None,
+                   help="small | paper | lidarcap | livehps (the peers' protocols) | a YAML file (default small)")
     p.add_argument("--data", action="append", default=[], help="PATH[:RATIO], repeatable")
     p.add_argument("--val", action="append", default=[], help="validation file(s); default: held-out sequences")
     p.add_argument("--init-encoder", default=None, help="encoder checkpoint (bmlicap.pretrain) to start from")
@@ -358,7 +396,7 @@ def _parser() -> argparse.ArgumentParser:
 def _make_config(args) -> TrainConfig:
     model = args.model or "lidarcap"
     name = args.config or "small"
-    if name in SIZES:
+    if name in SIZES or name in PROTOCOLS:
         cfg = preset(model, name)
     else:
         raw = load_yaml(name)
@@ -447,8 +485,15 @@ def run(args, log=print) -> dict:
     if init_encoder and resume_ckpt is None:
         _load_encoder(net, init_encoder, enc_ckpt)
         log(f"encoder initialised from {init_encoder}")
-    opt = torch.optim.AdamW(net.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
+    Opt = torch.optim.Adam if cfg.optim.optimizer == "adam" else torch.optim.AdamW
+    opt = Opt(net.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, _schedule(cfg.optim, steps_per_epoch))
+    # LiDARCap steps ReduceLROnPlateau once an epoch on the training loss; the per-step
+    # LambdaLR is then never stepped, so the two never fight over the rate
+    plateau = (torch.optim.lr_scheduler.ReduceLROnPlateau(
+        opt, "min", factor=cfg.optim.plateau_factor, patience=cfg.optim.plateau_patience,
+        threshold=cfg.optim.plateau_threshold, threshold_mode="rel", min_lr=cfg.optim.min_lr)
+        if cfg.optim.schedule == "plateau" else None)
     amp = cfg.optim.amp and device.type == "cuda"
     amp_dtype = torch.float16 if amp and not torch.cuda.is_bf16_supported() else torch.bfloat16
     scaler = torch.amp.GradScaler("cuda", enabled=amp and amp_dtype == torch.float16)
@@ -463,6 +508,8 @@ def run(args, log=print) -> dict:
         load_state_strict(net, resume_ckpt["model"], f"{last_path}")
         opt.load_state_dict(resume_ckpt["optimizer"])
         sched.load_state_dict(resume_ckpt["scheduler"])
+        if plateau is not None:
+            plateau.load_state_dict(resume_ckpt["plateau"])
         scaler.load_state_dict(resume_ckpt["scaler"])
         epoch, batch0 = int(resume_ckpt["epoch"]), int(resume_ckpt["batch"])
         global_step, best = int(resume_ckpt["global_step"]), float(resume_ckpt["best"])
@@ -501,7 +548,7 @@ def run(args, log=print) -> dict:
         save_checkpoint(path, {
             "kind": "train", "model_name": cfg.model, "config": to_dict(cfg), "seed": seed, "data": record["data"],
             "model": net.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-            "scaler": scaler.state_dict(),
+            "plateau": plateau.state_dict() if plateau is not None else None, "scaler": scaler.state_dict(),
             "rng": {"torch": torch.get_rng_state(), "cuda": cuda_states, "python": random.getstate()},
             "epoch": epoch_, "batch": batch_, "global_step": global_step, "world_size": world,
             "best": best, "val_mpjpe": val,
@@ -543,7 +590,8 @@ def run(args, log=print) -> dict:
                 torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.optim.clip_grad)
             scaler.step(opt)
             scaler.update()
-            sched.step()
+            if plateau is None:  # LambdaLR would reset the rate ReduceLROnPlateau lowered
+                sched.step()
             global_step += 1
             sums["loss"] += loss.item()
             for key, v in terms.items():
@@ -567,9 +615,11 @@ def run(args, log=print) -> dict:
         val = validate(net, val_set, B, device, body) if main_rank else float("nan")
         val = _broadcast_float(val, world, device)
         minutes = (time.monotonic() - t0) / 60.0
+        if plateau is not None:  # every rank steps it alike: the loss is the same mean on each
+            plateau.step(_broadcast_float(sums["loss"] / max(count, 1), world, device))
         if main_rank:
             means = {key: v / max(count, 1) for key, v in sums.items()}
-            row = [epoch, global_step, sched.get_last_lr()[0], means["loss"], means["rot"], means["fk"],
+            row = [epoch, global_step, opt.param_groups[0]["lr"], means["loss"], means["rot"], means["fk"],
                    means["joints"], val, round(minutes, 3)]
             with open(log_path, "a", newline="") as f:
                 csv.writer(f).writerow(row)
@@ -577,10 +627,11 @@ def run(args, log=print) -> dict:
                 for key, v in means.items():
                     tb.add_scalar(f"train/{key}", v, global_step)
                 tb.add_scalar("val/mpjpe_mm", val, global_step)
-                tb.add_scalar("lr", sched.get_last_lr()[0], global_step)
-            improved = math.isfinite(val) and val < best
-            if improved or not math.isfinite(val):  # without validation windows, best is the last
-                best = val if improved else best
+                tb.add_scalar("lr", opt.param_groups[0]["lr"], global_step)
+            score = means["loss"] if cfg.select == "train_loss" else val
+            improved = math.isfinite(score) and score < best
+            if improved or not math.isfinite(score):  # without validation windows, best is the last
+                best = score if improved else best
                 checkpoint(out_dir / "best.pt", epoch, 0, val)
             checkpoint(last_path, epoch, 0, val)
             log(f"epoch {epoch}/{cfg.optim.epochs}  loss {means['loss']:.4f} (rot {means['rot']:.4f} fk "

@@ -78,6 +78,8 @@ def scoring_sequences(seqs, betas: str = "auto") -> list:
     format's authors), "file" / "zero" force one. Joints are cleared so that
     ``bmlicap.data.with_joints`` poses the ground truth through the same body as the
     prediction: a LiDARCap file's ``full_joints`` are SMPL's, and the loaded body may not be.
+    Joints a reader posed with the authors' own body (``joints_body``: SLOPER4D's gendered
+    SMPL, found beside the licensed one) stay, unless ``betas`` overrides the convention.
     """
     if betas not in BETAS:
         raise ValueError(f"--betas is {betas!r}, expected one of {BETAS}")
@@ -85,7 +87,9 @@ def scoring_sequences(seqs, betas: str = "auto") -> list:
     for s in seqs:
         conv = s.betas_convention if betas == "auto" else betas
         b = np.zeros_like(s.betas) if conv == "zero" else s.betas
-        out.append(replace(s, betas=b, joints=None, betas_convention=conv))
+        # joints of the authors' own body (SLOPER4D's gendered SMPL) are their ground truth as is
+        keep = s.joints_body is not None and conv == s.betas_convention
+        out.append(replace(s, betas=b, joints=s.joints if keep else None, betas_convention=conv))
     return out
 
 

@@ -43,6 +43,8 @@ class Sequence:
     betas_convention : how the file's authors scored it: "file" (through the file's betas) or
         "zero" (SMPL with zero betas on both sides, LiDARCap's packer and metrics); see
         :data:`BETAS_CONVENTIONS`
+    joints_body : the body file ``joints`` were posed with when the format's authors use their
+        own (SLOPER4D's gendered SMPL), else None; scoring keeps such joints as they are
     """
     name: str
     source: str
@@ -54,6 +56,7 @@ class Sequence:
     joints: np.ndarray | None = None
     extras: dict = field(default_factory=dict)
     betas_convention: str = "file"
+    joints_body: str | None = None
 
     def __post_init__(self):
         if self.betas_convention not in BETAS_CONVENTIONS:

@@ -108,7 +108,7 @@ def test_lidarhuman26m_raw_layout(tmp_path, rng):
 def test_sloper4d_both_key_spellings(tmp_path, rng, spelling):
     n = 12
     pose, _, trans = _smpl(rng, n)
-    frames = np.arange(100, 100 + n)  # absolute frame numbers, as in lidar_traj column 0
+    frames = np.arange(100, 100 + n)  # absolute frame numbers, as in frame_num and lidar_traj column 0
     point_frame = frames[[0, 2, 3, 7]]
     clouds = [_cloud(rng, 40 + i, trans[f - 100]).astype(np.float64) for i, f in enumerate(point_frame)]
     traj = np.concatenate([frames[:, None], rng.normal(size=(n, 3)), np.tile([0, 0, 0, 1], (n, 1)),
@@ -116,10 +116,14 @@ def test_sloper4d_both_key_spellings(tmp_path, rng, spelling):
     sp = {"beta": rng.normal(size=10).astype(np.float32), "gender": "male", "point_clouds": clouds,
           "point_frame": point_frame}
     sp.update({"opt_pose": pose, "opt_trans": trans} if spelling == "opt" else {"pose": pose, "trans": trans})
-    d = {"framerate": 20, "total_frames": n, "frame_num": n, "first_person": {"lidar_traj": traj},
+    d = {"framerate": 20, "total_frames": n, "frame_num": frames.tolist(), "first_person": {"lidar_traj": traj},
          "second_person": sp}
     path = tmp_path / "seq009_running_002_labels.pkl"
     path.write_bytes(pickle.dumps(d, protocol=4))
+    if spelling == "plain":  # only the baseline poses: refused, never read as the optimised ones
+        with pytest.raises(DatasetFormatError, match="opt_pose"):
+            data.read(path)
+        return
     (seq,) = data.read(path)
     assert seq.source == "sloper4d" and seq.name == "seq009_running_002" and seq.fps == 20.0
     np.testing.assert_allclose(seq.pose.reshape(n, 72), pose)
@@ -161,7 +165,9 @@ def test_freemotion_three_views(tmp_path, rng):
     seqs = data.read(path, view=2)
     assert [s.name for s in seqs] == ["m1", "m2"] and [len(s) for s in seqs] == [5, 3]
     assert all(len(p) == 52 for p in seqs[0].points)
-    np.testing.assert_allclose(seqs[1].trans[0], frames[5]["T_2"])
+    # LiveHPS's T is the pelvis position (its test adds it to root-aligned joints)
+    np.testing.assert_allclose(seqs[1].joints[0, 0], frames[5]["T_2"], atol=1e-5)
+    np.testing.assert_allclose(seqs[1].extras["pelvis"][0], frames[5]["T_2"])
     np.testing.assert_allclose(seqs[1].pose[2].reshape(72), frames[7]["gt"])
 
 
@@ -171,7 +177,7 @@ def test_noisemotion_single_view_pc_key(tmp_path, rng):
     path.write_bytes(pickle.dumps(frames, protocol=2))
     seqs = data.read(path, source="noisemotion")
     assert [s.name for s in seqs] == ["a", "b", "a#1"] and seqs[0].source == "noisemotion"
-    np.testing.assert_allclose(seqs[0].trans, 0.0)  # no T_1: zeros
+    np.testing.assert_allclose(seqs[0].joints[:, 0], 0.0, atol=1e-6)  # no T_1: the pelvis at zeros, as LiveHPS
     with pytest.raises(DatasetFormatError, match="pc_2"):
         data.read(path, view=2)
 

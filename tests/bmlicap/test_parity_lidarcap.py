@@ -202,3 +202,41 @@ def test_scoring_convention_and_default_body_warning(tmp_path, rng, body):
     sim = [data.Sequence("x", "simlidar", 10.0, np.zeros((1, 72)), np.zeros(10), np.zeros((1, 3)),
                          [np.zeros((0, 3))])]
     assert evaluate.default_body_warning(sim, body) is None  # the simulator's own data: no warning
+
+
+@pytest.mark.slow
+def test_evaluate_command_on_a_lidarcap_file(tmp_path, rng, body):
+    """The command on a file in LiDARCap's layout: zero betas by the authors' convention, the
+    one-line default-body warning, the stitched and in-window Accel, the PVE vertex count."""
+    import csv
+    import json
+    import subprocess
+    import sys
+
+    from bmlicap import train
+    from test_train import TINY, write_tiny_dataset
+
+    tiny = write_tiny_dataset(tmp_path / "tiny.h5", sequences=2, frames=8)
+    assert train.main(["--data", str(tiny), "--out", str(tmp_path / "run"), "--epochs", "1", "--quiet"] + TINY) == 0
+    n = 32  # two captures of 16 frames, a person walking 5 cm a frame, 4 m apart
+    trans = np.concatenate([[5.0, 0, 0] + 0.05 * np.arange(16)[:, None] * [1, 0, 0],
+                            [9.0, 0, 0] + 0.05 * np.arange(16)[:, None] * [1, 0, 0]])
+    pts = np.stack([lidarcap_pad(rng.normal(scale=0.3, size=(60, 3)) + t, rng) for t in trans])
+    with h5py.File(tmp_path / "lidarcap_test.hdf5", "w") as f:
+        f["pose"], f["shape"], f["trans"] = 0.1 * rng.normal(size=(n, 72)), np.full((n, 10), 0.8), trans
+        f["full_joints"], f["point_clouds"], f["points_num"] = np.zeros((n, 24, 3)), pts, np.full(n, 60.0)
+    out = tmp_path / "ev"
+    r = subprocess.run([sys.executable, "-m", "bmlicap.evaluate", "--ckpt", str(tmp_path / "run" / "best.pt"),
+                        "--data", str(tmp_path / "lidarcap_test.hdf5"), "--out", str(out), "--quiet"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    warnings = [line for line in r.stderr.splitlines() if line.startswith("warning:")]
+    assert len(warnings) == (1 if body.source.kind == "default" else 0)
+    rec = json.loads((out / "eval.json").read_text())
+    assert rec["betas"] == {"lidarcap_test/0": "zero", "lidarcap_test/1": "zero"}
+    assert rec["pve_vertices"] == body.num_vertices
+    rows = list(csv.DictReader(open(out / "metrics.csv")))
+    row = [x for x in rows if x["method"] == "lidarcap" and x["sequence"] == "all"][0]
+    assert int(row["PVE vertices"]) == body.num_vertices and float(row["Accel (mm/frame^2)"]) > 0
+    assert float(row["Accel (m/s^2)"]) == pytest.approx(float(row["Accel (mm/frame^2)"]) / 1000 * 100, rel=1e-6)
+    assert float(row["Accel in-window (mm/frame^2)"]) > 0

@@ -14,6 +14,7 @@ Capture rate: 10 Hz (*unverified*: LiveHPS's jitter metric assumes it).
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import pathlib
@@ -22,9 +23,17 @@ import numpy as np
 
 from bmlicap.readers.base import DatasetFormatError, Sequence, clean_points
 
-__all__ = ["FPS", "read_lidarcap_hdf5", "read_lidarhuman26m_raw", "is_lidarcap_hdf5"]
+__all__ = ["FPS", "BETAS_CONVENTION", "SEQLEN", "distinct_points", "split_at_seams", "read_lidarcap_hdf5", "read_lidarhuman26m_raw", "is_lidarcap_hdf5"]
 
 FPS = 10.0  # unverified, see the module docstring
+# LiDARCap's packer computes full_joints with zero betas, and its metrics (poses_to_joints,
+# poses_to_vertices) run SMPL with zero betas on both sides: its numbers mean zero-beta bodies.
+BETAS_CONVENTION = "zero"
+# LiDARCap's packer pads every sequence to a multiple of its window (16 frames) with copies of
+# the last frame, then lays the sequences end to end: seams fall on multiples of 16.
+SEQLEN = 16
+# Faster than any person moves in one frame (10 m/s at 10 Hz): a seam between two captures.
+SEAM_STEP = 1.0
 _OPTIONAL = ("rotmats", "lidar_to_mocap_RT", "body_label", "backgrounds")
 
 
@@ -37,13 +46,44 @@ def _flat(arr: np.ndarray, n_lead: int) -> np.ndarray:
     return arr.reshape((-1,) + arr.shape[n_lead:]) if n_lead == 2 else arr
 
 
+def distinct_points(cloud: np.ndarray, num: int | None = None) -> np.ndarray:
+    """The distinct measured points of one packed frame, whatever its padding.
+
+    LiDARCap's packer turns a frame of n < 512 points into ``points.repeat(512 // n, axis=0)``
+    (each point k times in a row: p0, p0, ..., p1, p1, ...) followed by the first ``512 % n``
+    rows of that, and a frame of n >= 512 into 512 draws *with* replacement; other packers tile
+    (p0, p1, ..., p0, p1, ...) or fill with random repeats. Taking the first ``points_num`` rows
+    is right only for tiling: under repetition it keeps ``points_num / k`` distinct points.
+    Every scheme only ever repeats measured points, so the distinct rows are the measured
+    points; they are kept in order of first appearance, at most ``num`` of them (LiDARCap's
+    ``points_num = min(512, n)``).
+
+    Parameters
+    ----------
+    cloud : (P, 3) float metres, one frame's slots; non-finite rows are dropped
+    num : the file's ``points_num`` for the frame, or None (no cap)
+
+    Returns
+    -------
+    (m, 3) float32 metres, m <= min(P, num); (0, 3) when ``num`` is 0.
+    """
+    p = clean_points(cloud)
+    if num is not None and num <= 0:
+        return p[:0]
+    _, first = np.unique(p, axis=0, return_index=True)
+    p = p[np.sort(first)]
+    return p if num is None else p[:int(num)]
+
+
 def read_lidarcap_hdf5(path: str | os.PathLike, name: str | None = None) -> Sequence:
     """Read a LiDARCap-packed HDF5 into one :class:`Sequence` (the whole flat array, in order).
 
-    ``points_num[t]`` real points are taken from the front of frame ``t``'s 512 (the rest is the
-    packer's repetition padding; taking the front is *unverified* for every packer, and harmless
-    when wrong: the padding repeats real points). NaN points are dropped. Joints are
-    ``full_joints + trans``, the frame of the points.
+    Frame ``t``'s points are the distinct rows of its 512 slots, at most ``points_num[t]`` of
+    them (:func:`distinct_points`: the packer pads by repeating real points, so the distinct
+    rows are exactly the measured ones). NaN points are dropped. Joints are
+    ``full_joints + trans``, the frame of the points. ``betas_convention`` is "zero":
+    LiDARCap's packer makes ``full_joints`` through SMPL with zero betas and its metrics run
+    SMPL with zero betas on both sides, so ``bmlicap.evaluate`` scores this data that way.
     """
     import h5py
 
@@ -76,12 +116,52 @@ def read_lidarcap_hdf5(path: str | os.PathLike, name: str | None = None) -> Sequ
                                  "expected (N, 72) and (N, P, 3)")
     if num.shape != (n,):
         raise DatasetFormatError(f"{path}: points_num has shape {num.shape}, expected ({n},)")
-    points = [clean_points(clouds[t, :max(0, min(int(num[t]), clouds.shape[1]))]) for t in range(n)]
+    points = [distinct_points(clouds[t], min(int(num[t]), clouds.shape[1])) for t in range(n)]
     if joints is not None:
         if joints.shape != (n, 24, 3):
             raise DatasetFormatError(f"{path}: full_joints has shape {joints.shape}, expected ({n}, 24, 3)")
         joints = joints + trans.reshape(n, 1, 3)
-    return Sequence(name or path.stem, "lidarhuman26m", FPS, pose, betas, trans, points, joints, extras)
+    return Sequence(name or path.stem, "lidarhuman26m", FPS, pose, betas, trans, points, joints, extras,
+                    betas_convention=BETAS_CONVENTION)
+
+
+def split_at_seams(seq: Sequence, seqlen: int = SEQLEN, max_step: float = SEAM_STEP) -> list[Sequence]:
+    """Cut a LiDARCap file's flat frames back into its captures, dropping the packer's padding.
+
+    The file does not mark where one capture ends, but the packer's layout does: a seam lies
+    on a multiple of ``seqlen`` frames, and it shows either as padding (the frames before it
+    repeat the last real frame exactly: pose, translation and points) or as a jump of the
+    translation beyond ``max_step`` metres between two frames. Cut there, no window built from
+    the pieces spans two captures. Names are ``"<name>/<k>"`` when there are several pieces.
+    """
+    n = len(seq)
+
+    def same(a, b):
+        return (np.array_equal(seq.pose[a], seq.pose[b]) and np.array_equal(seq.trans[a], seq.trans[b])
+                and np.array_equal(seq.points[a], seq.points[b]))
+
+    cuts, ends = [0], []
+    for b in range(seqlen, n, seqlen):
+        end = b
+        while end - 1 > cuts[-1] and same(end - 1, end - 2):  # trailing copies of the last frame
+            end -= 1
+        jump = float(np.linalg.norm(seq.trans[b] - seq.trans[b - 1]))
+        if end < b or jump > max_step:
+            ends.append(end)
+            cuts.append(b)
+    end = n
+    while end - 1 > cuts[-1] and same(end - 1, end - 2):
+        end -= 1
+    ends.append(end)
+    if len(cuts) == 1 and ends[0] == n:
+        return [seq]
+    out = []
+    for k, (a, e) in enumerate(zip(cuts, ends)):
+        out.append(dataclasses.replace(
+            seq, name=f"{seq.name}/{k}" if len(cuts) > 1 else seq.name, pose=seq.pose[a:e], betas=seq.betas[a:e],
+            trans=seq.trans[a:e], points=seq.points[a:e], joints=None if seq.joints is None else seq.joints[a:e],
+            extras={key: v[a:e] for key, v in seq.extras.items()}))
+    return out
 
 
 def _read_ply_points(path: pathlib.Path) -> np.ndarray:

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from simlidar import effects as fx
+from simlidar import return_signal
 from simlidar import rotations as rot
 from simlidar.body import Body
 from simlidar.labels import Semantic
@@ -402,7 +403,9 @@ class Capture:
         self._tick("posing", tic)
         order = np.argsort(np.append(times, stamp), kind="stable")
         n_sub = cfg.divergence.sub_rays
-        divergence = sensor.divergence if cfg.divergence.divergence is None else cfg.divergence.divergence
+        # (horizontal, vertical) full angles: the sensor's elliptical beam, or a circular one
+        divergence = (sensor.divergence_axes if cfg.divergence.divergence is None
+                      else (cfg.divergence.divergence,) * 2)
         sub_rng, clutter_rng, effect_rng = rng.spawn(3)
         # Random draws are made for every ray of the sweep and taken at the rays cast, so a ray's
         # noise, dropout and jitter do not depend on how many others were cast: a region of
@@ -450,7 +453,7 @@ class Capture:
                 corners = np.stack(np.meshgrid(*zip(lo, hi), indexing="ij"), -1).reshape(-1, 3)
                 local = (corners - o_s) @ r_s  # world -> sensor frame
                 idx = selector.select(np.zeros(3), np.stack([local.min(0), local.max(0)]),
-                                      margin=divergence / 2 + _ANGLE_MARGIN)
+                                      margin=max(divergence) / 2 + _ANGLE_MARGIN)
                 person_rays.append(idx[sector[idx] == s])
             if roi_only:
                 rays = np.unique(np.concatenate([person_rays[k] for k in chosen] + [np.zeros(0, np.int64)]))
@@ -459,13 +462,15 @@ class Capture:
                 rays = np.flatnonzero(sector == s)
             if len(rays) == 0:
                 continue
-            d_world = pattern.directions[rays].astype(np.float64) @ r_s.T
             if n_sub > 1:
-                d_cast = fx.subray_directions(d_world, divergence, n_sub, cfg.divergence.pattern,
+                # Spread in the sensor frame, where each beam's footprint axes are defined
+                # (horizontal = the scan's azimuth direction), then carried into the world.
+                d_cast = fx.subray_directions(pattern.directions[rays], divergence, n_sub,
+                                              cfg.divergence.pattern,
                                               rng=PerRayDraws(sub_rng, pattern.n_rays, rays, jitter_draws)
-                                              ).reshape(-1, 3)
+                                              ).reshape(-1, 3).astype(np.float64) @ r_s.T
             else:
-                d_cast = d_world
+                d_cast = pattern.directions[rays].astype(np.float64) @ r_s.T
             tic = time.perf_counter()
             needed = [k for k in range(n_act) if len(person_rays[k])]
             verts_s = self._skin(needed, pose_w[needed, s], trans_w[needed, s])
@@ -507,7 +512,8 @@ class Capture:
             inc_c, refl_c = np.zeros((0, n_sub), np.float32), np.zeros((0, n_sub), np.float32)
             ids_c = {k: np.zeros((0, n_sub), np.int32) for k in id_keys}
         if n_sub > 1:
-            inten_sub = fx.compute_intensity(rng_c, np.nan_to_num(inc_c), refl_c, cfg.intensity)
+            inten_sub = fx.compute_intensity(rng_c, np.nan_to_num(inc_c), refl_c, cfg.intensity,
+                                             range_exponent=return_signal.range_exponent(sensor))
             weight_i = inten_sub if cfg.intensity.enabled else np.where(np.isfinite(rng_c), 1.0, 0.0)
             comb = fx.combine_returns(rng_c, weight_i, inc_c, refl_c, *ids_c.values(),
                                       mode=cfg.divergence.mode, mixed_pixel=cfg.divergence.mixed_pixel,

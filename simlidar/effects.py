@@ -18,15 +18,21 @@ How the integrator's capture is meant to chain them, per frame::
 
 Models (all documented where they are defined):
 
-- noise: ``r + bias[ring] + N(0, sigma(r))``, ``sigma(r) = scale * (sigma + sigma_per_m * r)``;
-  the per-ring bias is drawn once from ``bias_seed`` so it is fixed across a sequence's frames.
+- one signal per return, ``S = rho cos(inc) coverage / r^c`` with c fitted to the sensor's two
+  datasheet ranges (simlidar.return_signal), drives noise, detection and intensity:
+- noise: ``r + bias[ring] + N(0, sigma)``, sigma from the return's SNR (proportional to S)
+  through the sensor's precision table, broadened by an oblique footprint; the per-ring bias
+  is drawn once from ``bias_seed`` so it is fixed across a sequence's frames. The "linear"
+  model instead gives ``sigma(r) = scale * (sigma + sigma_per_m * r)``.
 - dropout: a product model, ``p_keep = (1 - base_rate) * p_detect`` where ``p_detect`` is a
-  logistic in the log of the return energy ``rho^a cos(inc)^b / r^c``, 1/2 at the reference
-  range for the reference reflectivity at normal incidence. Independently of dropout, nothing
-  nearer than ``min_range`` or beyond ``max_range`` (true or measured range) is ever kept.
-- intensity: ``clip(rho * cos(inc) * coverage * (r_ref / r)^2, 0, 1)``, a float in [0, 1]:
-  1 is a white Lambertian target fully in the beam at ``r_ref`` (5 m by default) face on.
-- divergence: sub-rays over the beam cone; returns closer together than the range resolution
+  logistic in ln S that equals the datasheet's detection probability (0.9) at both its
+  points: an 80 % target at range_at_80 and a 10 % one at range_at_10. Independently of
+  dropout, nothing nearer than ``min_range`` or beyond ``max_range`` (true or measured
+  range) is ever kept.
+- intensity: ``clip(rho * cos(inc) * coverage * (r_ref / r)^c, 0, 1)``, S normalised, in
+  [0, 1]: 1 is a white Lambertian target fully in the beam at ``r_ref`` (5 m) face on.
+- divergence: sub-rays over the beam's elliptical footprint (each sensor's two axes, the
+  long one across or along the scan as its datasheet says); returns closer together than the range resolution
   blend into one echo (a mixed pixel at the energy-weighted mean range, or, with
   ``mixed_pixel=False``, the range of the echo's strongest sub-ray); echoes farther apart stay
   separate and ``mode`` picks the first, strongest or last.
@@ -41,6 +47,8 @@ from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
+
+from simlidar import return_signal as rs
 
 if TYPE_CHECKING:
     from simlidar.sensors import Sensor
@@ -127,17 +135,25 @@ def _check_choice(owner: str, name: str, value: Any, choices: Sequence[str]) -> 
         raise ValueError(f"{owner}.{name} = {value!r}: expected one of {', '.join(choices)}")
 
 
+NOISE_MODELS = ("signal", "linear")
+
+
 @dataclass(frozen=True)
 class NoiseConfig:
     """Gaussian range noise plus a fixed bias per ring.
 
-    sigma, sigma_per_m : metres and metres per metre; None takes the sensor's datasheet value
+    model : "signal": each return's sigma from its signal-to-noise ratio (reflectivity, range,
+        incidence, footprint), calibrated to the sensor's precision table
+        (simlidar.return_signal); "linear": ``sigma + sigma_per_m * r`` whatever the signal
+    sigma, sigma_per_m : metres and metres per metre ("linear" only); None takes the sensor's
+        range_sigma and range_sigma_per_m
     scale : multiplies the sigma (1 = datasheet)
     bias_sigma : metres, standard deviation of the per-ring bias (0 = no bias)
     bias_seed : seed of the per-ring bias; the same seed gives the same bias in every frame
     """
 
     enabled: bool = True
+    model: str = "signal"
     sigma: float | None = None
     sigma_per_m: float | None = None
     scale: float = 1.0
@@ -147,6 +163,7 @@ class NoiseConfig:
     def __post_init__(self) -> None:
         o = "NoiseConfig"
         _check_bool(o, "enabled", self.enabled)
+        _check_choice(o, "model", self.model, NOISE_MODELS)
         _check(o, "sigma", self.sigma, 0.0, 10.0, none_ok=True)
         _check(o, "sigma_per_m", self.sigma_per_m, 0.0, 1.0, none_ok=True)
         _check(o, "scale", self.scale, 0.0, 1000.0)
@@ -158,23 +175,23 @@ class NoiseConfig:
 class DropoutConfig:
     """Random loss of returns: ``p_keep = (1 - base_rate) * p_detect``.
 
-    base_rate : probability that any return is lost, whatever its geometry
+    base_rate : probability that any return is lost, whatever its signal (0 by default: no
+        datasheet gives one; the heavy preset uses it as an augmentation)
     detection : if False, p_detect = 1 (only the base rate)
-    reference_range_fraction : the reference range as a fraction of the sensor's max_range
-    reference_reflectivity : the reflectivity detected with probability 1/2 at the reference
-        range, face on (datasheets quote their range at 10 % reflectivity)
-    softness : width of the logistic in natural-log units of energy (smaller = sharper)
-    range_exponent, incidence_exponent, reflectivity_exponent : the exponents c, b, a of the
-        return energy ``rho^a cos(inc)^b / r^c`` (0 removes that dependence)
+    range_scale : multiplies the sensor's datasheet ranges (1 = the datasheet; < 1 a weaker
+        sensor or worse weather)
+    softness : width of the logistic in natural-log units of signal (smaller = sharper); the
+        detection probability at the datasheet points is the sensor's whatever the softness
+    incidence_exponent, reflectivity_exponent : the exponents b, a of the signal
+        ``rho^a cos(inc)^b coverage / r^c`` (0 removes that dependence); c is the sensor's,
+        fitted to its two datasheet ranges (simlidar.return_signal)
     """
 
     enabled: bool = True
     base_rate: float = 0.0
     detection: bool = True
-    reference_range_fraction: float = 1.0
-    reference_reflectivity: float = 0.1
+    range_scale: float = 1.0
     softness: float = 0.35
-    range_exponent: float = 2.0
     incidence_exponent: float = 1.0
     reflectivity_exponent: float = 1.0
 
@@ -183,18 +200,17 @@ class DropoutConfig:
         _check_bool(o, "enabled", self.enabled)
         _check_bool(o, "detection", self.detection)
         _check(o, "base_rate", self.base_rate, 0.0, 1.0)
-        _check(o, "reference_range_fraction", self.reference_range_fraction, 0.0, 100.0,
-               lo_open=True)
-        _check(o, "reference_reflectivity", self.reference_reflectivity, 0.0, 1.0, lo_open=True)
+        _check(o, "range_scale", self.range_scale, 0.0, 100.0, lo_open=True)
         _check(o, "softness", self.softness, 0.0, 100.0, lo_open=True)
-        for name in ("range_exponent", "incidence_exponent", "reflectivity_exponent"):
+        for name in ("incidence_exponent", "reflectivity_exponent"):
             _check(o, name, getattr(self, name), 0.0, 10.0)
 
 
 @dataclass(frozen=True)
 class IntensityConfig:
-    """Intensity ``clip(rho cos(inc) coverage (reference_range / r)^2, 0, 1)``; off gives zeros.
+    """Intensity ``clip(rho cos(inc) coverage (reference_range / r)^c, 0, 1)``; off gives zeros.
 
+    The return's signal normalised (simlidar.return_signal), c the sensor's range exponent.
     reference_range : metres at which a white target face on reads 1 (nearer ones saturate)
     """
 
@@ -216,7 +232,8 @@ class DivergenceConfig:
 
     n_sub : sub-rays per beam
     pattern : "ring" (centre plus a ring at the cone's half-angle) or "jitter" (random in it)
-    divergence : radians, full cone angle; None takes the sensor's
+    divergence : radians, full angle of a circular beam; None takes the sensor's (elliptical
+        where the sensor gives two axes)
     mode : which echo a beam reports: "first", "strongest" or "last"
     mixed_pixel : blend returns closer than range_resolution into one (True) or keep the
         strongest sub-ray's range (False)
@@ -335,10 +352,11 @@ def effects_preset(name: str) -> EffectsConfig:
     """A named set of effects.
 
     clean : everything off (the ideal sensor, one sector, one ray a beam)
-    realistic : datasheet noise with a 5 mm per-ring bias, 2 % base dropout plus the energy
-        model, intensity on, 5 sub-rays, 9 sectors (odd: one centred straight ahead), an occasional noise ball (p = 0.05)
-    heavy : 3x noise, 2 cm bias, 15 % base dropout with the reference range at 30 % of the
-        maximum, 9 jittered sub-rays, 17 sectors, DAPT's noise balls (p = 0.5, up to 150 points,
+    realistic : noise from each return's signal with a 5 mm per-ring bias, detection
+        calibrated on the datasheet's two ranges (no base dropout), intensity on, 5 sub-rays,
+        9 sectors (odd: one centred straight ahead), an occasional noise ball (p = 0.05)
+    heavy : 3x noise, 2 cm bias, 15 % base dropout and ranges at 30 % of the datasheet's,
+        9 jittered sub-rays, 17 sectors, DAPT's noise balls (p = 0.5, up to 150 points,
         0.3 m) and random points in the box (p = 0.5)
     """
     if name == "clean":
@@ -346,7 +364,7 @@ def effects_preset(name: str) -> EffectsConfig:
     if name == "realistic":
         return EffectsConfig(
             noise=NoiseConfig(bias_sigma=0.005),
-            dropout=DropoutConfig(base_rate=0.02),
+            dropout=DropoutConfig(),
             intensity=IntensityConfig(),
             divergence=DivergenceConfig(enabled=True, n_sub=5),
             distortion=DistortionConfig(n_sectors=9),
@@ -355,7 +373,7 @@ def effects_preset(name: str) -> EffectsConfig:
     if name == "heavy":
         return EffectsConfig(
             noise=NoiseConfig(scale=3.0, bias_sigma=0.02),
-            dropout=DropoutConfig(base_rate=0.15, reference_range_fraction=0.3, softness=0.6),
+            dropout=DropoutConfig(base_rate=0.15, range_scale=0.3, softness=0.6),
             intensity=IntensityConfig(),
             divergence=DivergenceConfig(enabled=True, n_sub=9, pattern="jitter"),
             distortion=DistortionConfig(n_sectors=17),
@@ -418,17 +436,19 @@ def ring_bias(n_rings: int, bias_sigma: float, seed: int) -> np.ndarray:
 
 
 def add_range_noise(ranges: np.ndarray, ring: np.ndarray, rng: np.random.Generator, *,
-                    sigma: float, sigma_per_m: float = 0.0,
-                    bias: np.ndarray | None = None) -> np.ndarray:
+                    sigma: float = 0.0, sigma_per_m: float = 0.0,
+                    bias: np.ndarray | None = None, std: np.ndarray | None = None) -> np.ndarray:
     """Measured ranges: ``r + bias[ring] + N(0, sigma + sigma_per_m * r)``.
 
     ranges : (N,) metres (non-finite entries, misses, stay as they are)
     ring : (N,) int, indexes ``bias``
     bias : (B,) metres or None
+    std : (N,) metres, each return's own sigma, in place of sigma and sigma_per_m
     returns : (N,) float64 metres
     """
     r = np.asarray(ranges, dtype=np.float64)
-    std = sigma + sigma_per_m * np.where(np.isfinite(r), r, 0.0)
+    if std is None:
+        std = sigma + sigma_per_m * np.where(np.isfinite(r), r, 0.0)
     out = r + rng.standard_normal(r.shape) * std
     if bias is not None:
         out = out + np.asarray(bias, dtype=np.float64)[np.asarray(ring)]
@@ -482,25 +502,24 @@ def detection_probability(ranges: np.ndarray, incidence: np.ndarray, reflectivit
 
 
 def keep_probability(ranges: np.ndarray, incidence: np.ndarray, reflectivity: np.ndarray,
-                     config: DropoutConfig, max_range: float,
+                     config: DropoutConfig, sensor: "Sensor",
                      coverage: np.ndarray | None = None) -> np.ndarray:
     """(N,) -> (N,) float64: ``(1 - base_rate) * p_detect`` (1 everywhere when off).
 
-    coverage : (N,) beam energy share of each return, scaling its energy, or None (= 1)
-    max_range : metres, the sensor's; the reference range is a fraction of it
+    p_detect is calibrated on the sensor's two datasheet ranges (simlidar.return_signal):
+    ``sensor.datasheet_detection`` for an 80 % target at range_at_80 and a 10 % one at
+    range_at_10 (both times ``config.range_scale``), face on and wholly in the beam.
+    coverage : (N,) beam energy share of each return, scaling its signal, or None (= 1)
     """
     shape = np.shape(ranges)
     if not config.enabled:
         return np.ones(shape)
     p = np.full(shape, 1.0 - config.base_rate)
     if config.detection:
-        p = p * detection_probability(
-            ranges, incidence, reflectivity,
-            reference_range=config.reference_range_fraction * max_range,
-            reference_reflectivity=config.reference_reflectivity, softness=config.softness,
-            range_exponent=config.range_exponent, incidence_exponent=config.incidence_exponent,
-            reflectivity_exponent=config.reflectivity_exponent,
-            energy_scale=1.0 if coverage is None else coverage)
+        log_s = rs.log_signal(ranges, incidence, reflectivity, rs.range_exponent(sensor), coverage,
+                              reflectivity_exponent=config.reflectivity_exponent,
+                              incidence_exponent=config.incidence_exponent)
+        p = p * rs.detection_from_log_signal(log_s, sensor, config.softness, config.range_scale)
     return p
 
 
@@ -509,11 +528,13 @@ def keep_probability(ranges: np.ndarray, incidence: np.ndarray, reflectivity: np
 
 
 def compute_intensity(ranges: np.ndarray, incidence: np.ndarray, reflectivity: np.ndarray,
-                      config: IntensityConfig, coverage: np.ndarray | None = None) -> np.ndarray:
-    """Intensity in [0, 1]: ``clip(rho cos(inc) coverage (reference_range / r)^2, 0, 1)``.
+                      config: IntensityConfig, coverage: np.ndarray | None = None, *,
+                      range_exponent: float = 2.0) -> np.ndarray:
+    """Intensity in [0, 1]: ``clip(rho cos(inc) coverage (reference_range / r)^c, 0, 1)``.
 
     ranges : (...) metres (non-finite -> 0); incidence : (...) radians; reflectivity : (...)
     coverage : (...) fraction of the beam's energy on the surface (from combine_returns), or None
+    range_exponent : c, the sensor's (``return_signal.range_exponent``); 2 is the radar equation
     returns : (...) float32; zeros when the config is off
     """
     r = np.asarray(ranges, dtype=np.float64)
@@ -524,7 +545,8 @@ def compute_intensity(ranges: np.ndarray, incidence: np.ndarray, reflectivity: n
     if coverage is not None:
         value = value * np.asarray(coverage, dtype=np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
-        value = value * (config.reference_range / r) ** 2
+        ratio = config.reference_range / r
+        value = value * (ratio * ratio if range_exponent == 2.0 else ratio ** range_exponent)
     value = np.where(np.isfinite(r) & (r > 0), value, 0.0)
     return np.clip(value, 0.0, 1.0).astype(np.float32)
 
@@ -555,8 +577,9 @@ def apply_point_effects(ranges: np.ndarray, incidence: np.ndarray, reflectivity:
         noise is off), ``keep`` is the range gate (true and measured range inside the sensor's
         limits) and the dropout draw, ``intensity`` comes from the true range.
 
-    Noise and dropout draw from independent children of ``rng`` (``rng.spawn``), so switching
-    one off does not change the other's draws.
+    Noise, detection and intensity all follow from one signal per return
+    (simlidar.return_signal). Noise and dropout draw from independent children of ``rng``
+    (``rng.spawn``), so switching one off does not change the other's draws.
     """
     r_true = np.asarray(ranges)
     n = r_true.shape[0]
@@ -565,16 +588,26 @@ def apply_point_effects(ranges: np.ndarray, incidence: np.ndarray, reflectivity:
             raise ValueError(f"{name} has shape {np.shape(arr)}: expected ({n},) like ranges")
     ring = np.asarray(ring)
     noise_rng, drop_rng = rng.spawn(2)
+    exponent = rs.range_exponent(sensor)
 
     nc = config.noise
     if nc.enabled:
-        sigma = sensor.range_sigma if nc.sigma is None else nc.sigma
-        per_m = sensor.range_sigma_per_m if nc.sigma_per_m is None else nc.sigma_per_m
         if bias is None:
             bias = ring_bias(sensor.n_rings, nc.bias_sigma, nc.bias_seed)
         dtype = r_true.dtype if np.issubdtype(r_true.dtype, np.floating) else np.float64
-        r_meas = add_range_noise(r_true, ring, noise_rng, sigma=nc.scale * sigma,
-                                 sigma_per_m=nc.scale * per_m, bias=bias).astype(dtype)
+        if nc.model == "linear":
+            sigma = sensor.range_sigma if nc.sigma is None else nc.sigma
+            per_m = sensor.range_sigma_per_m if nc.sigma_per_m is None else nc.sigma_per_m
+            r_meas = add_range_noise(r_true, ring, noise_rng, sigma=nc.scale * sigma,
+                                     sigma_per_m=nc.scale * per_m, bias=bias)
+        else:
+            with np.errstate(invalid="ignore"):
+                hit = np.isfinite(r_true) & (r_true > 0)
+            std = rs.range_sigma(np.where(hit, r_true, 1.0), incidence, reflectivity, sensor,
+                                 coverage, pulse_range=max(config.divergence.range_resolution, 1e-3))
+            r_meas = add_range_noise(r_true, ring, noise_rng, std=nc.scale * np.where(hit, std, 0.0),
+                                     bias=bias)
+        r_meas = r_meas.astype(dtype)
     else:
         r_meas = r_true
 
@@ -583,9 +616,10 @@ def apply_point_effects(ranges: np.ndarray, incidence: np.ndarray, reflectivity:
     if config.dropout.enabled:
         # Gated-out entries (misses too) get a harmless range; they stay dropped anyway.
         p = keep_probability(np.where(keep, r_true, 1.0), incidence, reflectivity,
-                             config.dropout, sensor.max_range, coverage)
+                             config.dropout, sensor, coverage)
         keep = keep & (drop_rng.random(n) < p)
-    intensity = compute_intensity(r_true, incidence, reflectivity, config.intensity, coverage)
+    intensity = compute_intensity(r_true, incidence, reflectivity, config.intensity, coverage,
+                                  range_exponent=exponent)
     return PointEffects(r_meas, keep, intensity)
 
 
@@ -593,25 +627,34 @@ def apply_point_effects(ranges: np.ndarray, incidence: np.ndarray, reflectivity:
 # Beam divergence
 
 
-def subray_directions(directions: np.ndarray, divergence: float, n_sub: int,
+def subray_directions(directions: np.ndarray, divergence, n_sub: int,
                       pattern: str = "ring", rng: np.random.Generator | None = None) -> np.ndarray:
-    """Sub-rays spread over each beam's cone.
+    """Sub-rays spread over each beam's footprint, an ellipse oriented per beam.
 
     directions : (R, 3) unit vectors
-    divergence : radians, the full cone angle (sub-rays lie within divergence / 2 of the axis)
+    divergence : radians, the full beam angle: a number (a circular beam) or (horizontal,
+        vertical), the full angles along the beam's horizontal axis u (d x z: the azimuth
+        direction) and its vertical axis v (d x u: toward elevation); sub-rays lie within
+        the half-angles. Near the vertical (|d_z| >= 0.9) u is d x x instead.
     n_sub : sub-rays per beam, S
-    pattern : "ring": sub-ray 0 on the axis, the other S - 1 evenly around a circle at the
-        half-angle; "jitter": all S uniform over the cone's disc (needs ``rng``)
+    pattern : "ring": sub-ray 0 on the axis, the other S - 1 evenly around the ellipse at the
+        half-angles; "jitter": all S uniform over the ellipse (needs ``rng``)
     returns : (R, S, 3) float32 unit vectors; with S = 1 and "ring", the input directions
     """
     _check_choice("subray_directions", "pattern", pattern, SUBRAY_PATTERNS)
     _check("subray_directions", "n_sub", n_sub, 1, integer=True)
-    _check("subray_directions", "divergence", divergence, 0.0, 0.5)
+    axes = (divergence, divergence) if np.ndim(divergence) == 0 else tuple(divergence)
+    if len(axes) != 2:
+        raise ValueError(f"subray_directions.divergence = {divergence!r}: expected a number or "
+                         "(horizontal, vertical)")
+    for a in axes:
+        _check("subray_directions", "divergence", a, 0.0, 0.5)
     d = np.asarray(directions, dtype=np.float64)
     if d.ndim != 2 or d.shape[1] != 3:
         raise ValueError(f"directions has shape {d.shape}: expected (R, 3)")
-    n_rays, half = d.shape[0], 0.5 * divergence
-    if half == 0.0 or (pattern == "ring" and n_sub == 1):
+    n_rays = d.shape[0]
+    half_u, half_v = 0.5 * float(axes[0]), 0.5 * float(axes[1])
+    if (half_u == 0.0 and half_v == 0.0) or (pattern == "ring" and n_sub == 1):
         # Off: the central ray itself, bit for bit.
         return np.repeat(np.asarray(directions, dtype=np.float32)[:, None, :], n_sub, axis=1)
     d = d / np.linalg.norm(d, axis=1, keepdims=True)  # float32 inputs are unit to ~1e-7 only
@@ -623,22 +666,32 @@ def subray_directions(directions: np.ndarray, divergence: float, n_sub: int,
     v = np.cross(d, u)
     basis = np.stack([d, u, v], axis=1)  # (R, 3 axes, 3 xyz)
     if pattern == "ring":
-        alpha = np.full(n_sub, half)
-        alpha[0] = 0.0
+        k = np.zeros(n_sub)
+        k[1:] = 1.0
         phi = 2.0 * np.pi * np.arange(n_sub) / max(n_sub - 1, 1)
-        coef = np.stack([np.cos(alpha), np.sin(alpha) * np.cos(phi),
-                         np.sin(alpha) * np.sin(phi)], axis=1)  # (S, 3 axes)
+        a_u, a_v = half_u * k * np.cos(phi), half_v * k * np.sin(phi)  # (S,) angles
+        coef = _angles_to_coef(a_u, a_v)  # (S, 3 axes)
         out = np.matmul(coef, basis)  # (S, 3) @ (R, 3, 3) -> (R, S, 3)
     else:
         if rng is None:
             raise ValueError("subray_directions: pattern 'jitter' needs rng, a numpy Generator")
-        # sqrt: uniform over the disc's area, not crowded at its centre
-        alpha = half * np.sqrt(rng.random((n_rays, n_sub)))
+        # sqrt: uniform over the ellipse's area, not crowded at its centre
+        rad = np.sqrt(rng.random((n_rays, n_sub)))
         phi = 2.0 * np.pi * rng.random((n_rays, n_sub))
-        coef = np.stack([np.cos(alpha), np.sin(alpha) * np.cos(phi),
-                         np.sin(alpha) * np.sin(phi)], axis=2)  # (R, S, 3 axes)
+        coef = _angles_to_coef(half_u * rad * np.cos(phi), half_v * rad * np.sin(phi))
         out = np.matmul(coef, basis)  # (R, S, 3) @ (R, 3, 3) -> (R, S, 3)
     return out.astype(np.float32)  # (R, S, 3)
+
+
+def _angles_to_coef(a_u: np.ndarray, a_v: np.ndarray) -> np.ndarray:
+    """Angular offsets (...) along u and v -> (..., 3) unit coefficients on (d, u, v).
+
+    The offset's angle from the axis is |(a_u, a_v)| and its direction (a_u, a_v) / |.|,
+    so a circle of radius alpha is the cone of half-angle alpha exactly.
+    """
+    alpha = np.hypot(a_u, a_v)
+    k = np.sinc(alpha / np.pi)  # sin(alpha) / alpha, finite at 0
+    return np.stack([np.cos(alpha), k * a_u, k * a_v], axis=-1)
 
 
 class CombinedReturns(NamedTuple):

@@ -224,13 +224,15 @@ class EmbreeMesh:
     """
 
     def __init__(self, mesh: Mesh, rotation=None, translation=None, *, deforming: bool = False, _built=None):
-        if len(mesh.faces) == 0:
-            raise ValueError("mesh has no triangles")
         self.mesh = mesh
         self.rotation, self.translation = _as_pose(rotation, translation)
         self.identity = bool(np.array_equal(self.rotation, np.eye(3))
                              and not self.translation.any())
-        if _built is None:
+        if _built is None and len(mesh.faces) == 0:
+            # Nothing to hit (a scene of people only has no static geometry): no Embree scene,
+            # an empty box, and cast() passes it by.
+            _built = (None, {}, np.full(3, np.inf), np.full(3, -np.inf))
+        elif _built is None:
             _built = (_build_embree(mesh.vertices, mesh.faces, deforming=deforming),
                       {}, mesh.vertices.min(axis=0), mesh.vertices.max(axis=0))
         self._built = _built
@@ -258,6 +260,8 @@ class EmbreeMesh:
 
     def world_bounds(self) -> np.ndarray:
         """(2, 3) float64, metres: the world AABB (min, max) of the posed mesh."""
+        if self.scene is None:  # empty: a box that holds nothing
+            return np.stack([self.lo, self.hi])
         corners = np.array(np.meshgrid(*zip(self.lo, self.hi), indexing="ij")).reshape(3, -1).T
         w = corners @ self.rotation.T + self.translation
         return np.stack([w.min(0), w.max(0)])
@@ -442,6 +446,8 @@ def cast(origins, directions, max_range: float, static: StaticScene | None = Non
     for k, target in zip(sources, targets):
         if n == 0:
             break
+        if target.scene is None:  # no triangles
+            continue
         if k == 0 and target.identity:
             # The first source: its answer is the answer so far, no merging needed.
             best, prim = _run(target.scene, o32, d32, best, threads)

@@ -15,8 +15,9 @@ Spinning sensors (Ouster, Velodyne)
     fire at the column's time, ``column / (columns * frame_rate)``: Ouster fires a column at
     once, and Velodyne's ~2 us laser-to-laser spacing inside a firing block is ignored. Ouster's
     per-beam azimuth offsets (beam_azimuth_angles, a few degrees) are zero in the catalog; a
-    custom sensor may set them with ``azimuth_offsets``. Ring 0 is the top beam (the highest
-    elevation), so a ring is a row of a range image.
+    custom sensor may set them with ``azimuth_offsets``. Rings follow each maker's driver:
+    Ouster's ring 0 is the top beam (the highest elevation, as in Ouster's metadata and
+    driver), Velodyne's ring 0 is the lowest (the ROS velodyne driver's ``ring`` field).
 
 Risley-prism sensors (Livox Avia, Mid-70)
     Two counter-rotating prisms each deflect the beam by a fixed angle; the deflection is the sum
@@ -31,8 +32,10 @@ Risley-prism sensors (Livox Avia, Mid-70)
     emitters side by side). The rosette fills the ellipse of semi-axes ``fov_horizontal / 2``
     and ``fov_vertical / 2 - (channels - 1) * channel_spacing / 2``, so the channels together
     span exactly ``fov_horizontal x fov_vertical`` in (u, v). The Mid-70 is one channel on a
-    70.4 deg circle; the Avia is a 70.4 deg circle seen by 6 channels spread over 6.8 deg
-    vertically, which is how its 70.4 x 77.2 deg field of view is modelled (*unverified*).
+    70.4 deg circle. The Avia's 6 channels are spread over 4.5 deg vertically, the band its
+    repetitive mode covers (70.4 x 4.5 deg: there the prisms sweep a line and the channels
+    stack), and the rosette fills the rest of its 70.4 x 77.2 deg field of view (*unverified*:
+    the emitter layout is not published).
     ``column`` is the shot index inside the frame. Time continues across frames
     (``t = frame_index / frame_rate + time_offset``), so the pattern never repeats from frame to
     frame and is not cached.
@@ -91,10 +94,23 @@ class Sensor:
         range_sigma : metres, 1-sigma range noise at zero range
         range_sigma_per_m : metres per metre, growth of the sigma with range
             (sigma(r) = range_sigma + range_sigma_per_m * r)
-        divergence : radians, full angle of the beam cone (sub-rays spread over its half-angle)
+        divergence : radians, full angle of the beam along its horizontal axis (the azimuth
+            direction); sub-rays spread over its half-angle
+        divergence_vertical : radians, full angle along the beam's vertical axis (elevation);
+            0 means the same as ``divergence`` (a circular beam)
+        range_at_80, range_at_10 : metres, the datasheet's range for an 80 % and a 10 %
+            Lambertian target face on, detected with probability ``datasheet_detection``; 0
+            derives them: range_at_10 = max_range, range_at_80 from the radar equation
+            (sqrt(8) x range_at_10). The detection model is calibrated on both points
+            (simlidar.return_signal).
+        datasheet_detection : the detection probability the datasheet's ranges are quoted at
+        precision : ((snr, sigma), ...) the datasheet's range precision, 1 sigma in metres, at
+            signal-to-noise ratios; empty derives it from ``range_sigma`` (the high-SNR value)
+            with the shape of Ouster's published curve (simlidar.return_signal)
 
     Spinning fields
-        elevations : radians, one per ring, ring 0 first (the catalog orders them top down)
+        elevations : radians, one per ring, ring 0 first (the catalog follows each maker's
+            driver: Ouster top down, Velodyne bottom up)
         columns : azimuth columns per revolution
         azimuth_offsets : radians, per-ring azimuth offsets (empty = all zero)
         azimuth_start : radians, azimuth of column 0 (pi = backward)
@@ -117,6 +133,11 @@ class Sensor:
     range_sigma: float
     range_sigma_per_m: float = 0.0
     divergence: float = 0.0
+    divergence_vertical: float = 0.0
+    range_at_80: float = 0.0
+    range_at_10: float = 0.0
+    datasheet_detection: float = 0.9
+    precision: tuple[tuple[float, float], ...] = ()
     elevations: tuple[float, ...] = ()
     columns: int = 0
     azimuth_offsets: tuple[float, ...] = ()
@@ -135,12 +156,23 @@ class Sensor:
             value = getattr(self, name)
             if not isinstance(value, tuple):
                 object.__setattr__(self, name, tuple(value))
+        if not isinstance(self.precision, tuple) or not all(isinstance(p, tuple)
+                                                             for p in self.precision):
+            try:
+                object.__setattr__(self, "precision", tuple(tuple(p) for p in self.precision))
+            except TypeError:
+                raise _bad("precision", self.precision, "a list of [snr, sigma] pairs") from None
         _validate(self)
 
     @property
     def frame_period(self) -> float:
         """Seconds per frame."""
         return 1.0 / self.frame_rate
+
+    @property
+    def divergence_axes(self) -> tuple[float, float]:
+        """(horizontal, vertical) full beam angles in radians."""
+        return self.divergence, self.divergence_vertical or self.divergence
 
     @property
     def n_rings(self) -> int:
@@ -232,6 +264,19 @@ def _validate(s: Sensor) -> None:
     _number(s, "range_sigma", lo=0.0, hi=10.0)
     _number(s, "range_sigma_per_m", lo=0.0, hi=1.0)
     _number(s, "divergence", lo=0.0, hi=0.1)
+    _number(s, "divergence_vertical", lo=0.0, hi=0.1)
+    r80 = _number(s, "range_at_80", lo=0.0, hi=1e5)
+    r10 = _number(s, "range_at_10", lo=0.0, hi=1e5)
+    if (r80 > 0) != (r10 > 0) or (r80 > 0 and not r80 > r10):
+        raise _bad("range_at_80", s.range_at_80, f"greater than range_at_10 = {r10:g}, or both "
+                   "0 (derived from max_range)")
+    _number(s, "datasheet_detection", lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+    pts = s.precision
+    ok = all(len(p) == 2 and all(_is_real(x) and math.isfinite(x) and x > 0 for x in p)
+             for p in pts)
+    if not ok or any(b[0] <= a[0] or b[1] > a[1] for a, b in zip(pts, pts[1:])):
+        raise _bad("precision", [list(p) for p in pts], "[snr, sigma] pairs, positive, with "
+                   "snr rising and sigma not rising")
     if not isinstance(s.clockwise, bool):
         raise _bad("clockwise", s.clockwise, "true or false")
     if s.scan == "spinning":
@@ -389,44 +434,65 @@ def _hdl64e_elevations() -> tuple[float, ...]:
 
 _OUSTER_MODES = {"512x10": (512, 10.0), "1024x10": (1024, 10.0), "2048x10": (2048, 10.0),
                  "512x20": (512, 20.0), "1024x20": (1024, 20.0)}
+# OS1 Gen1 datasheet (REFERENCE.md section 5): range precision at three signal-to-noise ratios.
+_OUSTER_PRECISION = ((12.0, 0.10), (100.0, 0.03), (250.0, 0.015))
 
-# name -> (modes {mode: (columns, Hz) or Hz}, default mode, fixed fields)
+
+def _velodyne_order(elevations: tuple[float, ...]) -> tuple[float, ...]:
+    # The ROS velodyne driver numbers rings by elevation from the lowest beam up.
+    return tuple(sorted(elevations))
+
+
+# name -> (modes {mode: (columns, Hz) or Hz}, default mode, fixed fields). Every figure's source
+# is in the README's sensor table.
 _CATALOG: dict[str, tuple[dict[str, Any], str, dict[str, Any]]] = {
     "ouster-os1-128": (_OUSTER_MODES, "1024x10", dict(
         scan="spinning", min_range=0.8, max_range=120.0,
-        # 1.5 cm at short range growing to 3 cm at 120 m (REFERENCE: 1.5 to 3 cm)
+        # range_sigma(_per_m) serve the "linear" noise model only; "signal" uses precision
         range_sigma=0.015, range_sigma_per_m=0.015 / 120.0, divergence=0.18 * _DEG,
+        range_at_80=120.0, range_at_10=40.0, precision=_OUSTER_PRECISION,
         elevations=_uniform(22.5, -22.5, 128))),
     "ouster-os1-64": (_OUSTER_MODES, "1024x10", dict(
         scan="spinning", min_range=0.8, max_range=120.0,
-        range_sigma=0.015, range_sigma_per_m=0.015 / 120.0, divergence=0.18 * _DEG,
+        range_sigma=0.015, range_sigma_per_m=0.015 / 120.0, divergence=0.13 * _DEG,
+        range_at_80=120.0, range_at_10=40.0, precision=_OUSTER_PRECISION,
         elevations=_uniform(16.6, -16.6, 64))),
     "ouster-os0-128": (_OUSTER_MODES, "1024x10", dict(
-        # min range 0.3 m and divergence as the OS1: unverified
+        # min range 0.3 m, divergence and precision as the OS1, 10 % range at the OS1's ratio
+        # of 3 below the 80 % one: unverified
         scan="spinning", min_range=0.3, max_range=50.0,
         range_sigma=0.015, range_sigma_per_m=0.015 / 50.0, divergence=0.18 * _DEG,
+        range_at_80=50.0, range_at_10=50.0 / 3.0, precision=_OUSTER_PRECISION,
         elevations=_uniform(45.0, -45.0, 128))),
     "velodyne-vlp16": ({"3600x5": (3600, 5.0), "1800x10": (1800, 10.0),
                         "1200x15": (1200, 15.0), "900x20": (900, 20.0)}, "1800x10", dict(
-        # 300k pts/s: 16 x 1800 x 10 Hz; min range 0.5 m and divergence 3 mrad: unverified
-        scan="spinning", min_range=0.5, max_range=100.0, range_sigma=0.03, divergence=3.0e-3,
-        elevations=_uniform(15.0, -15.0, 16))),
+        # 300k pts/s: 16 x 1800 x 10 Hz; beam 3.0 x 1.5 mrad; min range 0.5 m, 100 m taken as
+        # the 80 % range and the 10 % one from the radar equation: unverified
+        scan="spinning", min_range=0.5, max_range=100.0, range_sigma=0.03,
+        divergence=3.0e-3, divergence_vertical=1.5e-3,
+        range_at_80=100.0, range_at_10=100.0 / math.sqrt(8.0),
+        elevations=_velodyne_order(_uniform(15.0, -15.0, 16)))),
     "velodyne-hdl64e": ({"4000x5": (4000, 5.0), "2000x10": (2000, 10.0),
                          "1333x15": (1333, 15.0)}, "2000x10", dict(
-        # ~1.3M pts/s at all rates (0.09 deg columns at 5 Hz); min range 0.9 m: unverified
+        # ~1.3M pts/s at all rates (0.09 deg columns at 5 Hz); min range 0.9 m: unverified;
+        # 50 m at 10 %: unconfirmed (REFERENCE)
         scan="spinning", min_range=0.9, max_range=120.0, range_sigma=0.02, divergence=3.4e-3,
-        elevations=_hdl64e_elevations())),
+        range_at_80=120.0, range_at_10=50.0,
+        elevations=_velodyne_order(_hdl64e_elevations()))),
     "livox-avia": ({"10hz": 10.0, "20hz": 20.0}, "10hz", dict(
-        # min range 1 m, divergence (0.28 deg, the long axis), prism rates and the 6 channels
-        # spread over 77.2 - 70.4 = 6.8 deg: unverified
+        # Beam 0.03 deg across x 0.28 deg up (REFERENCE); min range 1 m, prism rates, the
+        # 190 m / 320 m ranges at 10 % / 80 % (Livox's figures at 100 klx) and the 6 channels
+        # spread over the 4.5 deg of the repetitive mode's band: unverified
         scan="rosette", min_range=1.0, max_range=190.0, range_sigma=0.02,
-        divergence=0.28 * _DEG, points_per_second=240000.0,
+        divergence=0.03 * _DEG, divergence_vertical=0.28 * _DEG,
+        range_at_80=320.0, range_at_10=190.0, points_per_second=240000.0,
         fov_horizontal=70.4 * _DEG, fov_vertical=77.2 * _DEG,
-        prism_rates=(121.6, -75.153), channels=6, channel_spacing=6.8 / 5 * _DEG)),
+        prism_rates=(121.6, -75.153), channels=6, channel_spacing=4.5 / 5 * _DEG)),
     "livox-mid70": ({"10hz": 10.0, "20hz": 20.0}, "10hz", dict(
-        # min range 0.05 m, max 90 m (10 % reflectivity), divergence, prism rates: unverified
+        # min range 0.05 m, prism rates, the 90 m / 260 m ranges at 10 % / 80 %: unverified
         scan="rosette", min_range=0.05, max_range=90.0, range_sigma=0.02,
-        divergence=0.28 * _DEG, points_per_second=100000.0,
+        divergence=0.03 * _DEG, divergence_vertical=0.28 * _DEG,
+        range_at_80=260.0, range_at_10=90.0, points_per_second=100000.0,
         fov_horizontal=70.4 * _DEG, fov_vertical=70.4 * _DEG,
         prism_rates=(121.6, -75.153), channels=1)),
 }
@@ -469,7 +535,7 @@ def get_sensor(name: str = DEFAULT_SENSOR, mode: str | None = None) -> Sensor:
 
 _FIELDS = {f.name: f for f in dataclasses.fields(Sensor)}
 # Fields that a YAML file may give in degrees with a "_deg" suffix.
-_ANGLE_FIELDS = ("divergence", "elevations", "azimuth_offsets", "azimuth_start",
+_ANGLE_FIELDS = ("divergence", "divergence_vertical", "elevations", "azimuth_offsets", "azimuth_start",
                  "fov_horizontal", "fov_vertical", "channel_spacing")
 
 
@@ -478,7 +544,10 @@ def sensor_to_dict(sensor: Sensor) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for f in dataclasses.fields(Sensor):
         v = getattr(sensor, f.name)
-        out[f.name] = [float(x) for x in v] if isinstance(v, tuple) else v
+        if f.name == "precision":
+            out[f.name] = [[float(x) for x in p] for p in v]
+        else:
+            out[f.name] = [float(x) for x in v] if isinstance(v, tuple) else v
     return out
 
 
@@ -505,7 +574,7 @@ def sensor_from_dict(data: Mapping[str, Any], source: str = "sensor") -> Sensor:
             raise ValueError(f"{source}: unknown sensor field {key!r}; valid fields: "
                              f"{', '.join(valid)}")
         if isinstance(value, list):
-            value = tuple(value)
+            value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
         kwargs[base] = value
     required = [f.name for f in dataclasses.fields(Sensor)
                 if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
@@ -547,7 +616,7 @@ def _degrees(key: str, value: Any, source: str) -> Any:
 
 
 def _is_real(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
 
 
 def load_sensor(path: str | Path) -> Sensor:

@@ -164,3 +164,19 @@ def test_sampled_visibility_agrees_with_every_triangle(body, street):
     # The far side is hidden: a front-facing subject shows little of its back... and sees none
     # of its soles while standing on them.
     assert a.part_visibility.min() < 0.05
+
+
+def test_a_scene_of_people_only_works(body, tmp_path):
+    """No static geometry at all (it once failed with "mesh has no triangles")."""
+    xml = tmp_path / "void.xml"
+    xml.write_text('<mujoco><worldbody><site name="lidar_mast" pos="0 0 1.0"/></worldbody></mujoco>')
+    void = load_scene(xml)
+    assert len(void.static_mesh.faces) == 0
+    cap = Capture(void, get_sensor("velodyne-vlp16"), body, [Actor(_standing(body, (6.0, 0.0)), 1)],
+                  effects=fx.effects_preset("realistic"), mount="lidar_mast")
+    scan = cap.capture(0, np.random.default_rng(0))
+    person = scan.instance == 1
+    assert person.sum() > 20
+    # only the person and the clutter near it: nothing else exists
+    assert np.all(person | (scan.semantic == int(Semantic.CLUTTER)))
+    np.testing.assert_allclose(np.median(scan.points[person, 0]), 6.0, atol=0.3)

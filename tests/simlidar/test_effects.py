@@ -128,11 +128,12 @@ def test_noise_sample_std_matches_sigma():
         assert np.std(out - rr) == pytest.approx(0.01 + 5e-4 * rr, rel=0.03)
 
 
-def test_noise_uses_datasheet_sigma_through_apply():
+def test_linear_noise_uses_datasheet_sigma_through_apply():
     n = 100_000
     r = np.full(n, 60.0, dtype=np.float32)
     out = apply_point_effects(r, np.zeros(n), np.full(n, 0.5), np.zeros(n, int),
-                              only(noise=NoiseConfig()), np.random.default_rng(2), sensor=SENSOR)
+                              only(noise=NoiseConfig(model="linear")), np.random.default_rng(2),
+                              sensor=SENSOR)
     expected = SENSOR.range_sigma + SENSOR.range_sigma_per_m * 60.0  # 2.25 cm
     assert np.std(out.ranges.astype(np.float64) - 60.0) == pytest.approx(expected, rel=0.03)
 
@@ -141,7 +142,8 @@ def test_ring_bias_is_constant_across_frames():
     n = 20_000
     ring = np.arange(n) % SENSOR.n_rings
     r = np.full(n, 30.0)
-    cfg = only(noise=NoiseConfig(sigma=0.0, sigma_per_m=0.0, bias_sigma=0.01, bias_seed=7))
+    cfg = only(noise=NoiseConfig(model="linear", sigma=0.0, sigma_per_m=0.0, bias_sigma=0.01,
+                                 bias_seed=7))
     frames = [apply_point_effects(r, np.zeros(n), np.full(n, 0.5), ring, cfg,
                                   np.random.default_rng(seed), sensor=SENSOR).ranges - r
               for seed in (1, 2)]
@@ -151,7 +153,8 @@ def test_ring_bias_is_constant_across_frames():
     assert 0.005 < np.std(bias) < 0.015 and len(np.unique(bias)) == SENSOR.n_rings
     assert not np.allclose(bias, fx.ring_bias(SENSOR.n_rings, 0.01, 8))
     # with noise on too, the per-ring mean error converges to the bias
-    cfg = only(noise=NoiseConfig(sigma=0.02, sigma_per_m=0.0, bias_sigma=0.01, bias_seed=7))
+    cfg = only(noise=NoiseConfig(model="linear", sigma=0.02, sigma_per_m=0.0, bias_sigma=0.01,
+                                 bias_seed=7))
     err = apply_point_effects(np.full(n * 10, 30.0), np.zeros(n * 10), np.full(n * 10, 0.5),
                               np.arange(n * 10) % 128, cfg, np.random.default_rng(3),
                               sensor=SENSOR).ranges - 30.0
@@ -192,7 +195,7 @@ def test_detection_is_one_half_at_the_reference_and_falls_off():
 
 def test_dropout_rate_grows_with_range_and_incidence():
     n = 50_000
-    cfg = only(dropout=DropoutConfig(base_rate=0.05, reference_range_fraction=0.25))
+    cfg = only(dropout=DropoutConfig(base_rate=0.05, range_scale=0.25))
     rng = np.random.default_rng(4)
 
     def rate(r, inc):
@@ -204,7 +207,7 @@ def test_dropout_rate_grows_with_range_and_incidence():
     assert abs(near - 0.05) < 0.01 and near < mid < far
     assert rate(40.0, 0.0) < rate(40.0, 1.0) < rate(40.0, 1.4)
     # the expectation is the configured keep probability
-    p = keep_probability(np.array([40.0]), np.array([1.0]), np.array([0.3]), cfg.dropout, 120.0)
+    p = keep_probability(np.array([40.0]), np.array([1.0]), np.array([0.3]), cfg.dropout, SENSOR)
     assert rate(40.0, 1.0) == pytest.approx(1 - p[0], abs=4 * np.sqrt(0.25 / n))
 
 
@@ -525,7 +528,8 @@ def test_effects_yaml_round_trip(name, tmp_path):
 BAD_CONFIGS = [
     ("noise", "scale", -1.0), ("noise", "sigma", float("nan")), ("noise", "bias_seed", 1.5),
     ("noise", "enabled", "yes"), ("dropout", "base_rate", 1.5), ("dropout", "softness", 0.0),
-    ("dropout", "reference_reflectivity", 0.0), ("intensity", "reference_range", -5.0),
+    ("dropout", "range_scale", 0.0), ("intensity", "reference_range", -5.0),
+    ("noise", "model", "gaussian"),
     ("divergence", "n_sub", 0), ("divergence", "pattern", "spiral"),
     ("divergence", "mode", "median"), ("distortion", "n_sectors", 0),
     ("clutter", "ball_probability", 2.0), ("clutter", "ball_max_points", 0),

@@ -82,9 +82,10 @@ def test_spinning_rings_columns_and_vertical_fov(name):
     elev = np.degrees(np.arcsin(np.clip(p.directions[:, 2].astype(np.float64), -1, 1)))
     assert elev.max() == pytest.approx(top, abs=1e-3)
     assert elev.min() == pytest.approx(bottom, abs=1e-3)
-    # ring 0 is the top beam, elevation falls with ring
-    ring_elev = elev.reshape(s.columns, beams)[0]
-    assert np.all(np.diff(ring_elev) < 0)
+    # each maker's driver convention: Ouster's ring 0 is the top beam, Velodyne's (the ROS
+    # velodyne driver's ring field) the lowest
+    step = np.diff(elev.reshape(s.columns, beams)[0])
+    assert np.all(step < 0) if name.startswith("ouster") else np.all(step > 0)
 
 
 @pytest.mark.parametrize("name,mode", [(n, m) for n, m in ALL_MODES if n in SPINNING])

@@ -12,7 +12,7 @@ from simlidar.effects import (ClutterConfig, DivergenceConfig, DropoutConfig, Ef
                               combine_returns, compute_intensity, detection_probability,
                               effects_from_dict, effects_preset, effects_to_dict, keep_probability,
                               sector_of, sector_times, subray_directions)
-from simlidar.sensors import get_sensor
+from simlidar.sensors import channel_offsets, get_sensor
 
 SENSOR = get_sensor("ouster-os1-128")
 
@@ -288,6 +288,51 @@ def test_subrays_lie_in_the_beam_cone(pattern):
                                    atol=1e-6)
     with pytest.raises(ValueError, match="pattern"):
         subray_directions(d, div, 3, "spiral")
+
+
+@pytest.mark.parametrize("name", ["livox-avia", "velodyne-vlp16"])
+@pytest.mark.parametrize("pattern", ["ring", "jitter"])
+def test_elliptical_footprint_is_oriented_per_beam(name, pattern):
+    """Each sub-ray's offset, split along the beam's horizontal axis u (perpendicular to the
+    beam and to z) and its vertical axis v, lies in the datasheet's ellipse; the ring's own
+    sub-rays lie on it."""
+    sensor = get_sensor(name)
+    h, v = sensor.divergence_axes
+    assert (h, v) == ((0.03 * np.pi / 180, 0.28 * np.pi / 180) if name == "livox-avia"
+                      else (3.0e-3, 1.5e-3))
+    d = sensor.pattern().directions[::501].astype(np.float64)
+    sub = subray_directions(d, sensor.divergence_axes, 9, pattern,
+                            np.random.default_rng(1)).astype(np.float64)
+    u = np.cross(d, [0.0, 0.0, 1.0])
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    w = np.cross(d, u)
+    off_u = np.arctan2(np.einsum("rsk,rk->rs", sub, u), np.einsum("rsk,rk->rs", sub, d))
+    off_v = np.arctan2(np.einsum("rsk,rk->rs", sub, w), np.einsum("rsk,rk->rs", sub, d))
+    rho = np.hypot(off_u / (h / 2), off_v / (v / 2))
+    assert rho.max() <= 1.0 + 1e-3
+    if pattern == "ring":
+        np.testing.assert_allclose(rho[:, 1:], 1.0, atol=2e-3)
+        # the long axis reaches its half-angle, the short one its own
+        assert np.abs(off_u).max() == pytest.approx(h / 2, rel=1e-3)
+        assert np.abs(off_v).max() == pytest.approx(v / 2, rel=1e-3)
+    else:
+        # uniform over the ellipse: a quarter of the draws inside the half-size ellipse
+        assert np.mean(rho < 0.5) == pytest.approx(0.25, abs=0.05)
+
+
+def test_circular_divergence_is_a_number_or_two_equal_axes():
+    d = SENSOR.pattern().directions[::301]
+    np.testing.assert_allclose(subray_directions(d, 0.004, 5), subray_directions(d, (0.004, 0.004), 5),
+                               atol=1e-7)
+    with pytest.raises(ValueError, match="divergence"):
+        subray_directions(d, (0.001, 0.002, 0.003), 5)
+
+
+def test_avia_channels_span_its_repetitive_band():
+    avia = get_sensor("livox-avia")
+    offsets = channel_offsets(avia)
+    assert len(offsets) == 6
+    assert np.degrees(offsets.max() - offsets.min()) == pytest.approx(4.5)
 
 
 def test_jitter_needs_an_rng():

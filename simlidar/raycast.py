@@ -34,6 +34,7 @@ from embreex import mesh_construction as _emc
 from embreex import rtcore_scene as _ers
 
 from simlidar import embree_direct as _embree_direct
+from simlidar import primitives as _primitives
 from simlidar.labels import NO_HIT, NO_PART, Semantic
 
 # Below this many rays a thread's start-up costs more than its share of the work.
@@ -66,6 +67,9 @@ class Mesh:
     geom : (F,) int32, MuJoCo geom id per triangle, -1 where not a geom
     material : (F,) int16, index into ``material_names``
     material_names : tuple of str
+    primitive : (F,) int32, index into ``primitives`` where the triangle belongs to the proxy of
+        an exact curved primitive (simlidar.primitives), -1 where the triangles are the surface
+    primitives : tuple of simlidar.primitives.Primitive, posed in the mesh's frame
     """
 
     vertices: np.ndarray
@@ -76,6 +80,8 @@ class Mesh:
     geom: np.ndarray
     material: np.ndarray
     material_names: tuple[str, ...] = (DEFAULT_MATERIAL,)
+    primitive: np.ndarray | int = -1
+    primitives: tuple = ()
 
     def __post_init__(self):
         v = np.ascontiguousarray(self.vertices, dtype=np.float64)
@@ -89,11 +95,14 @@ class Mesh:
         object.__setattr__(self, "vertices", v)
         object.__setattr__(self, "faces", f)
         for name, dtype in (("instance", np.int32), ("semantic", np.int16), ("part", np.int16),
-                            ("geom", np.int32), ("material", np.int16)):
+                            ("geom", np.int32), ("material", np.int16), ("primitive", np.int32)):
             a = np.ascontiguousarray(np.broadcast_to(getattr(self, name), (len(f),)), dtype=dtype)
             object.__setattr__(self, name, a)
         if len(f) and (self.material.min() < 0 or self.material.max() >= len(self.material_names)):
             raise ValueError(f"material indices must be in [0, {len(self.material_names)})")
+        object.__setattr__(self, "primitives", tuple(self.primitives))
+        if len(f) and (self.primitive.min() < -1 or self.primitive.max() >= len(self.primitives)):
+            raise ValueError(f"primitive indices must be -1 or in [0, {len(self.primitives)})")
 
     @classmethod
     def person(cls, vertices, faces, instance: int, part, material=0,
@@ -112,12 +121,24 @@ class Mesh:
                    tuple(material_names))
 
     def with_vertices(self, vertices) -> "Mesh":
-        """The same triangles and labels on new vertex positions (a new pose), (V, 3)."""
+        """The same triangles and labels on new vertex positions (a new pose), (V, 3).
+
+        Exact primitives do not follow an arbitrary vertex map: their proxies become plain
+        triangles (``moved`` keeps them for a rigid map).
+        """
         v = np.asarray(vertices)
         if v.shape != self.vertices.shape:
             raise ValueError(f"vertices must be {self.vertices.shape}, got {v.shape}")
         return Mesh(v, self.faces, self.instance, self.semantic, self.part, self.geom,
                     self.material, self.material_names)
+
+    def moved(self, rotation, translation) -> "Mesh":
+        """The mesh carried by the rigid map x -> rotation @ x + translation, primitives too."""
+        r = np.asarray(rotation, dtype=np.float64)
+        t = np.asarray(translation, dtype=np.float64)
+        return Mesh(self.vertices @ r.T + t, self.faces, self.instance, self.semantic, self.part,
+                    self.geom, self.material, self.material_names, self.primitive,
+                    tuple(p.moved(r, t) for p in self.primitives))
 
     @property
     def triangles(self) -> np.ndarray:
@@ -132,20 +153,23 @@ class Mesh:
         for m in meshes:
             names += [n for n in m.material_names if n not in names]
         names = names or [DEFAULT_MATERIAL]
-        offset, v, f, mat = 0, [], [], []
+        offset, v, f, mat, prim, prims = 0, [], [], [], [], []
         for m in meshes:
             v.append(m.vertices)
             f.append(m.faces + offset)
             offset += len(m.vertices)
             remap = np.array([names.index(n) for n in m.material_names], dtype=np.int16)
             mat.append(remap[m.material])
+            prim.append(np.where(m.primitive >= 0, m.primitive + len(prims), -1).astype(np.int32))
+            prims += m.primitives
         cat = (lambda key, dt: np.concatenate([getattr(m, key) for m in meshes]).astype(dt)
                if meshes else np.zeros(0, dt))
         return Mesh(np.concatenate(v) if v else np.zeros((0, 3)),
                     np.concatenate(f) if f else np.zeros((0, 3), np.int32),
                     cat("instance", np.int32), cat("semantic", np.int16), cat("part", np.int16),
                     cat("geom", np.int32),
-                    np.concatenate(mat) if mat else np.zeros(0, np.int16), tuple(names))
+                    np.concatenate(mat) if mat else np.zeros(0, np.int16), tuple(names),
+                    np.concatenate(prim) if prim else np.zeros(0, np.int32), tuple(prims))
 
 
 # embreex copies a numeric index array element by element through Python indexing
@@ -398,7 +422,7 @@ def _check_rays(origins, directions):
     # A unit direction makes Embree's t a distance in metres.
     if len(d) and np.abs(n2 - 1.0).max() > _UNIT_TOLERANCE:
         d = d / np.sqrt(n2)[:, None]
-    return o, np.ascontiguousarray(d, dtype=np.float32)
+    return o, np.ascontiguousarray(d, dtype=np.float32), d
 
 
 def cast(origins, directions, max_range: float, static: StaticScene | None = None,
@@ -429,17 +453,30 @@ def cast(origins, directions, max_range: float, static: StaticScene | None = Non
     threads = int(os.cpu_count() or 1) if threads is None else int(threads)
     if threads < 1:
         raise ValueError(f"threads must be >= 1, got {threads}")
-    o, d32 = _check_rays(origins, directions)
-    single = o.ndim == 1
-    if roi is not None and (roi.count != len(d32) or not single):
+    o, d32, d_in = _check_rays(origins, directions)
+    if roi is not None and (roi.count != len(d32) or o.ndim != 1):
         raise ValueError(f"roi must be made from these {len(d32)} directions and used with one "
                          f"origin (3,); got a selector of {roi.count} rays, origins {o.shape}")
     dynamic = list(dynamic or ())
     targets = ([static] if static is not None else []) + [
         t if isinstance(t, EmbreeMesh) else EmbreeMesh(t, deforming=True) for t in dynamic]
     sources = ([0] if static is not None else []) + list(range(1, len(dynamic) + 1))
+    best = np.full(len(d32), np.float32(max_range), np.float32)
+    best, src, prim = _nearest(o, d32, best, targets, sources, threads, roi, roi_rotation)
+    override = None
+    if any(t.mesh.primitives for t in targets):
+        best, src, prim, override = _exact_primitives(o, d32, best, src, prim, targets, sources,
+                                                      max_range, threads, d_in)
+    return _gather(o, d32, best, src, prim, targets, sources, threads, override)
+
+
+def _nearest(o, d32, best, targets, sources, threads, roi=None, roi_rotation=None):
+    """The nearest triangle hit of each ray over all targets, within best (R,) float32.
+
+    returns best (R,) float32 metres, src (R,) int16 (-1: none), prim (R,) int32 triangle
+    """
     n = len(d32)
-    best = np.full(n, np.float32(max_range), np.float32)
+    single = o.ndim == 1
     src = np.full(n, -1, np.int16)
     prim = np.full(n, -1, np.int32)
     o32 = o.astype(np.float32)
@@ -471,11 +508,106 @@ def cast(origins, directions, max_range: float, static: StaticScene | None = Non
         won = (p >= 0) & (tfar < best[sel])
         idx = sel[won]
         best[idx], src[idx], prim[idx] = tfar[won], k, p[won]
-    return _gather(o, d32, best, src, prim, targets, sources, threads)
+    return best, src, prim
 
 
-def _gather(origins, d32, best, src, prim, targets, sources, threads=1) -> Hits:
+# Re-casts of rays that entered a primitive's proxy but miss the primitive: each one passes
+# a proxy's front or back face, so a handful suffice even behind a row of primitives.
+_MAX_PROXY_PASSES = 8
+
+
+_PRIMITIVE_TABLES: dict[int, tuple] = {}
+
+
+def _primitive_table(mesh: Mesh) -> dict:
+    """The mesh's primitives as arrays (kind index, size, rotation, translation), made once."""
+    hit = _PRIMITIVE_TABLES.get(id(mesh))
+    if hit is not None and hit[0]() is mesh:
+        return hit[1]
+    p = mesh.primitives
+    table = {"kind": np.array([_primitives.KINDS.index(x.kind) for x in p], np.int64),
+             "size": np.array([np.asarray(x.size, float)[:3] for x in p]).reshape(-1, 3),
+             "rotation": np.array([x.rotation for x in p], float).reshape(-1, 3, 3),
+             "translation": np.array([x.translation for x in p], float).reshape(-1, 3)}
+    _PRIMITIVE_TABLES[id(mesh)] = (weakref.ref(mesh, lambda _r, k=id(mesh): _PRIMITIVE_TABLES.pop(k, None)),
+                                   table)
+    return table
+
+
+def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, threads, d_in=None):
+    """Replace proxy hits by the exact hits of their primitives (simlidar.primitives).
+
+    A ray that met a proxy but misses its primitive (the thin shell between them) is cast
+    again from just beyond the proxy's surface, as often as it takes. d_in : (R, 3) the
+    caller's directions (unit), whose float64 precision the analytic hits use where given:
+    near a silhouette the hit moves by sqrt(r * offset), so float32 rounding would show.
+    returns best, src, prim and the override (rays (K,), world normals (K, 3) float32) of
+    the normals of the rays that hit a primitive
+    """
+    single = o.ndim == 1
+    start = {}  # ray -> metres along it where its current cast began (re-cast rays only)
+    pending = None  # None: every ray (the first pass)
+    over_rays, over_normals = [], []
+    for _ in range(_MAX_PROXY_PASSES):
+        recast = []
+        for k, t in zip(sources, targets):
+            m = t.mesh
+            if not m.primitives:
+                continue
+            rays = np.flatnonzero(src == k) if pending is None else pending[src[pending] == k]
+            pid = m.primitive.take(prim.take(rays))
+            on_proxy = pid >= 0
+            rays, pid = rays[on_proxy], pid[on_proxy]
+            if len(rays) == 0:
+                continue
+            s0 = (np.array([start.get(int(r), 0.0) for r in rays]) if start
+                  else np.zeros(len(rays)))
+            d = (d_in if d_in is not None and d_in.dtype == np.float64 else d32)[rays].astype(np.float64)
+            lo_o, lo_d = t.to_local((o if single else o[rays]) + s0[:, None] * d, d)
+            # One batch per kind: every ray taken into its own primitive's frame at once.
+            table = _primitive_table(m)
+            kinds = table["kind"].take(pid)
+            for kind_id in np.unique(kinds):
+                grp = np.flatnonzero(kinds == kind_id)
+                q = pid[grp]
+                rot_q = table["rotation"][q]  # (G, 3, 3) primitive -> mesh
+                po = np.einsum("gij,gi->gj", rot_q, lo_o[grp] - table["translation"][q])
+                pd = np.einsum("gij,gi->gj", rot_q, lo_d[grp])
+                th, nrm = _primitives.intersect(_primitives.KINDS[kind_id], table["size"][q], po, pd)
+                total = s0[grp] + th
+                hit = total < max_range
+                r = rays[grp]
+                best[r[hit]] = total[hit]
+                world_n = np.einsum("gij,gj->gi", rot_q[hit], nrm[hit])
+                over_rays.append(r[hit])
+                over_normals.append(world_n if t.identity else world_n @ t.rotation.T)
+                recast.append(r[~hit])
+        recast = np.concatenate(recast) if recast else np.zeros(0, np.intp)
+        if len(recast) == 0:
+            break
+        # Beyond the proxy face just hit: float32 hits are good to ~1e-7 of the range.
+        b = best[recast].astype(np.float64)
+        s_new = b + 1e-4 + 1e-6 * b
+        start.update(zip(recast.tolist(), s_new.tolist()))
+        d = d32[recast]
+        o2 = (o if single else o[recast]) + s_new[:, None] * d
+        b2 = np.maximum(max_range - s_new, 1e-6).astype(np.float32)
+        b2, s2, p2 = _nearest(o2, np.ascontiguousarray(d), b2, targets, sources, threads)
+        best[recast] = np.where(s2 >= 0, s_new + b2, max_range)
+        src[recast], prim[recast] = s2, p2
+        pending = recast
+    # (Rays still on a proxy after every pass, never seen, keep that proxy hit.)
+    override = None
+    if over_rays:
+        override = (np.concatenate(over_rays), np.concatenate(over_normals).astype(np.float32))
+    return best, src, prim, override
+
+
+def _gather(origins, d32, best, src, prim, targets, sources, threads=1, override=None) -> Hits:
     """Labels, points, facing normals and incidence of the nearest hits.
+
+    override : None or (rays (K,), normals (K, 3) world) taking the place of those rays'
+        triangle normals (exact primitives)
 
     Each source's labels are taken for the rays it won only: no table of every triangle of
     every source (the static scene alone has tens of thousands) is assembled per call.
@@ -500,6 +632,8 @@ def _gather(origins, d32, best, src, prim, targets, sources, threads=1) -> Hits:
             labels[key][rays] = getattr(m, key)[tri]
         remap = np.array([names.index(x) for x in m.material_names], np.int16)
         labels["material"][rays] = remap[m.material[tri]]
+    if override is not None:
+        normal[override[0]] = override[1]
     hit = src >= 0
     rng = np.where(hit, best, np.float32(np.inf)).astype(np.float32)
     point = origins + np.where(hit, best, np.float32(np.nan))[:, None].astype(np.float64) * d32

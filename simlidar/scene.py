@@ -47,6 +47,7 @@ import numpy as np
 import trimesh
 
 from simlidar.labels import Semantic, geom_instance, semantic_from_name, NO_PART
+from simlidar.primitives import Primitive, proxy_mesh
 from simlidar.raycast import DEFAULT_MATERIAL, EmbreeMesh, Mesh, StaticScene, cast
 
 SCENES_DIR = _FsPath(os.environ.get("SIMLIDAR_SCENES_DIR",
@@ -55,8 +56,9 @@ LIDAR_INVISIBLE_GROUP = 5
 # MuJoCo's infinite planes need an edge; 500 m is beyond every sensor's maximum range from
 # anywhere inside our scenes.
 INFINITE_PLANE_HALF = 500.0
-# Segments around a circle: a radius-r curve is then within r * (1 - cos(pi / 32)) = 0.0048 r
-# of the true surface (1.4 mm on a 0.3 m tree trunk).
+# Segments around a circle of a curved primitive's proxy: rays get exact hits whatever the
+# count; fewer segments only send a few more rays through the shell between proxy and surface
+# (cast again), and a proxy's faces stand at most r (1 / cos(pi / 32) - 1) = 0.0048 r out.
 DEFAULT_SEGMENTS = 32
 # Directions probed to tell whether a sensor sits inside geometry.
 _INSIDE_PROBES = 26
@@ -137,8 +139,16 @@ def _quat_mul(a, b) -> np.ndarray:
     return out
 
 
+_CURVED = {int(mujoco.mjtGeom.mjGEOM_SPHERE): "sphere", int(mujoco.mjtGeom.mjGEOM_CAPSULE): "capsule",
+           int(mujoco.mjtGeom.mjGEOM_CYLINDER): "cylinder",
+           int(mujoco.mjtGeom.mjGEOM_ELLIPSOID): "ellipsoid"}
+
+
 def geom_triangles(model: mujoco.MjModel, geom_id: int, segments: int = DEFAULT_SEGMENTS):
     """The triangles of one geom in the geom's own frame.
+
+    Curved primitives (sphere, capsule, cylinder, ellipsoid) give their circumscribed proxy
+    (simlidar.primitives.proxy_mesh): ray casting replaces hits on it by the exact ones.
 
     Parameters
     ----------
@@ -152,24 +162,16 @@ def geom_triangles(model: mujoco.MjModel, geom_id: int, segments: int = DEFAULT_
     faces : (F, 3) int32, counter-clockwise seen from outside (height fields: from above)
     """
     g = mujoco.mjtGeom
-    kind = model.geom_type[geom_id]
+    kind = int(model.geom_type[geom_id])
     size = model.geom_size[geom_id]
+    if kind in _CURVED:
+        return proxy_mesh(_CURVED[kind], size, segments)
     if kind == g.mjGEOM_PLANE:
         hx, hy = [s if s > 0 else INFINITE_PLANE_HALF for s in size[:2]]
         v = np.array([[-hx, -hy, 0], [hx, -hy, 0], [hx, hy, 0], [-hx, hy, 0]], float)
         return v, np.array([[0, 1, 2], [0, 2, 3]], np.int32)
     if kind == g.mjGEOM_BOX:
         m = trimesh.creation.box(extents=2 * size)
-    elif kind == g.mjGEOM_SPHERE:
-        m = trimesh.creation.uv_sphere(radius=size[0], count=[segments // 2 + 1, segments])
-    elif kind == g.mjGEOM_ELLIPSOID:
-        m = trimesh.creation.uv_sphere(radius=1.0, count=[segments // 2 + 1, segments])
-        m.vertices = m.vertices * size
-    elif kind == g.mjGEOM_CAPSULE:
-        m = trimesh.creation.capsule(height=2 * size[1], radius=size[0],
-                                     count=[segments, segments])
-    elif kind == g.mjGEOM_CYLINDER:
-        m = trimesh.creation.cylinder(radius=size[0], height=2 * size[1], sections=segments)
     elif kind == g.mjGEOM_MESH:
         mid = model.geom_dataid[geom_id]
         va, vn = model.mesh_vertadr[mid], model.mesh_vertnum[mid]
@@ -319,8 +321,12 @@ class Scene:
         name = self._name(mujoco.mjtObj.mjOBJ_GEOM, gid)
         mat = self.model.geom_matid[gid]
         mname = self._name(mujoco.mjtObj.mjOBJ_MATERIAL, mat) if mat >= 0 else DEFAULT_MATERIAL
+        kind = int(self.model.geom_type[gid])
+        exact = ((Primitive(_CURVED[kind], self.model.geom_size[gid].copy(), np.asarray(rotation, float),
+                            np.asarray(translation, float)),) if kind in _CURVED else ())
         return Mesh(v @ rotation.T + translation, f, geom_instance(gid),
-                    int(semantic_from_name(name)), NO_PART, gid, 0, (mname or DEFAULT_MATERIAL,))
+                    int(semantic_from_name(name)), NO_PART, gid, 0, (mname or DEFAULT_MATERIAL,),
+                    0 if exact else -1, exact)
 
     def _build_geometry(self):
         m, d = self.model, mujoco.MjData(self.model)
@@ -384,8 +390,7 @@ class Scene:
         """All geometry (static and dynamic) at the current time as one Mesh, world frame."""
         parts = [self.static_mesh]
         for name, mesh in self.body_meshes.items():
-            r, t = self.body_pose(name)
-            parts.append(mesh.with_vertices(mesh.vertices @ r.T + t))
+            parts.append(mesh.moved(*self.body_pose(name)))
         return Mesh.concatenate(parts)
 
     def ground_height(self, x, y) -> np.ndarray:

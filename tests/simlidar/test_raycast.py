@@ -19,6 +19,7 @@ PRIMITIVES = """
     <geom name="clutter_sphere" type="sphere" pos="-3 1 1" size="0.8"/>
     <geom name="clutter_capsule" type="capsule" pos="0 3 1.2" size="0.4 0.6" euler="30 0 0"/>
     <geom name="clutter_cylinder" type="cylinder" pos="1 -3 0.9" size="0.5 0.8" euler="20 0 15"/>
+    <geom name="clutter_ellipsoid" type="ellipsoid" pos="4 3 1" size="0.6 0.3 0.9" euler="10 20 30"/>
   </worldbody>
 </mujoco>
 """
@@ -44,14 +45,6 @@ def surface_distance(kind, size, p):
     raise AssertionError(kind)
 
 
-def tessellation_sagitta(model, gid, segments):
-    """Largest distance from the geom's triangles to its true surface (sampled densely)."""
-    v, f = geom_triangles(model, gid, segments)
-    w = np.array([(a, b, 8 - a - b) for a in range(9) for b in range(9 - a)], float) / 8
-    pts = np.einsum("sk,fkd->fsd", w, v[f]).reshape(-1, 3)
-    return np.abs(surface_distance(model.geom_type[gid], model.geom_size[gid], pts)).max()
-
-
 @pytest.fixture(scope="module")
 def primitives():
     model = mujoco.MjModel.from_xml_string(PRIMITIVES)
@@ -72,40 +65,45 @@ def test_ranges_agree_with_mujoco_mj_multiray(primitives, origin):
     hits = cast(origin, dirs, 1e3, primitives.static_scene(), threads=2)
     mj_hit = geomid >= 0
     assert mj_hit.sum() > 5000
-    cos_mj = np.abs(np.einsum("ij,ij->i", normal, dirs))
-    clear = mj_hit & (cos_mj > np.cos(np.radians(60)))
+    # Curved primitives are exact (circumscribed proxies plus analytic hits): every ray agrees
+    # with MuJoCo on hit or miss and on the geom, silhouettes and grazing rays included, so
+    # no ray slips past a silhouette to what lies behind.
+    np.testing.assert_array_equal(hits.hit, mj_hit)
+    np.testing.assert_array_equal(hits.geom[mj_hit], geomid[mj_hit])
+    assert np.array_equal(hits.instance[mj_hit], GEOM_INSTANCE_OFFSET + geomid[mj_hit])
     curved = ~np.isin(m.geom_type[np.maximum(geomid, 0)],
-                      [mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_BOX])
-    # Every ray MuJoCo sees hitting a surface squarely hits the same geom here, except rays
-    # through the sliver between a curved edge (a cylinder's rim) and its polygon, which go
-    # past it: they hit later or not at all.
-    other = clear & (hits.geom != geomid)
-    assert np.all(curved[other]) and other.sum() <= 0.002 * clear.sum()
-    assert np.all(hits.range[other] > dist[other])
-    ok = clear & ~other
-    assert np.array_equal(hits.instance[ok], GEOM_INSTANCE_OFFSET + geomid[ok])
-    # Misses agree both ways away from silhouettes (a ray MuJoCo misses is a miss here too:
-    # the tessellation lies inside the true surfaces).
-    assert not hits.hit[~mj_hit].any()
-    same = clear & (hits.geom == geomid)
-    err = hits.range[same] - dist[same]
-    kinds = m.geom_type[geomid[same]]
-    flat = np.isin(kinds, [mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_BOX])
-    # Flat faces: float32 precision (Embree intersects in float32: ~1e-7 relative, a few
-    # ulps of the range plus the float32 rounding of origin and vertices).
-    assert np.all(np.abs(err[flat]) <= 2e-6 * dist[same][flat] + 2e-6)
-    # Curved primitives: the triangles lie inside the true surface, so a hit comes at most
-    # sagitta / cos(incidence) later, and never earlier.
-    for gid in np.unique(geomid[same][~flat]):
-        sel = geomid[same] == gid
-        s = tessellation_sagitta(m, gid, primitives.segments)
-        # 32 segments: an edge's midpoint is r (1 - cos(pi/32)) = 0.0048 r inside a circle;
-        # faces of spheres and capsule caps bulge a little more (0.0055 r, 0.0060 r).
-        assert s < 0.0065 * m.geom_size[gid][0]
-        bound = 1.05 * s / cos_mj[same][sel] + 2e-6 * dist[same][sel] + 2e-6
-        e = err[sel]
-        assert np.all(e <= bound), (gid, e.max(), bound.min())
-        assert np.all(e >= -2e-6 * dist[same][sel] - 2e-6), (gid, e.min())
+                      [mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_BOX]) & mj_hit
+    assert curved.sum() > 200
+    # Ranges: float32 precision everywhere (Embree and our stored ranges are float32: ~1e-7
+    # relative, a few ulps plus the rounding of origin and vertices), far inside the issue's
+    # 2 mm bound on curved primitives.
+    err = np.abs(hits.range[mj_hit] - dist[mj_hit])
+    assert np.all(err <= 2e-6 * dist[mj_hit] + 2e-6), err.max()
+    assert err[curved[mj_hit]].max() < 2e-3
+    # and the surface normals, hence the incidence angles, are the analytic ones
+    cos_mj = np.abs(np.einsum("ij,ij->i", normal[mj_hit], dirs[mj_hit]))
+    np.testing.assert_allclose(np.cos(hits.incidence[mj_hit]), cos_mj, atol=2e-5)
+
+
+def test_proxies_circumscribe_their_primitives(primitives):
+    """Every face plane of a curved primitive's proxy lies outside the true surface."""
+    m = primitives.model
+    from simlidar.primitives import _support, proxy_mesh
+    for gid in range(m.ngeom):
+        kind = {2: "sphere", 3: "capsule", 4: "ellipsoid", 5: "cylinder"}.get(int(m.geom_type[gid]))
+        if kind is None:
+            continue
+        v, f = proxy_mesh(kind, m.geom_size[gid], 12)
+        tri = v[f]
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        offset = np.einsum("ij,ij->i", n, tri[:, 0])
+        assert np.all(offset >= _support(kind, m.geom_size[gid], n) + 0.99e-4), kind
+        # and hugs it: 12 segments put no corner more than about r (1 / cos(pi / 12)^2 - 1)
+        # = 0.072 r out (a triangle of a quad spans a cell's diagonal)
+        if kind != "ellipsoid":
+            out = surface_distance(m.geom_type[gid], m.geom_size[gid], v)
+            assert out.min() > 0 and out.max() < 0.09 * m.geom_size[gid][0] + 2e-4, (kind, out.max())
 
 
 def test_hfield_agrees_with_mujoco_mj_ray():
@@ -287,3 +285,31 @@ def test_bad_input():
         Mesh(np.zeros((3, 3)), [[0, 1, 5]], 1, 1, 1, 1, 0)
     with pytest.raises(ValueError, match="roi"):
         cast(np.zeros(3), np.ones((4, 3)), 1.0, None, [mesh], roi=RoiSelector(np.ones((5, 3))))
+
+
+def test_moving_primitives_are_exact_too():
+    """The lab's rolling ball and pushed cart (dynamic bodies with curved geoms), mid-roll:
+    every ray MuJoCo sees agrees here on hit, geom and range (float32)."""
+    lab = load_scene("lab")
+    lab.step_to(0.8)
+    m, d = lab.model, lab.data
+    for name in ("clutter_ball", "clutter_cart_post"):
+        centre = d.geom_xpos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)]
+        origin = centre + np.array([-2.0, 1.0, 0.6])
+        dirs = centre + 0.3 * fibonacci_directions(4000) - origin  # a cloud around the geom
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        geomid = np.zeros(len(dirs), np.int32)
+        dist = np.zeros(len(dirs))
+        mujoco.mj_multiRay(m, d, origin, dirs.ravel(), None, 1, -1, geomid, dist, None, len(dirs), 1e6)
+        hits = cast(origin, dirs, 1e3, lab.static_scene(), lab.dynamic_targets(), threads=1)
+        mj_hit = geomid >= 0
+        np.testing.assert_array_equal(hits.hit, mj_hit)
+        np.testing.assert_array_equal(hits.geom[mj_hit], geomid[mj_hit])
+        err = np.abs(hits.range - dist)
+        moving = np.isin(geomid, [g for g in range(m.ngeom) if m.body_weldid[m.geom_bodyid[g]] != 0
+                                  and m.geom_type[g] in (2, 3, 4, 5)])
+        assert moving.sum() > 10, name
+        # the moving primitives' ranges: float32 precision
+        assert np.all(err[moving] <= 2e-6 * dist[moving] + 2e-6), (name, err[moving].max())
+        # (flat surfaces hit at grazing angles lose more to float32: not at issue here)
+        assert np.all(err[mj_hit] <= 1e-4), (name, err[mj_hit].max())

@@ -396,6 +396,10 @@ class Capture:
                                    shaped=self._shaped.take(np.repeat(np.arange(n_act), n_sec + 1), vertices=False)
                                    ).reshape(n_act, n_sec + 1, NUM_JOINTS, 3)
                   if n_act else np.zeros((0, n_sec + 1, NUM_JOINTS, 3), np.float32))
+        # Each person's fastest joint over the sweep (m/s), from the sector times' joints:
+        # it sets how finely the rays that reach the person are sliced in time.
+        speed = (np.linalg.norm(np.diff(joints[:, :n_sec], axis=1), axis=-1).max(axis=(1, 2))
+                 / (period / n_sec) if n_sec > 1 else np.zeros(n_act))
         coarse_lo = joints.min(axis=2) - _JOINT_BOX_MARGIN  # (P, S + 1, 3)
         coarse_hi = joints.max(axis=2) + _JOINT_BOX_MARGIN
         truth = list(range(n_act)) if truth_actors is None else sorted(set(truth_actors) | set(visibility_actors))
@@ -462,40 +466,51 @@ class Capture:
                 rays = np.flatnonzero(sector == s)
             if len(rays) == 0:
                 continue
-            if n_sub > 1:
-                # Spread in the sensor frame, where each beam's footprint axes are defined
-                # (horizontal = the scan's azimuth direction), then carried into the world.
-                d_cast = fx.subray_directions(pattern.directions[rays], divergence, n_sub,
-                                              cfg.divergence.pattern,
-                                              rng=PerRayDraws(sub_rng, pattern.n_rays, rays, jitter_draws)
-                                              ).reshape(-1, 3).astype(np.float64) @ r_s.T
-            else:
-                d_cast = pattern.directions[rays].astype(np.float64) @ r_s.T
-            tic = time.perf_counter()
-            needed = [k for k in range(n_act) if len(person_rays[k])]
-            verts_s = self._skin(needed, pose_w[needed, s], trans_w[needed, s])
-            tic = self._tick("posing", tic)
-            people = [EmbreeMesh(self._person_mesh(k, v), deforming=True) for k, v in zip(needed, verts_s)]
-            self.builds += len(people)
-            tic = self._tick("building", tic)
-            hits = cast(o_s, d_cast, sensor.max_range, self._static,
-                        list(self.scene.dynamic_targets()) + people, threads=self.threads)
-            for k in visibility_actors:
-                if look[k] == s:
-                    if k in needed:
-                        v_k, mesh_k, others = verts_s[needed.index(k)], people[needed.index(k)], people
-                    else:
-                        v_k = self._skin([k], pose_w[[k], s], trans_w[[k], s])[0]
-                        mesh_k = EmbreeMesh(self._person_mesh(k, v_k), deforming=True)
-                        others = people + [mesh_k]
-                    seen[k] = self._visibility(v_k, mesh_k, others, o_s)
-            self._tick("casting", tic)
-            rays_cast += len(d_cast)
-            shape = (len(rays), n_sub)
-            table = _reflectivity(hits.material_names)
-            refl = np.where(hits.material >= 0, table[np.maximum(hits.material, 0)], 0.0).astype(np.float32)
-            pieces.append((rays, hits.range.astype(np.float64).reshape(shape), hits.incidence.reshape(shape),
-                           refl.reshape(shape), [getattr(hits, k).reshape(shape) for k in id_keys]))
+            # Rays that may reach people are cast in time slices of the sweep, the people posed
+            # at each slice's own time (the sector's scene, sensor pose and movers otherwise):
+            # a return's person is where it was within half a slice of its firing time, and
+            # the slices run on one grid from the sweep's start, so no sector seam cuts a body.
+            groups = self._slice_groups(rays, person_rays, pattern.time_offset, t0, t_s,
+                                        self._slice_length(person_rays, speed, period, n_sec))
+            main = int(np.argmin([abs(g[1] - t_s) if g[2] else np.inf for g in groups])) if groups else -1
+            dyn = list(self.scene.dynamic_targets())
+            for gi, (rays_g, t_g, needed) in enumerate(groups):
+                if n_sub > 1:
+                    # Spread in the sensor frame, where each beam's footprint axes are defined
+                    # (horizontal = the scan's azimuth direction), then carried into the world.
+                    d_cast = fx.subray_directions(pattern.directions[rays_g], divergence, n_sub,
+                                                  cfg.divergence.pattern,
+                                                  rng=PerRayDraws(sub_rng, pattern.n_rays, rays_g, jitter_draws)
+                                                  ).reshape(-1, 3).astype(np.float64) @ r_s.T
+                else:
+                    d_cast = pattern.directions[rays_g].astype(np.float64) @ r_s.T
+                tic = time.perf_counter()
+                if t_g == t_s:
+                    pose_g, trans_g = pose_w[needed, s], trans_w[needed, s]
+                else:
+                    pose_g, trans_g = self._smpl_at(needed, t_g)
+                verts_s = self._skin(needed, pose_g, trans_g)
+                tic = self._tick("posing", tic)
+                people = [EmbreeMesh(self._person_mesh(k, v), deforming=True) for k, v in zip(needed, verts_s)]
+                self.builds += len(people)
+                tic = self._tick("building", tic)
+                hits = cast(o_s, d_cast, sensor.max_range, self._static, dyn + people, threads=self.threads)
+                for k in visibility_actors:
+                    if look[k] == s and gi == main:
+                        if k in needed:
+                            v_k, mesh_k, others = verts_s[needed.index(k)], people[needed.index(k)], people
+                        else:
+                            v_k = self._skin([k], *self._smpl_at([k], t_g))[0]
+                            mesh_k = EmbreeMesh(self._person_mesh(k, v_k), deforming=True)
+                            others = people + [mesh_k]
+                        seen[k] = self._visibility(v_k, mesh_k, others, o_s)
+                self._tick("casting", tic)
+                rays_cast += len(d_cast)
+                shape = (len(rays_g), n_sub)
+                table = _reflectivity(hits.material_names)
+                refl = np.where(hits.material >= 0, table[np.maximum(hits.material, 0)], 0.0).astype(np.float32)
+                pieces.append((rays_g, hits.range.astype(np.float64).reshape(shape), hits.incidence.reshape(shape),
+                               refl.reshape(shape), [getattr(hits, k).reshape(shape) for k in id_keys]))
 
         # One return per beam, over the beams actually cast (a region of interest is a few
         # hundred of a sweep's 131k).
@@ -559,6 +574,51 @@ class Capture:
             scan = _add_clutter(scan, cfg.clutter, clutter_rng)
         self._tick("effects", tic)
         return scan
+
+    def _smpl_at(self, actors, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """World SMPL pose (K, 24, 3) and trans (K, 3) of the given actors at scene time t."""
+        if not len(actors):
+            return np.zeros((0, NUM_JOINTS, 3)), np.zeros((0, 3))
+        out = [self.actors[k].world_smpl(np.array([t]), self._pelvis_rest[k]) for k in actors]
+        return np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
+
+    def _slice_length(self, person_rays, speed, period: float, n_sec: int) -> float:
+        """Seconds per slice of the rays reaching people in a sector (0: no slicing)."""
+        tol = self.effects.distortion.person_tolerance
+        moving = [speed[k] for k in range(len(person_rays)) if len(person_rays[k])]
+        if not self.effects.distortion.enabled or tol <= 0 or not moving:
+            return 0.0
+        column = period / max(self.sensor.points_per_frame // max(self.sensor.n_rings, 1), 1)
+        fastest = max(moving)
+        return float(np.clip(2.0 * tol / fastest if fastest > 0 else np.inf, column, period / n_sec))
+
+    @staticmethod
+    def _slice_groups(rays, person_rays, time_offset, t0: float, t_s: float, slice_s: float):
+        """The casts of one sector: [(rays (K,), scene time of the people, people to build)].
+
+        Without slices (slice_s = 0): one cast at the sector's time. With them: the rays
+        that point at nobody in one cast at the sector's time, and the others grouped by
+        the slice of the sweep they fire in, ``floor(time_offset / slice_s)``, posed at that
+        slice's mid time.
+        """
+        n_act = len(person_rays)
+        if slice_s <= 0 or not any(len(r) for r in person_rays):
+            return [(rays, t_s, [k for k in range(n_act) if len(person_rays[k])])]
+        near = np.unique(np.concatenate([r for r in person_rays if len(r)]))
+        near = near[np.isin(near, rays, assume_unique=True)]
+        groups = []
+        far = np.setdiff1d(rays, near, assume_unique=True)
+        if len(far):
+            groups.append((far, t_s, []))
+        # (a ray a hair below a slice's edge from float32 rounding counts as on it, as in
+        # effects.sector_of)
+        slot = np.floor(time_offset[near].astype(np.float64) / slice_s + 1e-5).astype(np.int64)
+        for q in np.unique(slot):
+            rays_g = near[slot == q]
+            needed = [k for k in range(n_act)
+                      if len(person_rays[k]) and np.isin(rays_g, person_rays[k], assume_unique=True).any()]
+            groups.append((rays_g, t0 + (q + 0.5) * slice_s, needed))
+        return groups
 
     def _tick(self, stage: str, since: float) -> float:
         now = time.perf_counter()

@@ -270,19 +270,29 @@ class DivergenceConfig:
 
 @dataclass(frozen=True)
 class DistortionConfig:
-    """Motion distortion: the sweep is cut into n_sectors, each posed at its own time.
+    """Motion distortion: the sweep is cut into n_sectors, each posed at its own time (the
+    scene, movers and the sensor), and the rays that may reach people into time slices on
+    one grid from the sweep's start, the people posed at each slice's mid time.
 
-    Off means one sector: the whole frame sees one frozen scene.
+    person_tolerance : metres; a slice lasts ``2 * person_tolerance / v`` (v the fastest
+        joint of the sector's people over the sweep, at least one column, at most the
+        sector), so a person is where it was within person_tolerance of a return's firing
+        time: 1 ms slices for a body part at 6 m/s and 3 mm; one per sector for people who
+        stand still. 0 poses people at their sector's time (the old sectors, with seams).
+
+    Off means one sector and no slices: the whole frame sees one frozen scene.
     """
 
     enabled: bool = True
     # Odd, so that one sector is centred on mid-sweep, where a spinning sensor looks straight
     # ahead and the subject usually stands: no sector seam cuts it there.
     n_sectors: int = 9
+    person_tolerance: float = 0.003
 
     def __post_init__(self) -> None:
         _check_bool("DistortionConfig", "enabled", self.enabled)
         _check("DistortionConfig", "n_sectors", self.n_sectors, 1, 1 << 16, integer=True)
+        _check("DistortionConfig", "person_tolerance", self.person_tolerance, 0.0, 10.0)
 
     @property
     def sectors(self) -> int:

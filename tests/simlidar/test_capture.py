@@ -180,3 +180,38 @@ def test_a_scene_of_people_only_works(body, tmp_path):
     # only the person and the clutter near it: nothing else exists
     assert np.all(person | (scan.semantic == int(Semantic.CLUTTER)))
     np.testing.assert_allclose(np.median(scan.points[person, 0]), 6.0, atol=0.3)
+
+
+def test_people_are_posed_at_their_returns_firing_time(body, street):
+    """A subject crossing at 6 m/s, 8 m to the sensor's left, against the exact slow twin (the
+    subject posed per column, when an Ouster column fires): 3 mm slices keep the returns within
+    a few mm, the old 9 sectors were off by centimetres, and the sector count no longer matters."""
+    street.step_to(0.0)
+    r, o = street.sensor_pose("lidar_tripod")
+    actors = [Actor(_standing(body, o[:2] + 8.0 * r[:2, 1], velocity=6.0 * r[:2, 0]), 1)]
+    sensor = get_sensor("ouster-os1-128")
+
+    def points(n_sectors, tolerance):
+        cap = Capture(street, sensor, body, actors, mount="lidar_tripod", effects=fx.EffectsConfig(
+            distortion=fx.DistortionConfig(n_sectors=n_sectors, person_tolerance=tolerance)))
+        s = cap.capture(0, np.random.default_rng(0), roi_only=True)
+        m = s.instance == 1
+        return {(int(a), int(b)): p for a, b, p in zip(s.ring[m], s.column[m], s.points[m])}
+
+    def error(a, b):
+        keys = a.keys() & b.keys()
+        assert len(keys) > 0.9 * len(a) > 80
+        return np.array([np.linalg.norm(a[k] - b[k]) for k in keys])
+
+    twin = points(9, 1e-9)  # slices of one column
+    sliced = points(9, 0.003)
+    e = error(twin, sliced)
+    assert np.median(e) < 1e-3 and np.quantile(e, 0.95) < 5e-3
+    e_old = error(twin, points(9, 0.0))
+    assert np.median(e_old) > 3e-3 and np.quantile(e_old, 0.95) > 0.03
+    # one grid of slices from the sweep's start, whatever the sectors (a still sensor); the
+    # slice length comes from the joints' speed between sector times: equal to 0.1 mm
+    other = points(17, 0.003)
+    assert other.keys() == sliced.keys()
+    for k in other:
+        np.testing.assert_allclose(other[k], sliced[k], atol=1e-4)

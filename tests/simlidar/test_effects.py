@@ -13,7 +13,7 @@ from simlidar.effects import (ClutterConfig, DivergenceConfig, DropoutConfig, Ef
                               effects_from_dict, effects_preset, effects_to_dict, keep_probability,
                               sector_of, sector_times, subray_directions)
 from simlidar.labels import Semantic
-from simlidar.sensors import get_sensor
+from simlidar.sensors import channel_offsets, get_sensor
 
 SENSOR = get_sensor("ouster-os1-128")
 
@@ -129,11 +129,12 @@ def test_noise_sample_std_matches_sigma():
         assert np.std(out - rr) == pytest.approx(0.01 + 5e-4 * rr, rel=0.03)
 
 
-def test_noise_uses_datasheet_sigma_through_apply():
+def test_linear_noise_uses_datasheet_sigma_through_apply():
     n = 100_000
     r = np.full(n, 60.0, dtype=np.float32)
     out = apply_point_effects(r, np.zeros(n), np.full(n, 0.5), np.zeros(n, int),
-                              only(noise=NoiseConfig()), np.random.default_rng(2), sensor=SENSOR)
+                              only(noise=NoiseConfig(model="linear")), np.random.default_rng(2),
+                              sensor=SENSOR)
     expected = SENSOR.range_sigma + SENSOR.range_sigma_per_m * 60.0  # 2.25 cm
     assert np.std(out.ranges.astype(np.float64) - 60.0) == pytest.approx(expected, rel=0.03)
 
@@ -142,7 +143,8 @@ def test_ring_bias_is_constant_across_frames():
     n = 20_000
     ring = np.arange(n) % SENSOR.n_rings
     r = np.full(n, 30.0)
-    cfg = only(noise=NoiseConfig(sigma=0.0, sigma_per_m=0.0, bias_sigma=0.01, bias_seed=7))
+    cfg = only(noise=NoiseConfig(model="linear", sigma=0.0, sigma_per_m=0.0, bias_sigma=0.01,
+                                 bias_seed=7))
     frames = [apply_point_effects(r, np.zeros(n), np.full(n, 0.5), ring, cfg,
                                   np.random.default_rng(seed), sensor=SENSOR).ranges - r
               for seed in (1, 2)]
@@ -152,7 +154,8 @@ def test_ring_bias_is_constant_across_frames():
     assert 0.005 < np.std(bias) < 0.015 and len(np.unique(bias)) == SENSOR.n_rings
     assert not np.allclose(bias, fx.ring_bias(SENSOR.n_rings, 0.01, 8))
     # with noise on too, the per-ring mean error converges to the bias
-    cfg = only(noise=NoiseConfig(sigma=0.02, sigma_per_m=0.0, bias_sigma=0.01, bias_seed=7))
+    cfg = only(noise=NoiseConfig(model="linear", sigma=0.02, sigma_per_m=0.0, bias_sigma=0.01,
+                                 bias_seed=7))
     err = apply_point_effects(np.full(n * 10, 30.0), np.zeros(n * 10), np.full(n * 10, 0.5),
                               np.arange(n * 10) % 128, cfg, np.random.default_rng(3),
                               sensor=SENSOR).ranges - 30.0
@@ -193,7 +196,7 @@ def test_detection_is_one_half_at_the_reference_and_falls_off():
 
 def test_dropout_rate_grows_with_range_and_incidence():
     n = 50_000
-    cfg = only(dropout=DropoutConfig(base_rate=0.05, reference_range_fraction=0.25))
+    cfg = only(dropout=DropoutConfig(base_rate=0.05, range_scale=0.25))
     rng = np.random.default_rng(4)
 
     def rate(r, inc):
@@ -205,7 +208,7 @@ def test_dropout_rate_grows_with_range_and_incidence():
     assert abs(near - 0.05) < 0.01 and near < mid < far
     assert rate(40.0, 0.0) < rate(40.0, 1.0) < rate(40.0, 1.4)
     # the expectation is the configured keep probability
-    p = keep_probability(np.array([40.0]), np.array([1.0]), np.array([0.3]), cfg.dropout, 120.0)
+    p = keep_probability(np.array([40.0]), np.array([1.0]), np.array([0.3]), cfg.dropout, SENSOR)
     assert rate(40.0, 1.0) == pytest.approx(1 - p[0], abs=4 * np.sqrt(0.25 / n))
 
 
@@ -286,6 +289,51 @@ def test_subrays_lie_in_the_beam_cone(pattern):
                                    atol=1e-6)
     with pytest.raises(ValueError, match="pattern"):
         subray_directions(d, div, 3, "spiral")
+
+
+@pytest.mark.parametrize("name", ["livox-avia", "velodyne-vlp16"])
+@pytest.mark.parametrize("pattern", ["ring", "jitter"])
+def test_elliptical_footprint_is_oriented_per_beam(name, pattern):
+    """Each sub-ray's offset, split along the beam's horizontal axis u (perpendicular to the
+    beam and to z) and its vertical axis v, lies in the datasheet's ellipse; the ring's own
+    sub-rays lie on it."""
+    sensor = get_sensor(name)
+    h, v = sensor.divergence_axes
+    assert (h, v) == ((0.03 * np.pi / 180, 0.28 * np.pi / 180) if name == "livox-avia"
+                      else (3.0e-3, 1.5e-3))
+    d = sensor.pattern().directions[::501].astype(np.float64)
+    sub = subray_directions(d, sensor.divergence_axes, 9, pattern,
+                            np.random.default_rng(1)).astype(np.float64)
+    u = np.cross(d, [0.0, 0.0, 1.0])
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    w = np.cross(d, u)
+    off_u = np.arctan2(np.einsum("rsk,rk->rs", sub, u), np.einsum("rsk,rk->rs", sub, d))
+    off_v = np.arctan2(np.einsum("rsk,rk->rs", sub, w), np.einsum("rsk,rk->rs", sub, d))
+    rho = np.hypot(off_u / (h / 2), off_v / (v / 2))
+    assert rho.max() <= 1.0 + 1e-3
+    if pattern == "ring":
+        np.testing.assert_allclose(rho[:, 1:], 1.0, atol=2e-3)
+        # the long axis reaches its half-angle, the short one its own
+        assert np.abs(off_u).max() == pytest.approx(h / 2, rel=1e-3)
+        assert np.abs(off_v).max() == pytest.approx(v / 2, rel=1e-3)
+    else:
+        # uniform over the ellipse: a quarter of the draws inside the half-size ellipse
+        assert np.mean(rho < 0.5) == pytest.approx(0.25, abs=0.05)
+
+
+def test_circular_divergence_is_a_number_or_two_equal_axes():
+    d = SENSOR.pattern().directions[::301]
+    np.testing.assert_allclose(subray_directions(d, 0.004, 5), subray_directions(d, (0.004, 0.004), 5),
+                               atol=1e-7)
+    with pytest.raises(ValueError, match="divergence"):
+        subray_directions(d, (0.001, 0.002, 0.003), 5)
+
+
+def test_avia_channels_span_its_repetitive_band():
+    avia = get_sensor("livox-avia")
+    offsets = channel_offsets(avia)
+    assert len(offsets) == 6
+    assert np.degrees(offsets.max() - offsets.min()) == pytest.approx(4.5)
 
 
 def test_jitter_needs_an_rng():
@@ -526,7 +574,8 @@ def test_effects_yaml_round_trip(name, tmp_path):
 BAD_CONFIGS = [
     ("noise", "scale", -1.0), ("noise", "sigma", float("nan")), ("noise", "bias_seed", 1.5),
     ("noise", "enabled", "yes"), ("dropout", "base_rate", 1.5), ("dropout", "softness", 0.0),
-    ("dropout", "reference_reflectivity", 0.0), ("intensity", "reference_range", -5.0),
+    ("dropout", "range_scale", 0.0), ("intensity", "reference_range", -5.0),
+    ("noise", "model", "gaussian"),
     ("divergence", "n_sub", 0), ("divergence", "pattern", "spiral"),
     ("divergence", "mode", "median"), ("distortion", "n_sectors", 0),
     ("clutter", "ball_probability", 2.0), ("clutter", "ball_max_points", 0),

@@ -8,10 +8,11 @@ Command line::
 Windows are cut as the run cut its validation windows (``config.window``, non-overlapping, the
 same normalisation; point sampling from a fixed seed, so scores repeat). Rows of the table:
 
-- the model (``lidarcap`` / ``lidarcap-transformer``): joints by forward kinematics of the
+- the model (``lidarcap`` / ``lidarcap-transformer`` / ``bmlicap``): joints by forward kinematics of the
   predicted rotations with the ground-truth betas (the model predicts no shape, as LiDARCap),
   placed at the regressed root;
-- ``<model> (regressed joints)``: the temporal model's joint head, before the IK (no mesh, no PVE);
+- ``<model> (regressed joints)``: the temporal model's joint head (bmlicap: the aggregator's finest
+  fused level), before the IK (no mesh, no PVE);
 - ``trivial (mean pose at centroid)``: the mean training pose (stored in the checkpoint), with
   the ground-truth betas, its pelvis at each frame's point centroid.
 
@@ -41,7 +42,8 @@ import torch
 
 from bmlicap import data as bdata
 from bmlicap import metrics
-from bmlicap.baselines import LiDARCap, trivial_joints
+from bmlicap.baselines import trivial_joints
+from bmlicap.models import build_model
 from bmlicap.checkpoint import load_checkpoint, load_state_strict
 from bmlicap.configs import from_dict
 from bmlicap.ik import forward_kinematics
@@ -58,14 +60,14 @@ COLUMNS = (("method", "method"), ("sequence", "sequence"), ("windows", "windows"
 TRIVIAL = "trivial (mean pose at centroid)"
 
 
-def load_model(path, device="cpu") -> tuple[LiDARCap, TrainConfig, dict]:
+def load_model(path, device="cpu") -> tuple[torch.nn.Module, TrainConfig, dict]:
     """(network in eval mode, its TrainConfig, the checkpoint dict) from a training checkpoint."""
     ckpt = load_checkpoint(path, kind="train")
     try:
         cfg = from_dict(TrainConfig, ckpt["config"])
     except (KeyError, ValueError) as e:
         raise ValueError(f"{path}: its configuration does not fit this code ({e})") from None
-    net = LiDARCap(cfg.net)
+    net = build_model(cfg.net)
     load_state_strict(net, ckpt["model"], str(path))
     return net.to(device).eval(), cfg, ckpt
 

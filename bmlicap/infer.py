@@ -65,6 +65,7 @@ import torch
 
 from bmlicap import data as bdata
 from bmlicap.baselines import LiDARCap, LiDARCapOutput
+from bmlicap.models import max_window
 from bmlicap.pointcloud_io import list_frames, read_points
 from bmlicap.cli import run_command
 
@@ -194,9 +195,9 @@ class StreamingInference:
                  normalise: str = "centroid", seed: int = 0):
         if window < 1:
             raise ValueError(f"window is {window}, expected >= 1")
-        net = pred.net
-        if net.cfg.temporal == "transformer" and window > net.cfg.max_frames:
-            raise ValueError(f"window is {window}, the transformer's max_frames is {net.cfg.max_frames}")
+        longest = max_window(pred.net.cfg)
+        if longest is not None and window > longest:
+            raise ValueError(f"window is {window}, the network takes at most {longest} frames")
         window_center([], normalise)  # check the mode
         self.pred, self.W, self.P, self.sampling, self.normalise = pred, window, points, sampling, normalise
         self.seed = seed
@@ -235,7 +236,7 @@ class StreamingInference:
         xyz[empty] = 0.0  # a placeholder frame's centres sit at the window centre, as in batch mode
         f = self.pred.net.encoder.head(xyz, torch.stack([b[2] for b in self.buffer]))  # (W, D)
         out = self.pred.net.decode(f[None])  # (1, W, ...)
-        last = LiDARCapOutput(*(x[:, -1:] for x in out))
+        last = LiDARCapOutput(*(x[:, -1:] for x in out[:5]))  # bmlicap's output has more fields
         res = self.pred.to_smpl(last, c[None])
         return {k: v[0, 0] for k, v in res.items()}
 
@@ -315,8 +316,9 @@ def run(args) -> list[pathlib.Path]:
         raise ValueError(f"--window is {T}, expected >= 1")
     if args.stride is not None and args.stride < 1:
         raise ValueError(f"--stride is {args.stride}, expected >= 1")
-    if cfg.net.temporal == "transformer" and T > cfg.net.max_frames:
-        raise ValueError(f"--window is {T}, the transformer's max_frames is {cfg.net.max_frames}")
+    longest = max_window(cfg.net)
+    if longest is not None and T > longest:
+        raise ValueError(f"--window is {T}, the {cfg.model} network takes at most {longest} frames")
     window_center([], cfg.window.normalise)
     seqs = _read_input(args.input, args.fps)
     body = load_body()

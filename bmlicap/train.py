@@ -1,8 +1,8 @@
-"""Train LiDARCap (or its transformer variant) on windows of one or several datasets.
+"""Train LiDARCap, its transformer variant (Base) or BMLiCap on windows of one or several datasets.
 
 Command line::
 
-    python -m bmlicap.train --model lidarcap|lidarcap-transformer --config small|paper|FILE.yaml
+    python -m bmlicap.train --model lidarcap|lidarcap-transformer|bmlicap --config small|paper|paper32|FILE.yaml
         --data A.h5 [--data B.h5:0.3 ...] [--val V.h5 ...] [--init-encoder ENC.pt] --out runs/X
         [--epochs N] [--max-minutes M] [--stop-after E] [--resume] [--seed S] [--set KEY=VALUE ...]
         [--device cpu|cuda] [--quiet]
@@ -26,6 +26,9 @@ Command line::
   result is the same as a run never stopped. A flag that contradicts the stored run is refused.
 - ``--max-minutes M``: stop after the step that passes M minutes (the schedule still spans
   ``optim.epochs``; ``--resume`` finishes it). ``--stop-after E``: stop after epoch E (1-based).
+- ``--model bmlicap`` (``bmlicap.model``, sizes small / paper / paper32): the loss is
+  ``bmlicap.losses.bmlicap_loss`` (logged terms motion, theta, fk, joints in place of rot, fk,
+  joints); ``window.frames`` must equal ``net.frames``, the window its schedule spans.
 - Mixed precision (bfloat16 autocast, float16 with a gradient scaler where bf16 is missing) on
   CUDA only; gradient clipping by global norm.
 - Under ``torchrun`` with ``WORLD_SIZE > 1``: DistributedDataParallel (NCCL on GPUs, Gloo on
@@ -52,10 +55,12 @@ import torch
 
 from bmlicap import data as bdata
 from bmlicap.augment import AugmentConfig, Augment
-from bmlicap.baselines import MODELS, SIZES, LiDARCap, LiDARCapConfig, make_config, mean_pose
+from bmlicap.baselines import LiDARCap, LiDARCapConfig, mean_pose
+from bmlicap.model import BMLiCapConfig
+from bmlicap.models import MODELS, SIZES, build_model, make_config
 from bmlicap.checkpoint import load_checkpoint, load_state_strict, save_checkpoint
 from bmlicap.configs import diff, from_dict, load_yaml, override, to_dict
-from bmlicap.losses import LossConfig, lidarcap_loss
+from bmlicap.losses import BMLiCapLossConfig, LossConfig, bmlicap_loss, lidarcap_loss
 from bmlicap.cli import run_command
 
 __all__ = ["OptimConfig", "TrainConfig", "preset", "parse_data_spec", "split_sequences", "keep_observed",
@@ -100,10 +105,10 @@ class OptimConfig:
 class TrainConfig:
     """Everything a run depends on besides data paths and seed (both recorded beside it).
 
-    model : "lidarcap" | "lidarcap-transformer"; size : the preset it started from
-    net : the network; window : how windows are cut (``window.stride`` for training windows;
+    model : "lidarcap" | "lidarcap-transformer" | "bmlicap"; size : the preset it started from
+    net : the network (``LiDARCapConfig``, or ``BMLiCapConfig`` for bmlicap); window : how windows are cut (``window.stride`` for training windows;
         validation always uses non-overlapping ones); augment : training augmentation or None
-    loss, optim : see their classes
+    loss, optim : see their classes (``loss``: ``BMLiCapLossConfig`` for bmlicap)
     val_fraction : share of each dataset's sequences held out when no ``--val`` is given
     samples_per_epoch : windows drawn per epoch (None: as many as the training sets hold)
     min_observed : training windows need at least this share of frames with measured points (a
@@ -113,10 +118,10 @@ class TrainConfig:
     """
     model: str = "lidarcap"
     size: str = "small"
-    net: LiDARCapConfig = field(default_factory=LiDARCapConfig)
+    net: LiDARCapConfig | BMLiCapConfig = field(default_factory=LiDARCapConfig)
     window: bdata.WindowConfig = field(default_factory=bdata.WindowConfig)
     augment: AugmentConfig | None = field(default_factory=AugmentConfig)
-    loss: LossConfig = field(default_factory=LossConfig)
+    loss: LossConfig | BMLiCapLossConfig = field(default_factory=LossConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     val_fraction: float = 0.15
     samples_per_epoch: int | None = None
@@ -127,6 +132,13 @@ class TrainConfig:
             raise ValueError(f"model is {self.model!r}, expected one of {MODELS}")
         if not 0 <= self.val_fraction < 1:
             raise ValueError(f"val_fraction is {self.val_fraction}, expected in [0, 1)")
+        bml = self.model == "bmlicap"
+        if bml != isinstance(self.net, BMLiCapConfig) or bml != isinstance(self.loss, BMLiCapLossConfig):
+            raise ValueError(f"model {self.model!r} needs net and loss of its own kind (got "
+                             f"{type(self.net).__name__}, {type(self.loss).__name__})")
+        if bml and self.window.frames != self.net.frames:
+            raise ValueError(f"window.frames is {self.window.frames}, the bmlicap schedule spans net.frames "
+                             f"{self.net.frames}")
 
 
 def preset(model: str = "lidarcap", size: str = "small") -> TrainConfig:
@@ -134,9 +146,17 @@ def preset(model: str = "lidarcap", size: str = "small") -> TrainConfig:
 
     paper: REFERENCE.md section 3 (16 frames of 512 points, batch 8, lr 1e-4, weight decay 1e-4,
     200 epochs; AdamW in place of Adam). small: 16 frames of 256 points, windows every 4 frames,
-    batch 8, lr 1e-3, 30 epochs, sized for 2 CPU cores.
+    batch 8, lr 1e-3, 30 epochs, sized for 2 CPU cores. bmlicap: the same small training as the
+    baselines; paper and paper32 (32-frame windows) as section 4.1 (AdamW, lr 2.5e-4, 50 epochs).
     """
     net = make_config(model, size)
+    if model == "bmlicap":
+        loss = BMLiCapLossConfig()
+        if size == "small":
+            return TrainConfig(model=model, size=size, net=net, window=bdata.WindowConfig(16, 4, 256), loss=loss,
+                               optim=OptimConfig(lr=1e-3, weight_decay=1e-4, batch_size=8, epochs=30, warmup_steps=20))
+        return TrainConfig(model=model, size=size, net=net, window=bdata.WindowConfig(net.frames, None, 512),
+                           loss=loss, optim=OptimConfig(lr=2.5e-4, weight_decay=1e-4, batch_size=8, epochs=50))
     if size == "paper":
         return TrainConfig(model=model, size=size, net=net, window=bdata.WindowConfig(16, None, 512),
                            optim=OptimConfig(lr=1e-4, weight_decay=1e-4, batch_size=8, epochs=200))
@@ -236,6 +256,18 @@ def build_datasets(cfg: TrainConfig, data_specs, val_paths, seed: int, log=print
 
 
 # ----------------------------------------------------------------------------- model pieces
+
+def loss_terms(cfg: TrainConfig) -> tuple[str, ...]:
+    """Names of the loss terms the run logs, in order."""
+    return ("motion", "theta", "fk", "joints") if cfg.model == "bmlicap" else ("rot", "fk", "joints")
+
+
+def compute_loss(net, out, gt: dict, cfg: TrainConfig, body=None):
+    """The model's training loss: (total, terms) of ``lidarcap_loss`` or ``bmlicap_loss``."""
+    if cfg.model == "bmlicap":
+        return bmlicap_loss(out, gt, net.targets(gt["joints"]), cfg.loss, body=body)
+    return lidarcap_loss(out, gt, cfg.loss, body=body)
+
 
 def model_joints(out, betas: torch.Tensor, body=None) -> torch.Tensor:
     """Joints of the predicted rotations (forward kinematics with ``betas`` (B, T, 10)), their root
@@ -338,7 +370,7 @@ def _broadcast_float(x: float, world: int, device) -> float:
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m bmlicap.train", description=__doc__.split("\n\n")[0])
     p.add_argument("--model", choices=MODELS, default=None, help="network (default lidarcap)")
-    p.add_argument("--config", default=None, help="small | paper | a YAML file (default small)")
+    p.add_argument("--config", default=None, help="small | paper | paper32 (bmlicap) | a YAML file (default small)")
     p.add_argument("--data", action="append", default=[], help="PATH[:RATIO], repeatable")
     p.add_argument("--val", action="append", default=[], help="validation file(s); default: held-out sequences")
     p.add_argument("--init-encoder", default=None, help="encoder checkpoint (bmlicap.pretrain) to start from")
@@ -443,7 +475,7 @@ def run(args, log=print) -> dict:
 
     from simlidar.body import load_body
     body = load_body()
-    net = LiDARCap(cfg.net).to(device)
+    net = build_model(cfg.net).to(device)
     if init_encoder and resume_ckpt is None:
         _load_encoder(net, init_encoder, enc_ckpt)
         log(f"encoder initialised from {init_encoder}")
@@ -458,7 +490,8 @@ def run(args, log=print) -> dict:
     mbetas = torch.from_numpy(np.concatenate([s.betas for s in train_seqs]).mean(0))
 
     epoch, batch0, global_step, best = 0, 0, 0, float("inf")
-    sums, count = {"loss": 0.0, "rot": 0.0, "fk": 0.0, "joints": 0.0}, 0  # the epoch's running loss sums
+    terms_names = loss_terms(cfg)
+    sums, count = dict.fromkeys(("loss",) + terms_names, 0.0), 0  # the epoch's running loss sums
     if resume_ckpt is not None:
         load_state_strict(net, resume_ckpt["model"], f"{last_path}")
         opt.load_state_dict(resume_ckpt["optimizer"])
@@ -508,7 +541,7 @@ def run(args, log=print) -> dict:
             "mean_pose": mpose, "mean_betas": mbetas, "partial": {"sums": dict(sums), "count": count}})
 
     log_path = out_dir / "log.csv"
-    fields = ["epoch", "step", "lr", "loss", "rot", "fk", "joints", "val_mpjpe_mm", "minutes"]
+    fields = ["epoch", "step", "lr", "loss", *terms_names, "val_mpjpe_mm", "minutes"]
     if main_rank and not log_path.exists():
         with open(log_path, "w", newline="") as f:
             csv.writer(f).writerow(fields)
@@ -527,7 +560,7 @@ def run(args, log=print) -> dict:
         idx = idx[:len(idx) - len(idx) % world][rank::world]  # every rank takes as many steps (DDP syncs each)
         batches = [idx[a:a + B] for a in range(0, len(idx), B)]
         if batch0 == 0:
-            sums, count = {"loss": 0.0, "rot": 0.0, "fk": 0.0, "joints": 0.0}, 0
+            sums, count = dict.fromkeys(("loss",) + terms_names, 0.0), 0
         bar = tqdm(total=len(batches), initial=batch0, desc=f"epoch {epoch + 1}/{cfg.optim.epochs}",
                    disable=True if (args.quiet or not main_rank) else None, leave=False)
         for k in range(batch0, len(batches)):
@@ -535,7 +568,7 @@ def run(args, log=print) -> dict:
             with torch.autocast(device.type, dtype=amp_dtype, enabled=amp):
                 out = model(b["points"].to(device, non_blocking=True))
             gt = {key: b[key].to(device) for key in ("pose", "betas", "joints")}
-            loss, terms = lidarcap_loss(out, gt, cfg.loss, body=body)
+            loss, terms = compute_loss(net, out, gt, cfg, body)
             opt.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
             if cfg.optim.clip_grad > 0:
@@ -569,8 +602,8 @@ def run(args, log=print) -> dict:
         minutes = (time.monotonic() - t0) / 60.0
         if main_rank:
             means = {key: v / max(count, 1) for key, v in sums.items()}
-            row = [epoch, global_step, sched.get_last_lr()[0], means["loss"], means["rot"], means["fk"],
-                   means["joints"], val, round(minutes, 3)]
+            row = [epoch, global_step, sched.get_last_lr()[0], means["loss"], *(means[t] for t in terms_names),
+                   val, round(minutes, 3)]
             with open(log_path, "a", newline="") as f:
                 csv.writer(f).writerow(row)
             if tb is not None:
@@ -583,9 +616,9 @@ def run(args, log=print) -> dict:
                 best = val if improved else best
                 checkpoint(out_dir / "best.pt", epoch, 0, val)
             checkpoint(last_path, epoch, 0, val)
-            log(f"epoch {epoch}/{cfg.optim.epochs}  loss {means['loss']:.4f} (rot {means['rot']:.4f} fk "
-                f"{means['fk']:.5f} joints {means['joints']:.5f})  val MPJPE {val:.1f} mm  best {best:.1f} mm  "
-                f"{minutes:.1f} min")
+            parts = " ".join(f"{t} {means[t]:.5f}" for t in terms_names)
+            log(f"epoch {epoch}/{cfg.optim.epochs}  loss {means['loss']:.4f} ({parts})  val MPJPE {val:.1f} mm  "
+                f"best {best:.1f} mm  {minutes:.1f} min")
         if args.stop_after is not None and epoch >= args.stop_after and epoch < cfg.optim.epochs:
             log(f"stopped after epoch {epoch} (--stop-after); --resume continues")
             stopped = True

@@ -35,6 +35,11 @@ def _convert(hint, value, where: str):
         if value is None and type(None) in args:
             return None
         errors = []
+        if isinstance(value, dict):
+            # a union of dataclasses: try the one naming most of the keys first, so its error is the one reported
+            def fit(a):
+                return -len(set(value) & {f.name for f in dataclasses.fields(a)}) if dataclasses.is_dataclass(a) else 0
+            args = tuple(sorted(args, key=fit))
         for a in args:
             if a is type(None):
                 continue

@@ -48,6 +48,10 @@ the temporal model; the outputs equal the batch model's for the last frame of ea
 to float tolerance (not bit for bit: FPS and ball query see the points shifted by another
 centre, which changes float rounding only).
 
+``--attention OUT.png`` (bmlicap only): also draws the Time-scale Motion Transformer's attention
+for the window of the run's frames starting at ``--attention-start`` of sequence
+``--attention-sequence`` (``bmlicap.attention``).
+
 Bad input: one line on stderr and exit status 2.
 """
 from __future__ import annotations
@@ -297,6 +301,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=float, default=10.0, help="frames per second of a folder of frames (default 10)")
     p.add_argument("--seed", type=int, default=0, help="point sampling seed")
     p.add_argument("--device", choices=("cpu", "cuda"), default=None)
+    p.add_argument("--attention", default=None, metavar="OUT.png",
+                   help="bmlicap: also draw the TMT's attention for one window (the paper's Fig. 8)")
+    p.add_argument("--attention-sequence", type=int, default=0, help="which sequence of --input (index, default 0)")
+    p.add_argument("--attention-start", type=int, default=0, help="first frame of that window (default 0)")
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -320,7 +328,14 @@ def run(args) -> list[pathlib.Path]:
     if longest is not None and T > longest:
         raise ValueError(f"--window is {T}, the {cfg.model} network takes at most {longest} frames")
     window_center([], cfg.window.normalise)
+    if args.attention is not None:
+        if cfg.model != "bmlicap":
+            raise ValueError(f"--attention: the checkpoint is a {cfg.model} run; only bmlicap has a TMT to draw")
+        if not str(args.attention).lower().endswith(".png"):
+            raise ValueError(f"--attention {args.attention}: expected a .png file name")
     seqs = _read_input(args.input, args.fps)
+    if args.attention is not None:
+        _draw_attention(args, net, cfg, seqs, device)
     body = load_body()
     pred = Predictor(net, ckpt["mean_betas"].float().numpy(), body, device)
     out_dir = pathlib.Path(args.out)
@@ -351,6 +366,30 @@ def run(args) -> list[pathlib.Path]:
             print(f"{name}: {len(frames)} frames -> {path}" + (f" (+ meshes in {out_dir / (stem + '_meshes')})"
                                                               if args.meshes else ""), file=sys.stderr)
     return written
+
+
+def _draw_attention(args, net, cfg, seqs, device) -> None:
+    """``--attention``: the TMT's attention on the window of ``cfg.net.frames`` frames from
+    ``--attention-start`` of sequence ``--attention-sequence`` (points drawn as batch mode draws them)."""
+    from bmlicap.attention import draw_attention
+
+    k, a, T = args.attention_sequence, args.attention_start, cfg.net.frames
+    if not 0 <= k < len(seqs):
+        raise ValueError(f"--attention-sequence is {k}, expected 0..{len(seqs) - 1}")
+    name, _, clouds = seqs[k]
+    if not 0 <= a <= len(clouds) - T:
+        raise ValueError(f"--attention-start is {a}, expected 0..{len(clouds) - T} (sequence {name!r} has "
+                         f"{len(clouds)} frames, the window {T})")
+    rng = np.random.default_rng(args.seed)
+    frames = [prepare_frame(c, cfg.window.points, rng, cfg.window.sampling) for c in clouds][a:a + T]
+    pts, _ = window_points(frames, cfg.window.normalise)
+    maps = net.attention_maps(torch.from_numpy(pts)[None].to(device))[:, 0].cpu()  # (layers, H, N, N)
+    seen = np.mean([not f.empty for f in frames])
+    draw_attention(maps, T, cfg.net.schedule, args.attention,
+                   title=f"{name}, frames {a}-{a + T - 1}, {np.mean([len(f.raw) for f in frames]):.0f} points/frame, "
+                         f"{seen:.0%} of frames observed")
+    if not args.quiet:
+        print(f"attention of {name} frames {a}-{a + T - 1} -> {args.attention}", file=sys.stderr)
 
 
 def main(argv=None) -> int:

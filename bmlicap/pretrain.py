@@ -4,8 +4,8 @@ body-part segmentation from simlidar's labels, saving an encoder checkpoint that
 
 Command line::
 
-    python -m bmlicap.pretrain --data A.h5 [--data B.h5 ...] --out runs/P [--encoder small|paper]
-        [--points 256] [--epochs 10] [--batch-size 32] [--lr 1e-3] [--seg-weight 0.1]
+    python -m bmlicap.pretrain --data A.h5 [--data B.h5 ...] --out runs/P [--encoder small|paper|paper32]
+        [--model lidarcap|lidarcap-transformer|bmlicap] [--points 256] [--epochs 10] [--batch-size 32] [--lr 1e-3] [--seg-weight 0.1]
         [--max-minutes M] [--seed 0] [--quiet]
 
 Data: simlidar dataset files only (they carry ``body_part``). Each frame with measured points is
@@ -39,7 +39,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from bmlicap.baselines import make_config
+from bmlicap.models import MODELS, make_config
 from bmlicap.checkpoint import save_checkpoint
 from bmlicap.configs import to_dict
 from bmlicap.pointnet2 import PointNet2Config, PointNet2Encoder
@@ -53,7 +53,8 @@ NUM_PARTS = NUM_JOINTS + 1  # SMPL parts, then "off the body"
 
 @dataclass(frozen=True)
 class PretrainConfig:
-    encoder: str = "small"  # "small" | "paper": the encoder of that LiDARCap configuration
+    encoder: str = "small"  # "small" | "paper" (| "paper32" for bmlicap): the encoder of that configuration
+    model: str = "lidarcap"  # whose configuration (bmlicap.models): the encoder train --model uses
     points: int = 256
     epochs: int = 10
     batch_size: int = 32
@@ -63,7 +64,7 @@ class PretrainConfig:
     jitter: float = 0.01  # metres
 
     def encoder_config(self) -> PointNet2Config:
-        return make_config("lidarcap", self.encoder).encoder
+        return make_config(self.model, self.encoder).encoder
 
 
 class FrameSet:
@@ -147,7 +148,9 @@ def _parser():
     p.add_argument("--data", action="append", required=True, help="simlidar dataset file, repeatable")
     p.add_argument("--out", required=True)
     d = PretrainConfig()
-    p.add_argument("--encoder", choices=("small", "paper"), default=d.encoder)
+    p.add_argument("--encoder", choices=("small", "paper", "paper32"), default=d.encoder,
+                   help="the encoder of this size of --model (paper32: bmlicap only)")
+    p.add_argument("--model", choices=MODELS, default=d.model, help="the model whose encoder to pretrain")
     p.add_argument("--points", type=int, default=d.points)
     p.add_argument("--epochs", type=int, default=d.epochs)
     p.add_argument("--batch-size", type=int, default=d.batch_size)
@@ -160,8 +163,9 @@ def _parser():
 
 
 def run(args) -> dict:
-    cfg = PretrainConfig(encoder=args.encoder, points=args.points, epochs=args.epochs, batch_size=args.batch_size,
-                         lr=args.lr, seg_weight=args.seg_weight)
+    cfg = PretrainConfig(encoder=args.encoder, model=args.model, points=args.points, epochs=args.epochs,
+                         batch_size=args.batch_size, lr=args.lr, seg_weight=args.seg_weight)
+    cfg.encoder_config()  # an unknown size of that model fails here, before any output
     if cfg.points < 1 or cfg.epochs < 1 or cfg.batch_size < 1 or not cfg.lr > 0:
         raise ValueError("--points, --epochs, --batch-size must be >= 1 and --lr > 0")
     frames = FrameSet(args.data, cfg.points)

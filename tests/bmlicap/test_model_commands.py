@@ -112,3 +112,25 @@ def test_streaming_equals_batch_on_full_windows():
         for k in ("pose", "joints", "trans"):
             np.testing.assert_allclose(got[s + W - 1][k], batch[k][w, -1], atol=5e-5, err_msg=f"{k} frame {s + W - 1}")
     assert np.isfinite(got[0]["joints"]).all()  # a partial window answers too
+
+
+@pytest.mark.slow  # pretraining then a training run
+def test_pretrain_for_bmlicap_then_init_encoder(tiny, tmp_path, capsys):
+    from bmlicap import pretrain
+
+    pre = tmp_path / "pre"
+    assert pretrain.main(["--data", str(tiny), "--out", str(pre), "--model", "bmlicap", "--epochs", "1",
+                          "--batch-size", "8", "--points", "32", "--quiet"]) == 0
+    enc = torch.load(pre / "encoder.pt", weights_only=True)["encoder"]
+    run = tmp_path / "run"
+    assert train.main(["--data", str(tiny), "--out", str(run), "--epochs", "1", "--quiet", "--init-encoder",
+                       str(pre / "encoder.pt")] + TINY + ["--set", "optim.lr=1e-12"]) == 0
+    assert "encoder initialised" in capsys.readouterr().out
+    got = _weights(run / "last.pt")
+    for k, v in enc.items():  # a vanishing learning rate keeps the loaded weights (BatchNorm statistics move)
+        if "running" not in k and "num_batches" not in k:
+            torch.testing.assert_close(got[f"encoder.{k}"], v, atol=1e-6, rtol=0)
+    capsys.readouterr()
+    assert pretrain.main(["--data", str(tiny), "--out", str(tmp_path / "x"), "--model", "lidarcap",
+                          "--encoder", "paper32", "--quiet"]) == 2
+    assert "paper32" in capsys.readouterr().err and not (tmp_path / "x").exists()

@@ -1,10 +1,13 @@
-"""Model throughput: training samples/s, inference windows/s, streaming frames/s, PointNet++ ops.
+"""Model throughput: training samples/s, inference windows/s, one-window latency, streaming
+frames/s, PointNet++ ops, for LiDARCap, Base and BMLiCap.
 
-CPU section, small configuration (``bmlicap.train.preset("lidarcap", "small")``: 16-frame windows
-of 256 points, batch 8), on ``--threads`` torch threads (default 2, the issue's 2 cores):
+CPU section, small configurations (``bmlicap.train.preset(model, "small")``: 16-frame windows
+of 256 points, batch 8) of every ``--models`` entry (default all three), on ``--threads`` torch
+threads (default 2, the issue's 2 cores); the models alternate inside every round:
 
-- training: one optimiser step (forward, LiDARCap loss, backward, AdamW) per batch -> samples/s
+- training: one optimiser step (forward, the model's loss, backward, AdamW) per batch -> samples/s
 - inference: the batch model plus forward kinematics over a batch of windows -> windows/s
+- latency: one 16-frame window (batch 1) through the model and forward kinematics -> ms
 - streaming: ``bmlicap.infer.StreamingInference.push`` per frame (one frame's set abstraction,
   the global level over the window, the temporal model and IK) -> frames/s, against the
   yardstick of re-encoding the whole window for every new frame (the batch model on one window)
@@ -14,10 +17,12 @@ of 256 points, batch 8), on ``--threads`` torch threads (default 2, the issue's 
 
 Inputs are synthetic: per frame 60-200 points scattered (0.4 m) about a body 8 m away.
 A and B alternate for ``--rounds`` rounds (at least 5); medians are printed, ratios last.
-CUDA section (when ``torch.cuda.is_available()``): the paper configuration (16 x 512 points,
-LiDARCap's sizes), training / inference / streaming on the GPU, synchronised timings.
+Paper-size CPU section (skip with ``--no-paper-cpu``): BMLiCap's paper configuration (12 x 512 x 16
+TMT, LiDARCap's encoder, 16 x 512 points): latency and streaming only.
+CUDA section (when ``torch.cuda.is_available()``): the paper configurations (16 x 512 points),
+training / inference / streaming on the GPU, synchronised timings.
 
-    python benchmarks/model_bench.py [--rounds 5] [--threads 2] [--no-cuda]
+    python benchmarks/model_bench.py [--rounds 5] [--threads 2] [--models lidarcap,bmlicap] [--no-cuda]
 """
 from __future__ import annotations
 
@@ -51,19 +56,20 @@ def _clouds(n: int, rng) -> list[np.ndarray]:
 class Setup:
     """A network of one configuration with the inputs each measurement needs, on a device."""
 
-    def __init__(self, size: str, device, seed: int = 0):
+    def __init__(self, size: str, device, seed: int = 0, model: str = "lidarcap"):
         import torch
 
         from bmlicap import infer
-        from bmlicap.baselines import LiDARCap
+        from bmlicap.models import build_model
         from bmlicap.train import preset
         from simlidar.body import load_body
 
         torch.manual_seed(seed)
         self.torch, self.device = torch, torch.device(device)
-        self.cfg = preset("lidarcap", size)
+        self.model = model
+        self.cfg = preset(model, size)
         self.T, self.P, self.B = self.cfg.window.frames, self.cfg.window.points, self.cfg.optim.batch_size
-        self.net = LiDARCap(self.cfg.net).to(self.device)
+        self.net = build_model(self.cfg.net).to(self.device)
         self.body = load_body()
         self.pred = infer.Predictor(self.net, np.zeros(10, np.float32), self.body, self.device)
         rng = np.random.default_rng(seed)
@@ -83,10 +89,10 @@ class Setup:
         self.k = 0
 
     def train_step(self):
-        from bmlicap.losses import lidarcap_loss
+        from bmlicap.train import compute_loss
 
         self.net.train()
-        loss, _ = lidarcap_loss(self.net(self.points), self.gt, self.cfg.loss, body=self.body)
+        loss, _ = compute_loss(self.net, self.net(self.points), self.gt, self.cfg, body=self.body)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         self.opt.step()
@@ -95,6 +101,12 @@ class Setup:
         self.net.eval()
         with self.torch.no_grad():
             self.pred.to_smpl(self.net(self.points), self.centres)
+
+    def one_window(self):
+        """Latency: the first window alone (batch 1) through the model and forward kinematics."""
+        self.net.eval()
+        with self.torch.no_grad():
+            self.pred.to_smpl(self.net(self.points[:1]), self.centres[:1])
 
     def stream_frame(self):
         self.net.eval()
@@ -119,23 +131,37 @@ class Setup:
             self.stream.push_frame(f)
 
 
-def _model_section(s: Setup, rounds: int, label: str) -> dict:
-    s.train_step(), s.infer_batch(), s.fill_stream(), s.reencode_frame()  # warm-up
-    n_stream = 2 * s.T
-    res = {"train": [], "infer": [], "stream": [], "reencode": []}
+def _model_section(setups: dict, rounds: int, label: str, train: bool = True) -> dict:
+    """Every measurement of every setup, the setups alternating inside each round: {name: medians}."""
+    for s in setups.values():  # warm-up
+        (s.train_step() if train else None), s.infer_batch(), s.one_window(), s.fill_stream(), s.reencode_frame()
+    keys = (["train"] if train else []) + ["infer", "latency", "stream", "reencode"]
+    res = {name: {k: [] for k in keys} for name in setups}
     for _ in range(rounds):
-        res["train"].append(s.B / _time(s.train_step, 1, s.sync))
-        res["infer"].append(s.B / _time(s.infer_batch, 1, s.sync))
-        res["stream"].append(1.0 / _time(s.stream_frame, n_stream, s.sync))
-        res["reencode"].append(1.0 / _time(s.reencode_frame, 4, s.sync))
-    med = {k: statistics.median(v) for k, v in res.items()}
-    ratio = statistics.median(a / b for a, b in zip(res["stream"], res["reencode"]))
-    print(f"[{label}] window {s.T} x {s.P} points, batch {s.B}, encoder {s.cfg.net.encoder.out_features}-d")
-    print(f"  training      {med['train']:8.1f} samples/s (windows of {s.T} frames)")
-    print(f"  inference     {med['infer']:8.1f} windows/s  ({med['infer'] * s.T:.0f} frames/s, non-overlapping)")
-    print(f"  streaming     {med['stream']:8.1f} frames/s  (StreamingInference.push, window {s.T})")
-    print(f"  re-encoding   {med['reencode']:8.1f} frames/s  (whole window per new frame, the yardstick)")
-    return {"stream_vs_reencode": ratio, **med}
+        for name, s in setups.items():
+            n_stream = 2 * s.T
+            if train:
+                res[name]["train"].append(s.B / _time(s.train_step, 1, s.sync))
+            res[name]["infer"].append(s.B / _time(s.infer_batch, 1, s.sync))
+            res[name]["latency"].append(1e3 * _time(s.one_window, 3, s.sync))
+            res[name]["stream"].append(1.0 / _time(s.stream_frame, n_stream, s.sync))
+            res[name]["reencode"].append(1.0 / _time(s.reencode_frame, 4, s.sync))
+    out = {}
+    for name, s in setups.items():
+        r = res[name]
+        med = {k: statistics.median(v) for k, v in r.items()}
+        med["stream_vs_reencode"] = statistics.median(a / b for a, b in zip(r["stream"], r["reencode"]))
+        med["_rounds"] = r
+        print(f"[{label}, {name}] window {s.T} x {s.P} points, batch {s.B}, encoder "
+              f"{s.cfg.net.encoder.out_features}-d, {sum(p.numel() for p in s.net.parameters()) / 1e6:.2f} M parameters")
+        if train:
+            print(f"  training      {med['train']:8.1f} samples/s (windows of {s.T} frames)")
+        print(f"  inference     {med['infer']:8.1f} windows/s  ({med['infer'] * s.T:.0f} frames/s, non-overlapping)")
+        print(f"  latency       {med['latency']:8.1f} ms per {s.T}-frame window (batch 1, with FK)")
+        print(f"  streaming     {med['stream']:8.1f} frames/s  (StreamingInference.push, window {s.T})")
+        print(f"  re-encoding   {med['reencode']:8.1f} frames/s  (whole window per new frame, the yardstick)")
+        out[name] = med
+    return out
 
 
 def _ops_section(rounds: int, seed: int = 0) -> dict:
@@ -171,28 +197,56 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=5, help="A/B rounds (at least 5)")
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
     ap.add_argument("--no-cuda", action="store_true", help="skip the CUDA section")
+    ap.add_argument("--models", default="lidarcap,lidarcap-transformer,bmlicap",
+                    help="comma-separated models of the CPU section (default all three)")
+    ap.add_argument("--no-paper-cpu", action="store_true", help="skip BMLiCap's paper size on the CPU")
     args = ap.parse_args(argv)
     if args.rounds < 5:
         ap.error("--rounds must be at least 5")
     if args.threads < 1:
         ap.error("--threads must be at least 1")
+    from bmlicap.models import MODELS
+
+    models = [m.strip() for m in args.models.split(",") if m.strip()]
+    bad = [m for m in models if m not in MODELS]
+    if bad or not models:
+        ap.error(f"--models: {bad[0] if bad else '(none)'} is not one of {', '.join(MODELS)}")
     import torch
 
     torch.set_num_threads(args.threads)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} CPU threads, {args.rounds} rounds")
-    cpu = _model_section(Setup("small", "cpu"), args.rounds, "small, CPU")
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} CPU threads, {args.rounds} rounds (contention from "
+          "other processes is not controlled: compare the ratios)")
+    cpu = _model_section({m: Setup("small", "cpu", model=m) for m in models}, args.rounds, "small, CPU")
     ops = _ops_section(args.rounds)
+    paper = None
+    if "bmlicap" in models and not args.no_paper_cpu:
+        paper = _model_section({"bmlicap": Setup("paper", "cpu", model="bmlicap")}, args.rounds, "paper, CPU",
+                               train=False)["bmlicap"]
     gpu = None
     if torch.cuda.is_available() and not args.no_cuda:
-        gpu = _model_section(Setup("paper", "cuda"), args.rounds, f"paper, CUDA {torch.cuda.get_device_name()}")
+        gpu = _model_section({m: Setup("paper", "cuda", model=m) for m in models}, args.rounds,
+                             f"paper, CUDA {torch.cuda.get_device_name()}")
     else:
         print("[paper, CUDA] skipped (no CUDA device)" if not args.no_cuda else "[paper, CUDA] skipped (--no-cuda)")
-    goal = "met" if cpu["stream"] >= 10 else "NOT met"
-    print(f"goal: streaming >= 10 frames/s on {args.threads} threads, small config: {cpu['stream']:.1f} ({goal})")
-    print("ratios (median over rounds): "
-          f"streaming / re-encoding {cpu['stream_vs_reencode']:.2f}, FPS fast / naive {ops['fps']:.1f}, "
-          f"ball query fast / naive {ops['ball_query']:.1f}"
-          + (f", CUDA paper streaming / re-encoding {gpu['stream_vs_reencode']:.2f}" if gpu else ""))
+    for m, r in cpu.items():
+        goals = [f"streaming >= 10 frames/s: {r['stream']:.1f} ({'met' if r['stream'] >= 10 else 'NOT met'})"]
+        if m == "bmlicap":
+            goals.append(f"one window < 100 ms: {r['latency']:.1f} ms ({'met' if r['latency'] < 100 else 'NOT met'})")
+        print(f"goals, {m} small on {args.threads} threads: " + "; ".join(goals))
+    if paper:
+        print(f"bmlicap paper size on the CPU: {paper['latency']:.0f} ms per window, {paper['stream']:.1f} streaming "
+              "frames/s")
+    ratios = [f"{m} streaming / re-encoding {r['stream_vs_reencode']:.2f}" for m, r in cpu.items()]
+    if "bmlicap" in cpu:
+        for m in cpu:
+            if m != "bmlicap":
+                b, o = cpu["bmlicap"]["_rounds"], cpu[m]["_rounds"]
+                ratios.append(f"bmlicap / {m} latency {statistics.median(x / y for x, y in zip(b['latency'], o['latency'])):.2f}")
+                ratios.append(f"bmlicap / {m} training {statistics.median(x / y for x, y in zip(b['train'], o['train'])):.2f}")
+    ratios += [f"FPS fast / naive {ops['fps']:.1f}", f"ball query fast / naive {ops['ball_query']:.1f}"]
+    if gpu:
+        ratios += [f"CUDA paper {m} streaming / re-encoding {r['stream_vs_reencode']:.2f}" for m, r in gpu.items()]
+    print("ratios (median over rounds): " + ", ".join(ratios))
     return 0
 
 

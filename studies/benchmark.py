@@ -253,6 +253,18 @@ def read_metrics(path: pathlib.Path) -> dict[str, dict[str, float]]:
     return out
 
 
+def read_log(path: pathlib.Path) -> dict:
+    """From a run's log.csv: epochs, first and best validation MPJPE (mm), last training loss, minutes."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return {}
+    val = [float(r["val_mpjpe_mm"]) for r in rows]
+    return {"epochs": int(rows[-1]["epoch"]), "val_first": val[0], "val_best": min(val),
+            "loss_first": float(rows[0]["loss"]), "loss_last": float(rows[-1]["loss"]),
+            "minutes": float(rows[-1]["minutes"])}
+
+
 def _mean_sd(xs: list[float]) -> tuple[float, float]:
     xs = [x for x in xs if x == x]
     if not xs:
@@ -310,7 +322,7 @@ TITLES = {"main": "Main comparison (test split, best validation checkpoint; mean
           "t4": "Table 4: components (ms multi-level tokens, ml motion loss, bm block mask, mma aggregator; seed {s0})"}
 
 
-def to_markdown(p: Profile, tables: dict, command: str, missing: list[str]) -> str:
+def to_markdown(p: Profile, tables: dict, command: str, missing: list[str], logs: dict | None = None) -> str:
     lines = [f"# BMLiCap benchmark ({p.name} mode)", "",
              f"Made by `{command}`.", "",
              f"Data: simlidar `street` + `crowd`, realistic effects; per scene {p.sequences['train']} train / "
@@ -319,6 +331,14 @@ def to_markdown(p: Profile, tables: dict, command: str, missing: list[str]) -> s
              f"{list(p.overrides) or 'none'}.", ""]
     if missing:
         lines += [f"Not finished: {', '.join(missing)}.", ""]
+    tail = []
+    if logs:
+        tail += ["## Training runs (validation MPJPE in mm after the first epoch and at the best one)", "",
+                  "| run | epochs | loss first -> last | val MPJPE first -> best | minutes |", "|---|---:|---:|---:|---:|"]
+        for name, g in logs.items():
+            tail.append(f"| {name} | {g['epochs']} | {g['loss_first']:.3f} -> {g['loss_last']:.3f} | "
+                        f"{g['val_first']:.1f} -> {g['val_best']:.1f} | {g['minutes']:.1f} |")
+        tail.append("")
     head = "| model | n | " + " | ".join(h for _, h in METRICS) + " |"
     sep = "|---|---:|" + "---:|" * len(METRICS)
     for t in ("main", "t2", "t3", "t4"):
@@ -328,7 +348,7 @@ def to_markdown(p: Profile, tables: dict, command: str, missing: list[str]) -> s
         for label, n, vals in tables[t]:
             lines.append(f"| {label} | {n} | " + " | ".join(_fmt(k, *vals[k], n) for k, _ in METRICS) + " |")
         lines.append("")
-    return "\n".join(lines)
+    return "\n".join(lines + tail)
 
 
 def draw(tables: dict, path: pathlib.Path, title: str) -> None:
@@ -369,7 +389,9 @@ def draw(tables: dict, path: pathlib.Path, title: str) -> None:
 def write_results(p: Profile, runs: list[Run], work: pathlib.Path, out: pathlib.Path, command: str) -> str:
     rows, tables = collect(p, runs, work)
     missing = [r.name for r in runs if not (work / "runs" / r.name / "eval" / "metrics.csv").is_file()]
-    md = to_markdown(p, tables, command, missing)
+    logs = {r.name: read_log(work / "runs" / r.name / "log.csv") for r in runs
+            if (work / "runs" / r.name / "eval" / "metrics.csv").is_file()}
+    md = to_markdown(p, tables, command, missing, {k: v for k, v in logs.items() if v})
     out.mkdir(parents=True, exist_ok=True)
     with atomic_path(out / "results.md") as tmp:
         tmp.write_text(md)

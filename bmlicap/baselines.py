@@ -48,7 +48,8 @@ class LiDARCapConfig:
     tf_layers, tf_heads, tf_ff, tf_dropout : the TransformerEncoder over H-d frame tokens
         (*unverified*: the paper does not give its sizes)
     max_frames : the learned temporal position embedding's length (transformer only)
-    ik : the ST-GCN solver; its ``feature_dim`` must equal ``encoder.out_features``
+    ik : the ST-GCN solver; its ``feature_dim`` is ``encoder.out_features`` (it reads the frame
+        features) or 0 (joints only)
     """
     encoder: PointNet2Config = field(default_factory=PointNet2Config)
     hidden: int = 1024
@@ -66,9 +67,9 @@ class LiDARCapConfig:
     def __post_init__(self):
         if self.temporal not in TEMPORALS:
             raise ValueError(f"temporal is {self.temporal!r}, expected one of {TEMPORALS}")
-        if self.ik.feature_dim != self.encoder.out_features:
+        if self.ik.feature_dim not in (0, self.encoder.out_features):
             raise ValueError(f"ik.feature_dim is {self.ik.feature_dim}, expected encoder.out_features "
-                             f"{self.encoder.out_features} (the IK takes the frame features)")
+                             f"{self.encoder.out_features} (the IK takes the frame features) or 0 (joints only)")
         if self.temporal == "transformer" and self.hidden % self.tf_heads:
             raise ValueError(f"hidden {self.hidden} is not divisible by tf_heads {self.tf_heads}")
 
@@ -146,7 +147,7 @@ class LiDARCap(nn.Module):
                 raise ValueError(f"window has {T} frames, the transformer's max_frames is {self.cfg.max_frames}")
             x = self.transformer(x + self.pos[:, :T])  # (B, T, H)
         joints = self.joint_head(x).view(B, T, NUM_JOINTS, 3)  # (B, T, 24, 3)
-        ik = self.ik(joints, feats)
+        ik = self.ik(joints, feats if self.cfg.ik.feature_dim else None)
         return LiDARCapOutput(feats, joints, ik.rot6d, ik.rotmats, ik.pose)
 
     def forward(self, points: torch.Tensor) -> LiDARCapOutput:
@@ -159,7 +160,8 @@ def build_model(cfg: LiDARCapConfig) -> LiDARCap:
 
 def with_encoder(cfg: LiDARCapConfig, encoder: PointNet2Config) -> LiDARCapConfig:
     """``cfg`` with another encoder, the IK's feature width following it."""
-    return replace(cfg, encoder=encoder, ik=replace(cfg.ik, feature_dim=encoder.out_features))
+    return replace(cfg, encoder=encoder,
+                   ik=replace(cfg.ik, feature_dim=encoder.out_features if cfg.ik.feature_dim else 0))
 
 
 # ----------------------------------------------------------------------------- the trivial baseline

@@ -2,10 +2,22 @@
 ``simlidar.body``.
 
 :class:`STGCNIK` is the solver LiDARCap uses (REFERENCE.md section 3), after Yan et al.'s
-spatial-temporal graph convolution: per frame and joint, the joint's position concatenated with
-the frame's feature; three blocks (256, 128, 64 channels) of a graph convolution over the
-24-joint SMPL tree followed by a temporal convolution (kernel 5); learnable edge importance;
-dropout 0.5; a 1x1 head giving a 6-D rotation per joint (:mod:`bmlicap.rotation6d`).
+spatial-temporal graph convolution: three blocks (256, 128, 64 channels) of a graph convolution
+over the 24-joint SMPL tree followed by a temporal convolution (kernel 5); learnable edge
+importance; dropout 0.5; a 1x1 head giving a 6-D rotation per joint (:mod:`bmlicap.rotation6d`).
+
+What each joint node reads (:class:`IKConfig`):
+
+- LiDARCap's input (:data:`LIDARCAP_IK`): the joint's position concatenated with the whole
+  frame feature, every (joint, channel) batch-normalised over time. The frame feature is the
+  same on every node and outnumbers the 3 position channels (256 to 3 at the small size), and
+  the per-joint normalisation removes the mean offset that tells a left joint from its right
+  twin; the graph is left/right symmetric and its weights are shared by all joints, so a trained
+  solver reads the feature, ignores the joints and gives mirror joints nearly equal rotations.
+- The default: each joint's position relative to the root and its bone vector (from its parent),
+  in units of ``joint_scale``; a learned per-joint embedding (node identity, so mirror joints may
+  differ); and the frame feature projected down to ``feature_proj`` channels (layer-normed), so
+  the joints stay most of the input while the features may still help.
 
 The graph uses Yan et al.'s *spatial configuration* partition of each joint's neighbourhood
 (the joint itself; its children, farther from the root; its parent, nearer the root), each
@@ -18,17 +30,18 @@ came from.
 from __future__ import annotations
 
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
 import torch
 import torch.nn as nn
 
+from bmlicap.norm import check_norm, norm2d
 from bmlicap.rotation6d import matrix_to_axis_angle, rot6d_to_matrix
 from simlidar.skeleton import NUM_BETAS, NUM_JOINTS, PARENTS
 
-__all__ = ["smpl_partitions", "IKConfig", "IKOutput", "STGCNIK", "forward_kinematics", "RestJoints"]
+__all__ = ["smpl_partitions", "IKConfig", "LIDARCAP_IK", "IKOutput", "STGCNIK", "forward_kinematics", "RestJoints"]
 
 
 def smpl_partitions(parents: np.ndarray = PARENTS) -> np.ndarray:
@@ -60,15 +73,63 @@ def smpl_partitions(parents: np.ndarray = PARENTS) -> np.ndarray:
     return A
 
 
+JOINT_INPUTS = ("xyz", "relative")
+FUSIONS = ("input", "late")
+
+
 @dataclass(frozen=True)
 class IKConfig:
-    """The ST-GCN solver; the defaults are LiDARCap's."""
-    feature_dim: int = 1024          # per-frame feature concatenated to every joint (0: none)
-    joint_dim: int = 3               # per-joint input channels (xyz, metres)
+    """The ST-GCN solver. Sizes are LiDARCap's; the node input is the fixed one (module docstring),
+    :data:`LIDARCAP_IK` is LiDARCap's own.
+
+    feature_dim : width of the frame features ``forward`` takes (0: none, joints only)
+    joint_dim : per-joint input channels (xyz, metres)
+    joint_input : "relative" (root-relative position and bone vector over ``joint_scale``, 6
+        channels) or "xyz" (the positions, every (joint, channel) batch-normalised over time,
+        features included: LiDARCap's)
+    joint_scale : metres, the unit of the "relative" channels (about a limb's length)
+    joint_embedding : channels of a learned per-joint embedding (0: none)
+    feature_proj : the features go through Linear(feature_dim, feature_proj) and LayerNorm first
+        (0: the raw features)
+    feature_fusion : "input" (concatenated to every node's input) or "late" (projected to the
+        first block's width and added to its output: a joint-only first block)
+    norm : "batch" | "group" | "layer" (:mod:`bmlicap.norm`) in the blocks
+    """
+    feature_dim: int = 1024
+    joint_dim: int = 3
     channels: tuple[int, ...] = (256, 128, 64)
     temporal_kernel: int = 5         # odd, frames
     dropout: float = 0.5             # in every block but the first, as LiDARCap
     edge_importance: bool = True
+    joint_input: str = "relative"
+    joint_scale: float = 0.25
+    joint_embedding: int = 16
+    feature_proj: int = 32
+    feature_fusion: str = "input"
+    norm: str = "batch"
+
+    def __post_init__(self):
+        if self.joint_input not in JOINT_INPUTS:
+            raise ValueError(f"ik.joint_input is {self.joint_input!r}, expected one of {JOINT_INPUTS}")
+        if self.feature_fusion not in FUSIONS:
+            raise ValueError(f"ik.feature_fusion is {self.feature_fusion!r}, expected one of {FUSIONS}")
+        check_norm(self.norm, "ik.norm")
+        if self.joint_input == "relative" and self.joint_dim != 3:
+            raise ValueError(f"ik.joint_dim is {self.joint_dim}, expected 3 for joint_input 'relative'")
+        if not self.joint_scale > 0:
+            raise ValueError(f"ik.joint_scale is {self.joint_scale}, expected > 0 metres")
+        if min(self.feature_dim, self.joint_embedding, self.feature_proj) < 0:
+            raise ValueError("ik.feature_dim, ik.joint_embedding and ik.feature_proj must be >= 0")
+        if self.temporal_kernel % 2 != 1:
+            raise ValueError(f"temporal_kernel is {self.temporal_kernel}, expected an odd number of frames")
+
+    def lidarcap(self) -> "IKConfig":
+        """These sizes with LiDARCap's node input (positions and the raw feature, BatchNorm)."""
+        return replace(self, joint_input="xyz", joint_embedding=0, feature_proj=0, feature_fusion="input",
+                       norm="batch")
+
+
+LIDARCAP_IK = IKConfig().lidarcap()  # the published solver, for parity runs
 
 
 class IKOutput(NamedTuple):
@@ -80,21 +141,22 @@ class IKOutput(NamedTuple):
 class _STGCNBlock(nn.Module):
     """Graph convolution over joints, then a temporal convolution, with a residual path."""
 
-    def __init__(self, c_in: int, c_out: int, kt: int, parts: int, dropout: float, residual: bool):
+    def __init__(self, c_in: int, c_out: int, kt: int, parts: int, dropout: float, residual: bool,
+                 norm: str = "batch"):
         super().__init__()
         self.parts = parts
         self.gcn = nn.Conv2d(c_in, c_out * parts, 1)  # one projection per partition
         self.tcn = nn.Sequential(
-            nn.BatchNorm2d(c_out), nn.ReLU(inplace=True),
+            norm2d(norm, c_out), nn.ReLU(inplace=True),
             nn.Conv2d(c_out, c_out, (kt, 1), padding=((kt - 1) // 2, 0)),
-            nn.BatchNorm2d(c_out), nn.Dropout(dropout),
+            norm2d(norm, c_out), nn.Dropout(dropout),
         )
         if not residual:
             self.res = None
         elif c_in == c_out:
             self.res = nn.Identity()
         else:
-            self.res = nn.Sequential(nn.Conv2d(c_in, c_out, 1), nn.BatchNorm2d(c_out))
+            self.res = nn.Sequential(nn.Conv2d(c_in, c_out, 1), norm2d(norm, c_out))
         self.relu = nn.ReLU(inplace=True)
 
     def forward(self, x: torch.Tensor, A: torch.Tensor) -> torch.Tensor:
@@ -113,22 +175,38 @@ class STGCNIK(nn.Module):
 
     ``forward(joints, features=None)``: joints (B, T, 24, 3) metres (any frame the training data
     used, typically root-relative or window-centred); features (B, T, D) with
-    ``D = cfg.feature_dim``. Returns :class:`IKOutput` (6-D, matrices, axis-angle). T may be any
-    length; the temporal convolutions pad to keep it.
+    ``D = cfg.feature_dim`` (None when it is 0). Returns :class:`IKOutput` (6-D, matrices,
+    axis-angle). T may be any length; the temporal convolutions pad to keep it.
     """
 
     def __init__(self, cfg: IKConfig = IKConfig()):
         super().__init__()
-        if cfg.temporal_kernel % 2 != 1:
-            raise ValueError(f"temporal_kernel is {cfg.temporal_kernel}, expected an odd number of frames")
         self.cfg = cfg
         self.register_buffer("A", torch.from_numpy(smpl_partitions()))  # (3, 24, 24)
-        c_in = cfg.joint_dim + cfg.feature_dim
-        self.data_bn = nn.BatchNorm1d(c_in * NUM_JOINTS)  # normalises each (joint, channel) over time
+        self.register_buffer("parents", torch.from_numpy(np.where(PARENTS < 0, 0, PARENTS).astype(np.int64)),
+                             persistent=False)
+        D = cfg.feature_dim
+        c_joint = cfg.joint_dim if cfg.joint_input == "xyz" else 6
+        c_feat = 0
+        self.feat_proj = None
+        if D and cfg.feature_proj:
+            self.feat_proj = nn.Sequential(nn.Linear(D, cfg.feature_proj), nn.LayerNorm(cfg.feature_proj))
+        if D and cfg.feature_fusion == "input":
+            c_feat = cfg.feature_proj or D
+        self.embedding = None
+        if cfg.joint_embedding:
+            self.embedding = nn.Parameter(torch.randn(NUM_JOINTS, cfg.joint_embedding) * 0.5)
+        c_in = c_joint + c_feat + cfg.joint_embedding
+        # LiDARCap's input BatchNorm, per (joint, channel) over time; the relative channels are
+        # already in limb units, and normalising them per joint would erase what they say
+        self.data_bn = nn.BatchNorm1d(c_in * NUM_JOINTS) if cfg.joint_input == "xyz" else None
+        self.late = None
+        if D and cfg.feature_fusion == "late":
+            self.late = nn.Linear(cfg.feature_proj or D, cfg.channels[0])
         blocks, c = [], c_in
         for i, c_out in enumerate(cfg.channels):
             blocks.append(_STGCNBlock(c, c_out, cfg.temporal_kernel, self.A.shape[0],
-                                      dropout=0.0 if i == 0 else cfg.dropout, residual=i > 0))
+                                      dropout=0.0 if i == 0 else cfg.dropout, residual=i > 0, norm=cfg.norm))
             c = c_out
         self.blocks = nn.ModuleList(blocks)
         self.importance = nn.ParameterList(
@@ -136,20 +214,36 @@ class STGCNIK(nn.Module):
         self.head = nn.Conv2d(c, 6, 1)
 
     def forward(self, joints: torch.Tensor, features: torch.Tensor | None = None) -> IKOutput:
-        if joints.ndim != 4 or joints.shape[2:] != (NUM_JOINTS, self.cfg.joint_dim):
-            raise ValueError(f"joints has shape {tuple(joints.shape)}, expected (B, T, 24, {self.cfg.joint_dim})")
+        cfg = self.cfg
+        if joints.ndim != 4 or joints.shape[2:] != (NUM_JOINTS, cfg.joint_dim):
+            raise ValueError(f"joints has shape {tuple(joints.shape)}, expected (B, T, 24, {cfg.joint_dim})")
         B, T, V, _ = joints.shape
-        x = joints
-        if self.cfg.feature_dim:
-            if features is None or features.shape != (B, T, self.cfg.feature_dim):
+        if cfg.feature_dim:
+            if features is None or features.shape != (B, T, cfg.feature_dim):
                 got = None if features is None else tuple(features.shape)
-                raise ValueError(f"features has shape {got}, expected ({B}, {T}, {self.cfg.feature_dim})")
-            x = torch.cat((joints, features[:, :, None].expand(-1, -1, V, -1)), -1)  # (B, T, V, C)
+                raise ValueError(f"features has shape {got}, expected ({B}, {T}, {cfg.feature_dim})")
+            f = features if self.feat_proj is None else self.feat_proj(features)  # (B, T, F)
+        if cfg.joint_input == "xyz":
+            parts = [joints]
+        else:
+            rel = joints - joints[:, :, :1]  # (B, T, V, 3) root-relative
+            bone = joints - joints[:, :, self.parents]  # (B, T, V, 3), zero at the root
+            parts = [torch.cat((rel, bone), -1) / cfg.joint_scale]
+        if self.embedding is not None:
+            parts.append(self.embedding.to(joints.dtype).expand(B, T, -1, -1))
+        if cfg.feature_dim and cfg.feature_fusion == "input":
+            parts.append(f[:, :, None].expand(-1, -1, V, -1))
+        x = torch.cat(parts, -1) if len(parts) > 1 else parts[0]  # (B, T, V, C)
         C = x.shape[-1]
-        x = self.data_bn(x.permute(0, 2, 3, 1).reshape(B, V * C, T))  # (B, V*C, T)
-        x = x.view(B, V, C, T).permute(0, 2, 3, 1)  # (B, C, T, V)
-        for block, imp in zip(self.blocks, self.importance):
+        if self.data_bn is not None:
+            x = self.data_bn(x.permute(0, 2, 3, 1).reshape(B, V * C, T))  # (B, V*C, T)
+            x = x.view(B, V, C, T).permute(0, 2, 3, 1)  # (B, C, T, V)
+        else:
+            x = x.permute(0, 3, 1, 2)  # (B, C, T, V)
+        for i, (block, imp) in enumerate(zip(self.blocks, self.importance)):
             x = block(x, self.A * imp)
+            if i == 0 and self.late is not None:
+                x = x + self.late(f).permute(0, 2, 1)[..., None]  # (B, C0, T, 1) on every joint
         r6 = self.head(x).permute(0, 2, 3, 1)  # (B, T, V, 6)
         R = rot6d_to_matrix(r6)  # (B, T, V, 3, 3)
         return IKOutput(r6, R, matrix_to_axis_angle(R))

@@ -21,6 +21,8 @@ from typing import NamedTuple, Sequence
 import torch
 import torch.nn as nn
 
+from bmlicap.norm import check_norm, norm2d
+
 __all__ = [
     "farthest_point_sample", "farthest_point_sample_naive", "BallQuery", "ball_query",
     "ball_query_naive", "gather_points", "SAConfig", "PointNet2Config", "SetAbstraction",
@@ -198,6 +200,10 @@ class PointNet2Config:
                                     SAConfig(128, 0.4, 32, (128, 128, 256)))
     global_mlp: tuple[int, ...] = (256, 512, 1024)
     in_features: int = 0  # per-point channels besides xyz (0: xyz only)
+    norm: str = "batch"   # "batch" (LiDARCap's) | "group" | "layer": see bmlicap.norm
+
+    def __post_init__(self):
+        check_norm(self.norm, "encoder.norm")
 
     @property
     def out_features(self) -> int:
@@ -212,21 +218,22 @@ class PointNet2Config:
                        global_mlp=tuple(map(w, self.global_mlp)))
 
 
-def _shared_mlp(channels: Sequence[int]) -> nn.Sequential:
-    """1x1 convolutions with batch norm and ReLU, shared by every point (and neighbour)."""
+def _shared_mlp(channels: Sequence[int], norm: str = "batch") -> nn.Sequential:
+    """1x1 convolutions with a norm layer (``bmlicap.norm``) and ReLU, shared by every point (and
+    neighbour). GroupNorm normalises each cloud (each frame) over its own points."""
     layers: list[nn.Module] = []
     for c_in, c_out in zip(channels[:-1], channels[1:]):
-        layers += [nn.Conv2d(c_in, c_out, 1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
+        layers += [nn.Conv2d(c_in, c_out, 1, bias=False), norm2d(norm, c_out), nn.ReLU(inplace=True)]
     return nn.Sequential(*layers)
 
 
 class SetAbstraction(nn.Module):
     """FPS centres, ball-query neighbourhoods, a shared MLP on (relative xyz, features), max-pool."""
 
-    def __init__(self, cfg: SAConfig, in_features: int):
+    def __init__(self, cfg: SAConfig, in_features: int, norm: str = "batch"):
         super().__init__()
         self.cfg = cfg
-        self.mlp = _shared_mlp((in_features + 3,) + tuple(cfg.mlp))
+        self.mlp = _shared_mlp((in_features + 3,) + tuple(cfg.mlp), norm)
 
     def forward(self, xyz: torch.Tensor, feats: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         """xyz (B, N, 3), feats (B, N, C) or None -> centres (B, S, 3), feats (B, S, C')."""
@@ -245,9 +252,9 @@ class SetAbstraction(nn.Module):
 class GlobalSetAbstraction(nn.Module):
     """The last level: one group holding every point, absolute xyz with the features."""
 
-    def __init__(self, mlp: Sequence[int], in_features: int):
+    def __init__(self, mlp: Sequence[int], in_features: int, norm: str = "batch"):
         super().__init__()
-        self.mlp = _shared_mlp((in_features + 3,) + tuple(mlp))
+        self.mlp = _shared_mlp((in_features + 3,) + tuple(mlp), norm)
 
     def forward(self, xyz: torch.Tensor, feats: torch.Tensor | None) -> torch.Tensor:
         """xyz (B, N, 3), feats (B, N, C) or None -> (B, C')."""
@@ -270,9 +277,9 @@ class PointNet2Encoder(nn.Module):
         c = cfg.in_features
         self.levels = nn.ModuleList()
         for level in cfg.levels:
-            self.levels.append(SetAbstraction(level, c))
+            self.levels.append(SetAbstraction(level, c, cfg.norm))
             c = level.mlp[-1]
-        self.head = GlobalSetAbstraction(cfg.global_mlp, c)
+        self.head = GlobalSetAbstraction(cfg.global_mlp, c, cfg.norm)
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         lead = points.shape[:-2]

@@ -375,8 +375,8 @@ def _make_config(args) -> TrainConfig:
         cfg = override(cfg, args.overrides)
     if args.epochs is not None:
         cfg = replace(cfg, optim=replace(cfg.optim, epochs=args.epochs))
-    if cfg.net.encoder.out_features != cfg.net.ik.feature_dim:
-        raise ValueError("net.ik.feature_dim must equal the encoder's output width")
+    if cfg.net.ik.feature_dim not in (0, cfg.net.encoder.out_features):
+        raise ValueError("net.ik.feature_dim must equal the encoder's output width, or be 0 (joints only)")
     return cfg
 
 

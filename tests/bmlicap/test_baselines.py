@@ -75,7 +75,9 @@ def test_gradients_reach_the_encoder_and_a_tiny_batch_overfits(model, body):
     b = _batch(B=2, T=4, N=48)
     opt = torch.optim.Adam(net.parameters(), lr=2e-3)
     losses = []
-    for step in range(12):
+    # the batch is random (its joints do not pose its rotations), so only memorising fits it; the IK
+    # reads the frame features through a narrow projection, so that takes some 20 steps
+    for step in range(20):
         loss, terms = lidarcap_loss(net(b["points"]), b, body=body)
         opt.zero_grad()
         loss.backward()

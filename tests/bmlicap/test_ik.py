@@ -1,4 +1,6 @@
 """6-D rotations, the ST-GCN solver's shapes and graph, and forward kinematics against the body."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -83,15 +85,66 @@ def test_ik_output_shapes_and_gradients(gen):
     assert all(p.grad is not None for p in net.parameters() if p.requires_grad)
 
 
-def test_ik_default_is_lidarcap_and_rejects_bad_input():
+def test_ik_default_has_lidarcap_sizes_and_rejects_bad_input():
     net = ik.STGCNIK()
     assert net.cfg.channels == (256, 128, 64) and net.cfg.temporal_kernel == 5 and net.cfg.feature_dim == 1024
     with pytest.raises(ValueError, match="features has shape"):
         net(torch.zeros(1, 4, 24, 3))
     with pytest.raises(ValueError, match="joints has shape"):
         net(torch.zeros(1, 4, 23, 3), torch.zeros(1, 4, 1024))
-    with pytest.raises(ValueError, match="temporal_kernel"):
-        ik.STGCNIK(ik.IKConfig(temporal_kernel=4))
+    for bad, match in (({"temporal_kernel": 4}, "temporal_kernel"), ({"joint_input": "uvw"}, "joint_input"),
+                       ({"feature_fusion": "early"}, "feature_fusion"), ({"norm": "instance"}, "norm"),
+                       ({"joint_scale": 0.0}, "joint_scale"), ({"joint_dim": 4}, "joint_dim")):
+        with pytest.raises(ValueError, match=match):
+            ik.IKConfig(**bad)
+
+
+def test_lidarcap_ik_keeps_the_published_input_and_its_checkpoint_keys():
+    cfg = ik.LIDARCAP_IK
+    assert (cfg.joint_input, cfg.joint_embedding, cfg.feature_proj, cfg.norm) == ("xyz", 0, 0, "batch")
+    net = ik.STGCNIK(cfg)
+    # LiDARCap's node input: 3 xyz + the whole feature, batch-normalised per (joint, channel)
+    assert net.data_bn.num_features == 24 * (3 + 1024) and net.blocks[0].gcn.in_channels == 3 + 1024
+    assert not any(k.startswith(("embedding", "feat_proj", "late")) for k in net.state_dict())
+
+
+@pytest.mark.parametrize("fusion", ["input", "late"])
+def test_fixed_ik_node_input(fusion, gen):
+    cfg = ik.IKConfig(feature_dim=16, channels=(32, 16, 8), feature_proj=4, joint_embedding=5, feature_fusion=fusion)
+    net = ik.STGCNIK(cfg).eval()
+    # 6 relative channels + 5 embedding (+ 4 projected feature channels at the input)
+    assert net.blocks[0].gcn.in_channels == 6 + 5 + (4 if fusion == "input" else 0)
+    assert net.data_bn is None
+    joints = torch.randn(2, 3, 24, 3, generator=gen)
+    feats = torch.randn(2, 3, 16, generator=gen)
+    out = net(joints, feats)
+    # positions enter only relative to the root and to the parent: a shift of the whole body is invisible
+    torch.testing.assert_close(net(joints + torch.tensor([1.0, -2.0, 0.5]), feats).rot6d, out.rot6d, atol=1e-5, rtol=0)
+    # the features still matter
+    assert (net(joints, feats.flip(0)).rot6d - out.rot6d).abs().max() > 1e-4
+    out.rot6d.sum().backward()
+    assert all(p.grad is not None for p in net.parameters() if p.requires_grad)
+
+
+def test_ik_without_features(gen):
+    net = ik.STGCNIK(ik.IKConfig(feature_dim=0, channels=(16, 8, 8)))
+    assert net(torch.randn(1, 4, 24, 3, generator=gen)).rot6d.shape == (1, 4, 24, 6)
+
+
+@pytest.mark.parametrize("norm", ["group", "layer"])
+def test_sample_norms_give_train_and_eval_mode_the_same_function(norm, gen):
+    cfg = ik.IKConfig(feature_dim=8, channels=(16, 16, 8), dropout=0.0, norm=norm)
+    net = ik.STGCNIK(cfg)
+    joints, feats = torch.randn(3, 5, 24, 3, generator=gen), torch.randn(3, 5, 8, generator=gen)
+    with torch.no_grad():
+        train_out = net.train()(joints, feats).rot6d
+        eval_out = net.eval()(joints, feats).rot6d
+        one = net(joints[:1], feats[:1]).rot6d  # a window alone is scored as inside a batch
+    torch.testing.assert_close(train_out, eval_out, atol=1e-5, rtol=0)
+    torch.testing.assert_close(one, eval_out[:1], atol=1e-5, rtol=0)
+    bn = ik.STGCNIK(replace(cfg, norm="batch"))
+    with torch.no_grad():
+        assert (bn.train()(joints, feats).rot6d - bn.eval()(joints, feats).rot6d).abs().max() > 1e-3
 
 
 def test_fk_of_rotations_equals_body_forward(body, gen):

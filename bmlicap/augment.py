@@ -9,9 +9,15 @@ What each one keeps consistent:
 - :func:`rotate_vertical` turns the whole scene about the vertical axis (z, up) through the
   centre: points, joints, ``trans`` and the global orientation together, so the SMPL labels
   still produce the rotated joints exactly.
-- :func:`scale`, :func:`jitter`, :func:`point_dropout`, :func:`frame_drop` corrupt the *points
-  only*, labels untouched (LiDARCap's recipe: they imitate calibration error, range noise,
-  sparse returns and lost frames without changing the body).
+- :func:`scale` scales the whole scene about the centre: points, joints and the root together
+  (``trans`` follows the root), rotations unchanged. The body is then ``factor`` times its size,
+  which betas cannot say (they are not a scale), so betas are left as they are: the rotation and
+  forward-kinematics losses (no translation) are scale-free, the joint loss follows the points.
+  Off by default (:class:`AugmentConfig`): the generator already draws every subject's shape, and
+  scaling the points alone, as before, moved every point off its labelled body by several cm.
+- :func:`jitter`, :func:`point_dropout`, :func:`frame_drop` corrupt the *points only*, labels
+  untouched (LiDARCap's recipe: range noise, sparse returns and lost frames without changing the
+  body).
 """
 from __future__ import annotations
 
@@ -45,11 +51,20 @@ def rotate_vertical(w: Window, angle: float) -> Window:
 
 
 def scale(w: Window, factor: float) -> Window:
-    """Points times ``factor`` about the centre (labels unchanged)."""
+    """Points and joints times ``factor`` about the centre (the origin).
+
+    The root moves to ``factor`` times where it was and ``trans`` with it (the rest pelvis offset
+    ``r = joints[:, 0] - trans`` kept, as :func:`rotate_vertical` keeps it); pose and betas are
+    unchanged, so the labelled body is SMPL(pose, betas) scaled by ``factor`` about its root.
+    """
     if not factor > 0:
         raise ValueError(f"factor is {factor}, expected > 0")
+    f = np.float32(factor)
     out = w.copy()
-    out.points *= np.float32(factor)
+    out.points *= f
+    out.joints *= f
+    r = w.joints[:, 0] - w.trans  # (T, 3) rest pelvis offset
+    out.trans = (out.joints[:, 0] - r).astype(np.float32)
     return out
 
 
@@ -106,7 +121,7 @@ def frame_drop(w: Window, rng: np.random.Generator, prob: float) -> Window:
 class AugmentConfig:
     """Which augmentations run and how strongly; 0 / None switches one off."""
     rotate: bool = True                     # uniform angle in [0, 2 pi) about z
-    scale: tuple[float, float] | None = (0.9, 1.1)
+    scale: tuple[float, float] | None = None  # e.g. (0.9, 1.1): a uniform factor, labels scaled too
     jitter_sigma: float = 0.01              # metres
     jitter_clip: float = 0.05               # metres
     dropout_max: float = 0.5                # ratio drawn uniformly in [0, dropout_max)

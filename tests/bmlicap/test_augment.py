@@ -42,10 +42,42 @@ def test_input_window_is_never_changed(window, rng):
             np.testing.assert_array_equal(getattr(window, k), getattr(before, k))
 
 
-def test_scale_and_jitter_touch_points_only(window, rng):
-    w = aug.scale(window, 1.05)
-    np.testing.assert_allclose(w.points, 1.05 * window.points, rtol=1e-6)
-    np.testing.assert_array_equal(w.joints, window.joints)
+def _scaled_body(w, body, factor):
+    """Vertices (T, V, 3) of SMPL(pose, betas) scaled by ``factor`` about its root, root at ``w.joints[:, 0]``."""
+    r = (w.joints[:, 0] - w.trans)[:, None]  # rest pelvis offset, the same before and after scaling
+    verts, joints = body.forward(w.pose, w.betas, np.zeros_like(w.trans))
+    return w.joints[:, :1] + factor * (verts - joints[:, :1]), r
+
+
+def _off_body(w, verts):
+    """(M,) metres: each measured point's distance to the nearest vertex."""
+    d = [np.sqrt(((w.points[t][w.mask[t]][:, None] - verts[t][None]) ** 2).sum(-1)).min(1) for t in range(len(verts))]
+    return np.concatenate(d)
+
+
+def test_scale_keeps_the_points_on_the_scaled_body(window, body):
+    assert _off_body(window, _scaled_body(window, body, 1.0)[0]).max() < 1e-4  # the points are vertices
+    w = aug.scale(window, 1.1)
+    np.testing.assert_allclose(w.points, 1.1 * window.points, rtol=1e-6)
+    np.testing.assert_allclose(w.joints, 1.1 * window.joints, rtol=1e-6)
+    verts, r = _scaled_body(w, body, 1.1)
+    assert _off_body(w, verts).max() < 1e-4
+    np.testing.assert_allclose(w.joints[:, :1] - w.trans[:, None], r, atol=1e-5)  # trans follows the root
+    np.testing.assert_array_equal(w.pose, window.pose)
+    # the joints are those of the scaled body: root plus factor times the unscaled offsets
+    _, j = body.forward(w.pose, w.betas, np.zeros_like(w.trans))
+    np.testing.assert_allclose(w.joints, w.joints[:, :1] + 1.1 * (j - j[:, :1]), atol=1e-4)
+    # scaling the points alone (the old augmentation) leaves them centimetres off the labelled body
+    pts_only = window.copy()
+    pts_only.points = w.points
+    assert np.median(_off_body(pts_only, _scaled_body(window, body, 1.0)[0])) > 0.02
+
+
+def test_scale_is_off_by_default():
+    assert aug.AugmentConfig().scale is None
+
+
+def test_jitter_touches_points_only(window, rng):
     j = aug.jitter(window, rng, sigma=0.01, clip=0.02)
     d = j.points - window.points
     assert 0 < np.abs(d).max() <= 0.02 + 1e-6

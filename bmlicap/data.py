@@ -108,6 +108,23 @@ class Window:
 
 # ----------------------------------------------------------------------------- reading
 
+def read_many(paths, **kwargs) -> list[Sequence]:
+    """:func:`read` of several files or folders, in order, with names unique across them.
+
+    Names come from file stems, and every ``simlidar.generate`` output is a ``dataset.h5``, so two
+    folders' sequences would share names (and be stitched together when scored by sequence); a
+    name seen in an earlier path is prefixed with its own path.
+    """
+    out, seen = [], set()
+    for path in paths:
+        for s in read(path, **kwargs):
+            if s.name in seen:
+                s = replace(s, name=f"{path}:{s.name}")
+            seen.add(s.name)
+            out.append(s)
+    return out
+
+
 def read(path: str | os.PathLike, **kwargs) -> list[Sequence]:
     """Read any supported dataset file or folder into sequences.
 

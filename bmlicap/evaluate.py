@@ -9,10 +9,11 @@ Command line::
 folder (holding one ``.h5``) included. Windows are cut as the run cut its validation windows (``config.window``, non-overlapping, the
 same normalisation; point sampling from a fixed seed, so scores repeat). Rows of the table:
 
-- the model (``lidarcap`` / ``lidarcap-transformer``): joints by forward kinematics of the
+- the model (``lidarcap`` / ``lidarcap-transformer`` / ``bmlicap``): joints by forward kinematics of the
   predicted rotations with the ground-truth betas (the model predicts no shape, as LiDARCap),
   placed at the regressed root;
-- ``<model> (regressed joints)``: the temporal model's joint head, before the IK (no mesh, no PVE);
+- ``<model> (regressed joints)``: the temporal model's joint head (bmlicap: the aggregator's finest
+  fused level), before the IK (no mesh, no PVE);
 - ``trivial (mean pose at centroid)``: the mean training pose (stored in the checkpoint), with
   the ground-truth betas, its pelvis at each frame's point centroid.
 
@@ -51,7 +52,8 @@ import torch
 
 from bmlicap import data as bdata
 from bmlicap import metrics
-from bmlicap.baselines import LiDARCap, trivial_joints
+from bmlicap.baselines import trivial_joints
+from bmlicap.models import build_model
 from bmlicap.checkpoint import load_checkpoint, load_state_strict
 from bmlicap.configs import from_dict
 from bmlicap.ik import forward_kinematics
@@ -135,14 +137,14 @@ def default_body_warning(seqs, body) -> str | None:
             "comparable with published ones")
 
 
-def load_model(path, device="cpu") -> tuple[LiDARCap, TrainConfig, dict]:
+def load_model(path, device="cpu") -> tuple[torch.nn.Module, TrainConfig, dict]:
     """(network in eval mode, its TrainConfig, the checkpoint dict) from a training checkpoint."""
     ckpt = load_checkpoint(path, kind="train")
     try:
         cfg = from_dict(TrainConfig, ckpt["config"])
     except (KeyError, ValueError) as e:
         raise ValueError(f"{path}: its configuration does not fit this code ({e})") from None
-    net = LiDARCap(cfg.net)
+    net = build_model(cfg.net)
     load_state_strict(net, ckpt["model"], str(path))
     bad = [k for k, v in ckpt["model"].items() if torch.is_tensor(v) and v.is_floating_point()
            and not torch.isfinite(v).all()]
@@ -271,7 +273,7 @@ def run(args) -> list[dict]:
     net, cfg, ckpt = load_model(args.ckpt, device)
     from simlidar.body import load_body
     body = load_body()
-    seqs = scoring_sequences([s for path in args.data for s in bdata.read(path)], args.betas)
+    seqs = scoring_sequences(bdata.read_many(args.data), args.betas)
     # LiveHPS's test scores every LiDAR view of FreeMotion / NoiseMotion and averages them
     views = [1]
     if any(s.source in LIVEHPS_SOURCES for s in seqs):
@@ -282,7 +284,7 @@ def run(args) -> list[dict]:
     per_view = []
     for v in views:
         if v != 1:
-            seqs = scoring_sequences([s for path in args.data for s in bdata.read(path, view=v)], args.betas)
+            seqs = scoring_sequences(bdata.read_many(args.data, view=v), args.betas)
         windows = bdata.WindowDataset(seqs, replace(cfg.window, stride=None), augment=None, seed=int(ckpt["seed"]),
                                       body=body)
         if len(windows) == 0:

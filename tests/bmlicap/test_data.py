@@ -284,3 +284,19 @@ def test_window_config_rejects_bad_values():
         data.WindowConfig(normalise="mean")
     with pytest.raises(ValueError, match="frames"):
         data.WindowConfig(frames=0)
+
+
+def test_read_many_keeps_names_unique_across_generate_folders(tmp_path):
+    # every simlidar.generate output is a dataset.h5: without this, two folders' sequence 0 shared a
+    # name and evaluate stitched their windows into one sequence
+    from test_train import write_tiny_dataset
+    bdata = data
+    paths = []
+    for scene in ("street", "crowd"):
+        (tmp_path / scene).mkdir()
+        paths.append(write_tiny_dataset(tmp_path / scene / "dataset.h5", sequences=2, frames=6, seed=len(paths)))
+    seqs = bdata.read_many(paths)
+    names = [s.name for s in seqs]
+    assert len(names) == 4 and len(set(names)) == 4
+    assert names[:2] == [s.name for s in bdata.read(paths[0])]  # the first path keeps its names
+    np.testing.assert_array_equal(seqs[2].trans, bdata.read(paths[1])[0].trans)

@@ -67,8 +67,10 @@ def _rows(path):
 # ----------------------------------------------------------------------------- non-finite data
 
 def test_nan_ground_truth_and_points_are_refused_when_read(tiny, straight, tmp_path, capsys):
-    # sequence 1 frame 3 (file row 13: 10 frames per sequence)
-    bad = damaged(tiny, tmp_path / "nan.h5", "trans", 13, np.nan)
+    # sequence 1 frame 3 (its row from the sequence table: sequences may be padded apart)
+    with h5py.File(tiny, "r") as f:
+        row = int(f["sequences/start"][1]) + 3
+    bad = damaged(tiny, tmp_path / "nan.h5", "trans", row, np.nan)
     with pytest.raises(bdata.DatasetFormatError, match=r"nan\.h5: sequence 1: trans holds NaN or inf at frame 3"):
         bdata.read(bad)
     # one NaN pose row was a LinAlgError deep in training; now one line naming it

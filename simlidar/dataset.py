@@ -174,11 +174,13 @@ def _is_disk_full(e: OSError) -> bool:
         or "Disk quota exceeded" in str(e)
 
 
-def _write_error(path: Path, what: str, e: OSError, kept: int | None = None) -> DatasetError:
-    """The one-line error of a failed write; a full disk says how many parts are kept."""
+def _write_error(path: Path, what: str, e: OSError, kept: int | None = None,
+                 dataset: Path | None = None) -> DatasetError:
+    """The one-line error of a failed write of ``path``; a full disk names the ``dataset`` being
+    made and how many finished parts are kept for a resume."""
     if _is_disk_full(e):
         tail = f", {kept} parts kept, rerun with --resume" if kept is not None else ""
-        return DiskFullError(f"{path}: no space left on device{tail}", kept or 0)
+        return DiskFullError(f"{dataset or path}: no space left on device{tail}", kept or 0)
     return DatasetError(f"{path}: {what} ({e})")
 
 
@@ -629,7 +631,8 @@ class DatasetWriter:
                 _write_file(tmp, self._attrs(), [_MemorySource(info, arrays, scan_arrays, offsets)],
                             self.points, self.full_scans, compression=None)
         except OSError as e:
-            raise _write_error(part, "cannot write the sequence part", e, kept=len(self.done)) from None
+            raise _write_error(part, "cannot write the sequence part", e, kept=len(self.done),
+                               dataset=self.path) from None
         self.done.add(info.index)
         return part
 

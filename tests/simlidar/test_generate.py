@@ -181,3 +181,120 @@ def test_timestamps_are_mid_sweep(small):
     with open_dataset(small) as ds:
         t = ds.sequence(0)["timestamp"]
     np.testing.assert_allclose(t, 0.05 + 0.1 * np.arange(len(t)), atol=1e-9)
+
+
+# ----------------------------------------------------------------------------- reliability (issue 9)
+
+TINY = ["--sequences", "3", "--frames", "2", "--points", "32", "--motions", "walk", "--noise", "clean", "--quiet"]
+
+
+def _disk_full_at(monkeypatch, when):
+    """Make the dataset writer's HDF5 writes fail as h5py does on a full disk, at the write
+    ``when(tmp_path, count)`` picks."""
+    import simlidar.dataset as D
+    real, count = D._write_file, [0]
+
+    def write(tmp, *args, **kw):
+        count[0] += 1
+        if when(Path(tmp), count[0]):
+            raise OSError("Can't write data (file write failed: time = now, filename = '%s', errno = 28, "
+                          "error message = 'No space left on device')" % tmp)
+        return real(tmp, *args, **kw)
+    monkeypatch.setattr(D, "_write_file", write)
+
+
+def test_full_disk_is_one_line_keeps_the_parts_and_resume_finishes(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "full"
+    args = TINY + ["--out", str(out)]
+    _disk_full_at(monkeypatch, lambda tmp, n: n == 3)  # the third sequence's part
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"simlidar.generate: {out / 'dataset.h5'}: no space left on device, 2 parts kept, "
+                   "rerun with --resume"]
+    parts = out / ".dataset.h5.parts"
+    assert sorted(p.name for p in parts.iterdir()) == ["seq-00000000.h5", "seq-00000001.h5"]
+    assert sorted(p.name for p in out.iterdir()) == [".dataset.h5.parts"]  # no temporary, no lock
+    # a resume with other options would throw those parts away: refused, naming the options
+    changed = subprocess.run([sys.executable, "-m", "simlidar.generate", *args, "--resume", "--noise", "heavy",
+                              "--seed", "5"], cwd=REPO, capture_output=True, text=True)
+    line = changed.stderr.strip().splitlines()
+    assert changed.returncode == 2 and len(line) == 1, changed.stderr
+    assert 'noise: "clean" -> "heavy"' in line[0] and "seed: 0 -> 5" in line[0]
+    assert len(list(parts.iterdir())) == 2
+    # the disk fills again while the final file is assembled; then a resume has nothing to make
+    _disk_full_at(monkeypatch, lambda tmp, n: tmp.name.startswith(".dataset.h5.tmp-"))
+    assert main(args + ["--resume"]) == 2
+    assert "no space left on device, 3 parts kept, rerun with --resume" in capsys.readouterr().err
+    monkeypatch.undo()
+    assert main(args + ["--resume"]) == 0
+    printed = capsys.readouterr().out
+    assert "nothing was left to generate: all 3 sequences" in printed and "nan" not in printed
+    with open_dataset(out / "dataset.h5") as ds:
+        assert [s.index for s in ds.sequences] == [0, 1, 2]
+    assert sorted(p.name for p in out.iterdir()) == ["dataset.h5"]
+
+
+@pytest.mark.slow
+def test_a_second_run_on_the_same_output_refuses_and_a_dead_owners_lock_is_taken_over(tmp_path):
+    out = tmp_path / "same"
+    cmd = [sys.executable, "-m", "simlidar.generate", "--frames", "2", "--points", "32", "--motions", "walk",
+           "--noise", "clean", "--quiet", "--out", str(out)]
+    lock = out / ".dataset.h5.lock"
+    first = subprocess.Popen(cmd + ["--sequences", "400", "--seed", "11"], cwd=REPO, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline and not lock.exists():
+            time.sleep(0.02)
+        second = subprocess.run(cmd + ["--sequences", "2", "--seed", "12"], cwd=REPO, capture_output=True,
+                                text=True)
+        assert first.poll() is None, "the first run must still be writing"
+        err = second.stderr.strip().splitlines()
+        assert second.returncode == 2 and len(err) == 1, second.stderr
+        assert f"process {first.pid} is writing it now" in err[0]
+    finally:
+        first.kill()  # SIGKILL: its lock file stays behind, naming a dead process
+        first.wait()
+    assert lock.read_text().strip() == str(first.pid)
+    third = subprocess.run(cmd + ["--sequences", "2", "--seed", "13", "--overwrite"], cwd=REPO,
+                           capture_output=True, text=True)
+    assert third.returncode == 0, third.stderr
+    assert f"taking over the stale lock {lock} of process {first.pid}" in third.stderr
+    with open_dataset(out / "dataset.h5") as ds:  # wholly the third run's
+        assert ds.seed == 13 and [s.index for s in ds.sequences] == [0, 1]
+    assert sorted(p.name for p in out.iterdir()) == ["dataset.h5"]
+
+
+def test_run_options_in_the_config_file(tmp_path, capsys):
+    cfg = tmp_path / "job.yaml"
+    out = tmp_path / "from_yaml"
+    cfg.write_text(f"sequences: 3\nframes: 2\npoints: 32\nmotions: walk\nnoise: clean\n"
+                   f"out: {out}\nshard: 1/2\nworkers: 1\nquiet: true\n")
+    assert main(["--config", str(cfg)]) == 0
+    with open_dataset(out / "shard-1-of-2.h5") as ds:
+        assert [s.index for s in ds.sequences] == [1] and ds.shard == "1/2"
+    assert main(["--config", str(cfg)]) == 2  # exists: overwrite not given
+    cfg.write_text(cfg.read_text() + "overwrite: true\n")
+    assert main(["--config", str(cfg)]) == 0
+    assert main(["--config", str(cfg), "--shard", "0/2"]) == 0  # a flag wins over the file
+    assert (out / "shard-0-of-2.h5").is_file()
+    capsys.readouterr()
+    cfg.write_text("workers: many\n")
+    assert main(["--config", str(cfg)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "workers" in err[0]
+
+
+def test_a_worker_run_in_process_leaves_torch_threads_alone(tmp_path):
+    import torch
+
+    from simlidar.generate import GenerateConfig, _worker
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        index, frames, *_ = _worker((GenerateConfig(sequences=1, frames=1, points=16, motions=(("idle", 1.0),),
+                                                    noise="clean"), 0, 1))
+        assert index == 0 and frames["point_clouds"].shape == (1, 16, 3)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

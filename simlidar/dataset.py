@@ -167,11 +167,24 @@ class DiskFullError(DatasetError):
         self.kept = kept
 
 
-def _is_disk_full(e: OSError) -> bool:
+def _is_disk_full(e: Exception) -> bool:
     # h5py reports a failed write as OSError whose errno is often unset but whose text holds
     # the C library's message
-    return e.errno in (errno.ENOSPC, errno.EDQUOT) or "No space left on device" in str(e) \
+    return getattr(e, "errno", None) in (errno.ENOSPC, errno.EDQUOT) or "No space left on device" in str(e) \
         or "Disk quota exceeded" in str(e)
+
+
+def _check_free_space(path: Path, need: int, kept: int | None = None) -> None:
+    """Refuse to start a big HDF5 write that cannot fit: HDF5 meeting a full disk mid-file
+    floods stderr and can crash the interpreter, so it is better never to let it."""
+    try:
+        free = shutil.disk_usage(path.parent).free
+    except OSError:
+        return
+    if free < need + (1 << 20):
+        tail = f", {kept} parts kept, rerun with --resume" if kept is not None else ""
+        raise DiskFullError(f"{path}: no space left on device (needs about {need / 2**20:.1f} MiB, "
+                            f"{free / 2**20:.1f} MiB free){tail}", kept or 0)
 
 
 def _write_error(path: Path, what: str, e: OSError, kept: int | None = None,
@@ -403,47 +416,65 @@ def _create(group, name: str, shape: tuple, dtype, compression: str | None):
 
 
 def _write_file(tmp: Path, attrs: dict, sources: list, points: int, full_scans: bool,
-                compression: str | None) -> None:
-    """Write sources (ordered) into a new file tmp: flat arrays, table, sweeps, attributes."""
+                compression: str | None, in_memory: bool = False) -> None:
+    """Write sources (ordered) into a new file tmp: flat arrays, table, sweeps, attributes.
+
+    ``in_memory`` builds the HDF5 image in memory and writes it with one plain write, so a full
+    disk is a clean OSError: HDF5 meeting ENOSPC itself floods stderr from its destructors and
+    can crash the interpreter at exit (seen on a full tmpfs).
+    """
+    import h5py
+    if in_memory:
+        with h5py.File(str(tmp), "w", libver="earliest", driver="core", backing_store=False) as f:
+            _fill_file(f, attrs, sources, points, full_scans, compression)
+            f.flush()
+            image = f.id.get_file_image()
+        with open(tmp, "wb") as fh:
+            fh.write(image)
+        return
+    with h5py.File(tmp, "w", libver="earliest") as f:
+        _fill_file(f, attrs, sources, points, full_scans, compression)
+
+
+def _fill_file(f, attrs: dict, sources: list, points: int, full_scans: bool, compression: str | None) -> None:
     import h5py
     lengths = [len(s) for s in sources]
     n = int(sum(lengths))
     starts = np.concatenate([[0], np.cumsum(lengths, dtype=np.int64)])[:-1].astype(np.int64)
-    with h5py.File(tmp, "w", libver="earliest") as f:
-        for key, value in attrs.items():
-            f.attrs[key] = value
-        for name, (spec, dtype) in FRAME_KEYS.items():
-            dset = _create(f, name, (n,) + _tail(spec, points), dtype, compression)
-            for s, a in zip(sources, starts):
-                if len(s):
-                    dset[a:a + len(s)] = s.frame_array(name)
-        g = f.create_group("sequences")
-        infos = [s.info for s in sources]
-        g.create_dataset("index", data=np.array([i.index for i in infos], np.int32).reshape(-1))
-        g.create_dataset("start", data=starts.reshape(-1))
-        g.create_dataset("length", data=np.array(lengths, np.int64).reshape(-1))
-        g.create_dataset("fps", data=np.array([i.fps for i in infos], np.float64).reshape(-1))
-        g.create_dataset("seed", data=np.array([i.seed for i in infos], np.int64).reshape(-1))
-        for field in ("scene", "sensor", "motion"):
-            g.create_dataset(field, data=np.array([getattr(i, field) for i in infos], dtype=object),
-                             dtype=h5py.string_dtype())
-        if full_scans:
-            s_counts = [int(s.offsets[-1]) for s in sources]
-            m = int(sum(s_counts))
-            sg = f.create_group("scans")
-            offsets = [np.zeros(1, np.int64)]
+    for key, value in attrs.items():
+        f.attrs[key] = value
+    for name, (spec, dtype) in FRAME_KEYS.items():
+        dset = _create(f, name, (n,) + _tail(spec, points), dtype, compression)
+        for s, a in zip(sources, starts):
+            if len(s):
+                dset[a:a + len(s)] = s.frame_array(name)
+    g = f.create_group("sequences")
+    infos = [s.info for s in sources]
+    g.create_dataset("index", data=np.array([i.index for i in infos], np.int32).reshape(-1))
+    g.create_dataset("start", data=starts.reshape(-1))
+    g.create_dataset("length", data=np.array(lengths, np.int64).reshape(-1))
+    g.create_dataset("fps", data=np.array([i.fps for i in infos], np.float64).reshape(-1))
+    g.create_dataset("seed", data=np.array([i.seed for i in infos], np.int64).reshape(-1))
+    for field in ("scene", "sensor", "motion"):
+        g.create_dataset(field, data=np.array([getattr(i, field) for i in infos], dtype=object),
+                         dtype=h5py.string_dtype())
+    if full_scans:
+        s_counts = [int(s.offsets[-1]) for s in sources]
+        m = int(sum(s_counts))
+        sg = f.create_group("scans")
+        offsets = [np.zeros(1, np.int64)]
+        base = 0
+        for s, c in zip(sources, s_counts):
+            offsets.append(s.offsets[1:] + base)
+            base += c
+        sg.create_dataset("offsets", data=np.concatenate(offsets))
+        for name, (spec, dtype) in SCAN_KEYS.items():
+            dset = _create(sg, name, (m,) + spec, dtype, compression)
             base = 0
             for s, c in zip(sources, s_counts):
-                offsets.append(s.offsets[1:] + base)
+                if c:
+                    dset[base:base + c] = s.scan_array(name)
                 base += c
-            sg.create_dataset("offsets", data=np.concatenate(offsets))
-            for name, (spec, dtype) in SCAN_KEYS.items():
-                dset = _create(sg, name, (m,) + spec, dtype, compression)
-                base = 0
-                for s, c in zip(sources, s_counts):
-                    if c:
-                        dset[base:base + c] = s.scan_array(name)
-                    base += c
 
 
 class DatasetWriter:
@@ -629,7 +660,7 @@ class DatasetWriter:
         try:
             with atomic_path(part, sweep=False) as tmp:
                 _write_file(tmp, self._attrs(), [_MemorySource(info, arrays, scan_arrays, offsets)],
-                            self.points, self.full_scans, compression=None)
+                            self.points, self.full_scans, compression=None, in_memory=True)
         except OSError as e:
             raise _write_error(part, "cannot write the sequence part", e, kept=len(self.done),
                                dataset=self.path) from None
@@ -722,10 +753,14 @@ class DatasetWriter:
         try:
             for index in sorted(self.done):
                 opened.append(open_dataset(self._part_path(index)))
+            # the parts are uncompressed: their size bounds the final file's
+            _check_free_space(self.path, sum(ds.path.stat().st_size for ds in opened), kept=len(self.done))
             with atomic_path(self.path) as tmp:
                 _write_file(tmp, self._attrs(), [_FileSource(ds, 0) for ds in opened],
                             self.points, self.full_scans, self.compression)
-        except OSError as e:
+        except (OSError, RuntimeError) as e:
+            if isinstance(e, RuntimeError) and not _is_disk_full(e):
+                raise
             raise _write_error(self.path, "cannot write the dataset", e, kept=len(self.done)) from None
         finally:
             for ds in opened:
@@ -813,9 +848,12 @@ def merge(paths: Sequence[str | os.PathLike], out: str | os.PathLike, *,
                  ("format", "format_version", "generator_version", "config_hash", "seed",
                   "points", "full_scans")}
         attrs.update(config=_canonical(config), shard=shard_text)
+        _check_free_space(out, sum(ds.path.stat().st_size for ds in opened))
         with atomic_path(out) as tmp:
             _write_file(tmp, attrs, sources, first.points, first.has_full_scans, compression)
-    except OSError as e:
+    except (OSError, RuntimeError) as e:
+        if isinstance(e, RuntimeError) and not _is_disk_full(e):
+            raise
         raise _write_error(out, "cannot write the merged dataset", e) from None
     finally:
         for ds in opened:

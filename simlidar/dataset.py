@@ -1039,21 +1039,20 @@ class Dataset:
         return out
 
     def _check_points_num(self, num: np.ndarray) -> None:
-        """Refuse counts no scan can have: negative ones, and more real points than the frame's
-        sweep holds (its stored sweep, else twice the catalog sensor's rays, for clutter)."""
+        """Refuse counts no scan can have: negative ones, and more real points than twice the
+        rays of one sweep of the config's catalog sensor (twice: room for clutter points)."""
         bad = np.flatnonzero(num < 0)
         if bad.size:
             self._fail(f"points_num is {int(num[bad[0]])} at frame {int(bad[0])}, expected a count of "
                        "real crop points >= 0; the file is damaged")
-        limit = np.diff(self._offsets) if self.has_full_scans else self._sweep_rays()
+        limit = self._sweep_rays()
         if limit is None:
             return
         bad = np.flatnonzero(num > limit)
         if bad.size:
             i = int(bad[0])
-            cap = int(np.broadcast_to(limit, num.shape)[i])
-            self._fail(f"points_num is {int(num[i])} at frame {i}, more than the {cap} points its sweep can "
-                       "hold; the file is damaged")
+            self._fail(f"points_num is {int(num[i])} at frame {i}, more than the {limit} points a sweep of "
+                       f"{self.config.get('sensor')} can hold; the file is damaged")
 
     def _sweep_rays(self) -> int | None:
         """Twice the rays of one sweep of the config's catalog sensor; None for other sensors."""

@@ -61,6 +61,11 @@ def test_every_command_line_as_a_user_runs_it(tmp_path):
     # motion preview
     cli("simlidar.motion", "preview", "idle", "--out", tmp_path / "m.png", "--duration", "0.5", "--frames", "2")
     assert (tmp_path / "m.png").stat().st_size > 0
+    # every file has the mode a plain open() gives under the umask (they were 0600 before)
+    umask = os.umask(0)
+    os.umask(umask)
+    for p in [*shards, merged, tmp_path / "p.png", tmp_path / "m.png", *(tmp_path / "ply").iterdir()]:
+        assert p.stat().st_mode & 0o777 == 0o666 & ~umask, p
 
 
 NO_LIDAR_SCENE = """<mujoco model="nolidar"><worldbody>
@@ -139,3 +144,22 @@ def test_dataset_info_refuses_impossible_point_counts(tmp_path):
             f["points_num"][...] = num
         line = one_line_refusal(cli("simlidar.dataset", "info", path, check=False), needle)
         assert "mean" not in line and "average" not in line
+
+
+@pytest.mark.slow
+def test_workers_run_under_python_m_and_do_not_change_the_output(tmp_path):
+    import h5py
+    import numpy as np
+
+    def arrays(path):
+        out = {}
+        with h5py.File(path, "r") as f:
+            f.visititems(lambda k, v: out.__setitem__(k, v[()]) if isinstance(v, h5py.Dataset) else None)
+        return out
+
+    for w in (1, 2):
+        cli("simlidar.generate", *TINY, "--workers", w, "--out", tmp_path / f"w{w}")
+    a, b = arrays(tmp_path / "w1" / "dataset.h5"), arrays(tmp_path / "w2" / "dataset.h5")
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)

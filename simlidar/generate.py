@@ -606,7 +606,8 @@ def run(config: GenerateConfig, out_dir: Path, shard=(0, 1), workers: int = 1, o
     body, memory); a second run on the same output file refuses while this one holds its lock.
     A full disk raises DiskFullError (the finished parts stay for ``resume``).
     """
-    from simlidar.dataset import default_path, shard_indices
+    from simlidar.dataset import default_path
+    from simlidar.lockfile import OutputLock
 
     if resume and overwrite:
         raise ValueError("resume and overwrite were both given: expected one of them")
@@ -618,18 +619,18 @@ def run(config: GenerateConfig, out_dir: Path, shard=(0, 1), workers: int = 1, o
         if not os.access(out_dir, os.W_OK | os.X_OK):
             raise ValueError(f"the output folder {out_dir} is not writable")
         path = default_path(out_dir, shard)
-        from simlidar.lockfile import OutputLock
         with OutputLock(path):
-            return _run_locked(gen, path, shard, workers, overwrite, resume, quiet, shard_indices)
+            return _run_locked(gen, path, shard, workers, overwrite, resume, quiet)
     except BaseException:
         _remove_if_empty(created)
         raise
 
 
-def _run_locked(gen: "Generator", path: Path, shard, workers, overwrite, resume, quiet, shard_indices) -> dict:
+def _run_locked(gen: "Generator", path: Path, shard, workers, overwrite, resume, quiet) -> dict:
+    """The body of ``run``, under the output's lock."""
     from tqdm import tqdm
 
-    from simlidar.dataset import DatasetWriter, open_dataset
+    from simlidar.dataset import DatasetWriter, open_dataset, shard_indices
 
     config = gen.config
     t_start = time.perf_counter()

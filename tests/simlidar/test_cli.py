@@ -105,18 +105,17 @@ def test_bad_generate_input_is_one_line_and_creates_nothing(tmp_path):
     no_lidar = tmp_path / "nolidar.xml"
     no_lidar.write_text(NO_LIDAR_SCENE)
     subs = dict(bad_yaml=bad_yaml, good_yaml=good_yaml, no_lidar=no_lidar, missing=tmp_path / "nope.pkl")
-    procs = []
-    for i, (extra, needle) in enumerate(GENERATE_REFUSALS):
-        out = tmp_path / f"out{i}" / "deeper"
-        args = [a.format(**subs) for a in extra]
-        # started together: each costs an interpreter start, not a generation
-        procs.append((subprocess.Popen([sys.executable, "-m", "simlidar.generate", *TINY, "--out", str(out), *args],
-                                       cwd=REPO, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                       text=True), out, needle))
-    for proc, out, needle in procs:
-        stdout, stderr = proc.communicate(timeout=300)
-        one_line_refusal(subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr), needle)
-        assert not out.parent.exists(), f"{proc.args}: left {out.parent}"
+    cases = [(tmp_path / f"out{i}" / "deeper", [a.format(**subs) for a in extra], needle)
+             for i, (extra, needle) in enumerate(GENERATE_REFUSALS)]
+    # four at a time: each costs an interpreter start (and torch's memory), not a generation
+    for start in range(0, len(cases), 4):
+        procs = [(subprocess.Popen([sys.executable, "-m", "simlidar.generate", *TINY, "--out", str(out), *args],
+                                   cwd=REPO, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True),
+                  out, needle) for out, args, needle in cases[start:start + 4]]
+        for proc, out, needle in procs:
+            stdout, stderr = proc.communicate(timeout=300)
+            one_line_refusal(subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr), needle)
+            assert not out.parent.exists(), f"{proc.args}: left {out.parent}"
 
 
 @pytest.mark.parametrize("extra,needle", [

@@ -187,18 +187,33 @@ class DiskFullError(DatasetError):
         self.kept = kept
 
 
-def _is_disk_full(e: OSError) -> bool:
+def _is_disk_full(e: Exception) -> bool:
     # h5py reports a failed write as OSError whose errno is often unset but whose text holds
     # the C library's message
-    return e.errno in (errno.ENOSPC, errno.EDQUOT) or "No space left on device" in str(e) \
+    return getattr(e, "errno", None) in (errno.ENOSPC, errno.EDQUOT) or "No space left on device" in str(e) \
         or "Disk quota exceeded" in str(e)
 
 
-def _write_error(path: Path, what: str, e: OSError, kept: int | None = None) -> DatasetError:
-    """The one-line error of a failed write; a full disk says how many parts are kept."""
+def _check_free_space(path: Path, need: int, kept: int | None = None) -> None:
+    """Refuse to start a big HDF5 write that cannot fit: HDF5 meeting a full disk mid-file
+    floods stderr and can crash the interpreter, so it is better never to let it."""
+    try:
+        free = shutil.disk_usage(path.parent).free
+    except OSError:
+        return
+    if free < need + (1 << 20):
+        tail = f", {kept} parts kept, rerun with --resume" if kept is not None else ""
+        raise DiskFullError(f"{path}: no space left on device (needs about {need / 2**20:.1f} MiB, "
+                            f"{free / 2**20:.1f} MiB free){tail}", kept or 0)
+
+
+def _write_error(path: Path, what: str, e: OSError, kept: int | None = None,
+                 dataset: Path | None = None) -> DatasetError:
+    """The one-line error of a failed write of ``path``; a full disk names the ``dataset`` being
+    made and how many finished parts are kept for a resume."""
     if _is_disk_full(e):
         tail = f", {kept} parts kept, rerun with --resume" if kept is not None else ""
-        return DiskFullError(f"{path}: no space left on device{tail}", kept or 0)
+        return DiskFullError(f"{dataset or path}: no space left on device{tail}", kept or 0)
     return DatasetError(f"{path}: {what} ({e})")
 
 
@@ -426,58 +441,76 @@ def _padded(length: int, multiple: int) -> int:
 
 
 def _write_file(tmp: Path, attrs: dict, sources: list, points: int, full_scans: bool,
-                compression: str | None) -> None:
-    """Write sources (ordered) into a new file tmp: flat arrays (each sequence padded to a
-    multiple of ``LIDARCAP_SEQLEN`` rows with copies of its last frame), table, sweeps,
-    attributes."""
+                compression: str | None, in_memory: bool = False) -> None:
+    """Write sources (ordered) into a new file tmp: flat arrays, table, sweeps, attributes.
+
+    ``in_memory`` builds the HDF5 image in memory and writes it with one plain write, so a full
+    disk is a clean OSError: HDF5 meeting ENOSPC itself floods stderr from its destructors and
+    can crash the interpreter at exit (seen on a full tmpfs).
+    """
+    import h5py
+    if in_memory:
+        with h5py.File(str(tmp), "w", libver="earliest", driver="core", backing_store=False) as f:
+            _fill_file(f, attrs, sources, points, full_scans, compression)
+            f.flush()
+            image = f.id.get_file_image()
+        with open(tmp, "wb") as fh:
+            fh.write(image)
+        return
+    with h5py.File(tmp, "w", libver="earliest") as f:
+        _fill_file(f, attrs, sources, points, full_scans, compression)
+
+
+def _fill_file(f, attrs: dict, sources: list, points: int, full_scans: bool, compression: str | None) -> None:
+    """Flat arrays (each sequence padded to a multiple of ``LIDARCAP_SEQLEN`` rows with copies of
+    its last frame, so no LiDARCap window spans two sequences), table, sweeps, attributes."""
     import h5py
     lengths = [len(s) for s in sources]
     rows = [_padded(k, LIDARCAP_SEQLEN) for k in lengths]
     n = int(sum(rows))
     starts = np.concatenate([[0], np.cumsum(rows, dtype=np.int64)])[:-1].astype(np.int64)
-    with h5py.File(tmp, "w", libver="earliest") as f:
-        for key, value in attrs.items():
-            f.attrs[key] = value
-        f.attrs["pad_to"] = LIDARCAP_SEQLEN
-        for name, (spec, dtype) in FRAME_KEYS.items():
-            dset = _create(f, name, (n,) + _tail(spec, points), dtype, compression)
-            boundary = (_create(f, "boundary_label", (n,) + _tail(spec, points), dtype, compression)
-                        if name == "body_label" else None)
-            for s, a, r in zip(sources, starts, rows):
-                if len(s):
-                    v = s.frame_array(name)
-                    v = np.concatenate([v, np.repeat(v[-1:], r - len(v), 0)])
-                    dset[a:a + r] = v
-                    if boundary is not None:
-                        boundary[a:a + r] = v
-        g = f.create_group("sequences")
-        infos = [s.info for s in sources]
-        g.create_dataset("index", data=np.array([i.index for i in infos], np.int32).reshape(-1))
-        g.create_dataset("start", data=starts.reshape(-1))
-        g.create_dataset("length", data=np.array(lengths, np.int64).reshape(-1))
-        g.create_dataset("fps", data=np.array([i.fps for i in infos], np.float64).reshape(-1))
-        g.create_dataset("seed", data=np.array([i.seed for i in infos], np.int64).reshape(-1))
-        for field in ("scene", "sensor", "motion"):
-            g.create_dataset(field, data=np.array([getattr(i, field) for i in infos], dtype=object),
-                             dtype=h5py.string_dtype())
-        if full_scans:
-            s_counts = [int(s.offsets[-1]) for s in sources]
-            m = int(sum(s_counts))
-            sg = f.create_group("scans")
-            offsets = [np.zeros(1, np.int64)]
+    for key, value in attrs.items():
+        f.attrs[key] = value
+    f.attrs["pad_to"] = LIDARCAP_SEQLEN
+    for name, (spec, dtype) in FRAME_KEYS.items():
+        dset = _create(f, name, (n,) + _tail(spec, points), dtype, compression)
+        boundary = (_create(f, "boundary_label", (n,) + _tail(spec, points), dtype, compression)
+                    if name == "body_label" else None)
+        for s, a, r in zip(sources, starts, rows):
+            if len(s):
+                v = s.frame_array(name)
+                v = np.concatenate([v, np.repeat(v[-1:], r - len(v), 0)])
+                dset[a:a + r] = v
+                if boundary is not None:
+                    boundary[a:a + r] = v
+    g = f.create_group("sequences")
+    infos = [s.info for s in sources]
+    g.create_dataset("index", data=np.array([i.index for i in infos], np.int32).reshape(-1))
+    g.create_dataset("start", data=starts.reshape(-1))
+    g.create_dataset("length", data=np.array(lengths, np.int64).reshape(-1))
+    g.create_dataset("fps", data=np.array([i.fps for i in infos], np.float64).reshape(-1))
+    g.create_dataset("seed", data=np.array([i.seed for i in infos], np.int64).reshape(-1))
+    for field in ("scene", "sensor", "motion"):
+        g.create_dataset(field, data=np.array([getattr(i, field) for i in infos], dtype=object),
+                         dtype=h5py.string_dtype())
+    if full_scans:
+        s_counts = [int(s.offsets[-1]) for s in sources]
+        m = int(sum(s_counts))
+        sg = f.create_group("scans")
+        offsets = [np.zeros(1, np.int64)]
+        base = 0
+        for s, c, r in zip(sources, s_counts, rows):
+            offsets.append(s.offsets[1:] + base)
+            offsets.append(np.full(r - len(s), base + c, np.int64))  # padding rows: empty sweeps
+            base += c
+        sg.create_dataset("offsets", data=np.concatenate(offsets))
+        for name, (spec, dtype) in SCAN_KEYS.items():
+            dset = _create(sg, name, (m,) + spec, dtype, compression)
             base = 0
-            for s, c, r in zip(sources, s_counts, rows):
-                offsets.append(s.offsets[1:] + base)
-                offsets.append(np.full(r - len(s), base + c, np.int64))  # padding rows: empty sweeps
+            for s, c in zip(sources, s_counts):
+                if c:
+                    dset[base:base + c] = s.scan_array(name)
                 base += c
-            sg.create_dataset("offsets", data=np.concatenate(offsets))
-            for name, (spec, dtype) in SCAN_KEYS.items():
-                dset = _create(sg, name, (m,) + spec, dtype, compression)
-                base = 0
-                for s, c in zip(sources, s_counts):
-                    if c:
-                        dset[base:base + c] = s.scan_array(name)
-                    base += c
 
 
 class DatasetWriter:
@@ -674,9 +707,10 @@ class DatasetWriter:
         try:
             with atomic_path(part, sweep=False) as tmp:
                 _write_file(tmp, self._attrs(), [_MemorySource(info, arrays, scan_arrays, offsets)],
-                            self.points, self.full_scans, compression=None)
+                            self.points, self.full_scans, compression=None, in_memory=True)
         except OSError as e:
-            raise _write_error(part, "cannot write the sequence part", e, kept=len(self.done)) from None
+            raise _write_error(part, "cannot write the sequence part", e, kept=len(self.done),
+                               dataset=self.path) from None
         self.done.add(info.index)
         return part
 
@@ -766,10 +800,14 @@ class DatasetWriter:
         try:
             for index in sorted(self.done):
                 opened.append(open_dataset(self._part_path(index)))
+            # the parts are uncompressed: their size bounds the final file's
+            _check_free_space(self.path, sum(ds.path.stat().st_size for ds in opened), kept=len(self.done))
             with atomic_path(self.path) as tmp:
                 _write_file(tmp, self._attrs(), [_FileSource(ds, 0) for ds in opened],
                             self.points, self.full_scans, self.compression)
-        except OSError as e:
+        except (OSError, RuntimeError) as e:
+            if isinstance(e, RuntimeError) and not _is_disk_full(e):
+                raise
             raise _write_error(self.path, "cannot write the dataset", e, kept=len(self.done)) from None
         finally:
             for ds in opened:
@@ -858,9 +896,12 @@ def merge(paths: Sequence[str | os.PathLike], out: str | os.PathLike, *,
                   "points", "full_scans")}
         attrs["full_joints_betas"] = first.full_joints_betas
         attrs.update(config=_canonical(config), shard=shard_text)
+        _check_free_space(out, sum(ds.path.stat().st_size for ds in opened))
         with atomic_path(out) as tmp:
             _write_file(tmp, attrs, sources, first.points, first.has_full_scans, compression)
-    except OSError as e:
+    except (OSError, RuntimeError) as e:
+        if isinstance(e, RuntimeError) and not _is_disk_full(e):
+            raise
         raise _write_error(out, "cannot write the merged dataset", e) from None
     finally:
         for ds in opened:
@@ -1071,21 +1112,20 @@ class Dataset:
         return out
 
     def _check_points_num(self, num: np.ndarray) -> None:
-        """Refuse counts no scan can have: negative ones, and more real points than the frame's
-        sweep holds (its stored sweep, else twice the catalog sensor's rays, for clutter)."""
+        """Refuse counts no scan can have: negative ones, and more real points than twice the
+        rays of one sweep of the config's catalog sensor (twice: room for clutter points)."""
         bad = np.flatnonzero(num < 0)
         if bad.size:
             self._fail(f"points_num is {int(num[bad[0]])} at frame {int(bad[0])}, expected a count of "
                        "real crop points >= 0; the file is damaged")
-        limit = np.diff(self._offsets)[self._real] if self.has_full_scans else self._sweep_rays()
+        limit = self._sweep_rays()
         if limit is None:
             return
         bad = np.flatnonzero(num > limit)
         if bad.size:
             i = int(bad[0])
-            cap = int(np.broadcast_to(limit, num.shape)[i])
-            self._fail(f"points_num is {int(num[i])} at frame {i}, more than the {cap} points its sweep can "
-                       "hold; the file is damaged")
+            self._fail(f"points_num is {int(num[i])} at frame {i}, more than the {limit} points a sweep of "
+                       f"{self.config.get('sensor')} can hold; the file is damaged")
 
     def _sweep_rays(self) -> int | None:
         """Twice the rays of one sweep of the config's catalog sensor; None for other sensors."""

@@ -61,6 +61,11 @@ def test_every_command_line_as_a_user_runs_it(tmp_path):
     # motion preview
     cli("simlidar.motion", "preview", "idle", "--out", tmp_path / "m.png", "--duration", "0.5", "--frames", "2")
     assert (tmp_path / "m.png").stat().st_size > 0
+    # every file has the mode a plain open() gives under the umask (they were 0600 before)
+    umask = os.umask(0)
+    os.umask(umask)
+    for p in [*shards, merged, tmp_path / "p.png", tmp_path / "m.png", *(tmp_path / "ply").iterdir()]:
+        assert p.stat().st_mode & 0o777 == 0o666 & ~umask, p
 
 
 NO_LIDAR_SCENE = """<mujoco model="nolidar"><worldbody>
@@ -100,18 +105,17 @@ def test_bad_generate_input_is_one_line_and_creates_nothing(tmp_path):
     no_lidar = tmp_path / "nolidar.xml"
     no_lidar.write_text(NO_LIDAR_SCENE)
     subs = dict(bad_yaml=bad_yaml, good_yaml=good_yaml, no_lidar=no_lidar, missing=tmp_path / "nope.pkl")
-    procs = []
-    for i, (extra, needle) in enumerate(GENERATE_REFUSALS):
-        out = tmp_path / f"out{i}" / "deeper"
-        args = [a.format(**subs) for a in extra]
-        # started together: each costs an interpreter start, not a generation
-        procs.append((subprocess.Popen([sys.executable, "-m", "simlidar.generate", *TINY, "--out", str(out), *args],
-                                       cwd=REPO, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                       text=True), out, needle))
-    for proc, out, needle in procs:
-        stdout, stderr = proc.communicate(timeout=300)
-        one_line_refusal(subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr), needle)
-        assert not out.parent.exists(), f"{proc.args}: left {out.parent}"
+    cases = [(tmp_path / f"out{i}" / "deeper", [a.format(**subs) for a in extra], needle)
+             for i, (extra, needle) in enumerate(GENERATE_REFUSALS)]
+    # four at a time: each costs an interpreter start (and torch's memory), not a generation
+    for start in range(0, len(cases), 4):
+        procs = [(subprocess.Popen([sys.executable, "-m", "simlidar.generate", *TINY, "--out", str(out), *args],
+                                   cwd=REPO, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True),
+                  out, needle) for out, args, needle in cases[start:start + 4]]
+        for proc, out, needle in procs:
+            stdout, stderr = proc.communicate(timeout=300)
+            one_line_refusal(subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr), needle)
+            assert not out.parent.exists(), f"{proc.args}: left {out.parent}"
 
 
 @pytest.mark.parametrize("extra,needle", [
@@ -139,3 +143,22 @@ def test_dataset_info_refuses_impossible_point_counts(tmp_path):
             f["points_num"][...] = num
         line = one_line_refusal(cli("simlidar.dataset", "info", path, check=False), needle)
         assert "mean" not in line and "average" not in line
+
+
+@pytest.mark.slow
+def test_workers_run_under_python_m_and_do_not_change_the_output(tmp_path):
+    import h5py
+    import numpy as np
+
+    def arrays(path):
+        out = {}
+        with h5py.File(path, "r") as f:
+            f.visititems(lambda k, v: out.__setitem__(k, v[()]) if isinstance(v, h5py.Dataset) else None)
+        return out
+
+    for w in (1, 2):
+        cli("simlidar.generate", *TINY, "--workers", w, "--out", tmp_path / f"w{w}")
+    a, b = arrays(tmp_path / "w1" / "dataset.h5"), arrays(tmp_path / "w2" / "dataset.h5")
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)

@@ -306,6 +306,8 @@ def run(args) -> list[pathlib.Path]:
 
     if args.device == "cuda" and not torch.cuda.is_available():
         raise ValueError("--device cuda: no CUDA device is available")
+    if args.seed is not None and not 0 <= args.seed < 2**63:
+        raise ValueError(f"--seed is {args.seed}, expected a whole number in [0, 2**63)")
     if not args.fps > 0:
         raise ValueError(f"--fps is {args.fps}, expected > 0")
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))

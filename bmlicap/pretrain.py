@@ -199,6 +199,8 @@ def run(args) -> dict:
         raise ValueError(f"--batch-size is {cfg.batch_size}, expected >= 2 (batch norm needs two samples)")
     positive("--lr", cfg.lr)
     non_negative("--seg-weight", cfg.seg_weight)
+    if args.seed is not None and not 0 <= args.seed < 2**63:
+        raise ValueError(f"--seed is {args.seed}, expected a whole number in [0, 2**63)")
     positive("--max-minutes", args.max_minutes)
     out = check_out_dir(args.out)
     frames = FrameSet(args.data, cfg.points)

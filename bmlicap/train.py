@@ -414,6 +414,8 @@ class _Interrupt:
 
 def run(args, log=print, interrupt: _Interrupt | None = None) -> dict:
     positive("--max-minutes", args.max_minutes)
+    if args.seed is not None and not 0 <= args.seed < 2**63:
+        raise ValueError(f"--seed is {args.seed}, expected a whole number in [0, 2**63)")
     if args.stop_after is not None and not args.stop_after >= 1:
         raise ValueError(f"--stop-after is {args.stop_after}, expected an epoch >= 1")
     out_dir = check_out_dir(args.out)

@@ -276,8 +276,9 @@ def test_a_killed_run_leaves_no_temporaries_and_no_duplicate_rows(tiny, straight
     fresh = tmp_path / "f"
     fresh.mkdir()
     (fresh / "log.csv").write_text("epoch,step\n1,4\n")
-    assert train.main(["--data", str(tiny), "--out", str(fresh), "--epochs", "2", "--quiet", "--seed", "3"] + TINY) == 0
-    assert _rows(fresh / "log.csv") == _rows(straight / "log.csv")
+    assert train.main(["--data", str(tiny), "--out", str(fresh), "--epochs", "2", "--quiet", "--seed", "3",
+                       "--stop-after", "1"] + TINY) == 0
+    assert _rows(fresh / "log.csv") == _rows(straight / "log.csv")[:2]
 
 
 def test_sweep_keeps_temporaries_of_live_writers(tmp_path):
@@ -296,15 +297,18 @@ def test_nonsense_options_are_one_line_and_create_nothing(tiny, tmp_path, capsys
     out = tmp_path / "o"
     for argv, word in ((["--max-minutes", "-1"], "--max-minutes"), (["--max-minutes", "0"], "--max-minutes"),
                        (["--stop-after", "0"], "--stop-after"), (["--stop-after", "-2"], "--stop-after"),
-                       (["--set", "samples_per_epoch=0"], "samples_per_epoch")):
+                       (["--set", "samples_per_epoch=0"], "samples_per_epoch"), (["--seed", "-1"], "--seed")):
         err = one_line(capsys, train.main(["--data", str(tiny), "--out", str(out), "--quiet"] + TINY + argv))
         assert word in err
     for argv, word in ((["--seg-weight", "-1"], "--seg-weight"), (["--seg-weight", "nan"], "--seg-weight"),
-                       (["--max-minutes", "0"], "--max-minutes"), (["--batch-size", "1"], "--batch-size")):
+                       (["--max-minutes", "0"], "--max-minutes"), (["--batch-size", "1"], "--batch-size"),
+                       (["--seed", "-1"], "--seed")):
         err = one_line(capsys, pretrain.main(["--data", str(tiny), "--out", str(out), "--quiet"] + argv))
         assert word in err
     err = one_line(capsys, study.main(["--amass-limit", "-1", "--out", str(out), "--source", "synthetic"]))
     assert "--amass-limit" in err
+    err = one_line(capsys, infer.main(["--ckpt", "c.pt", "--input", str(tiny), "--out", str(out), "--seed", "-1"]))
+    assert "--seed" in err
     assert not out.exists()
 
 

@@ -6,8 +6,9 @@ Command line::
         [--batch-size 8] [--no-pve] [--device cpu|cuda]
 
 ``--data`` is any file or folder ``bmlicap.data.read`` reads, a ``simlidar.generate`` output
-folder (holding one ``.h5``) included. Windows are cut as the run cut its validation windows (``config.window``, non-overlapping, the
-same normalisation; point sampling from a fixed seed, so scores repeat). Rows of the table:
+folder (holding one ``.h5``) included. Windows are cut as the run cut its validation windows
+(``config.window``, non-overlapping, the same normalisation; point sampling from a fixed seed,
+so scores repeat). Rows of the table:
 
 - the model (``lidarcap`` / ``lidarcap-transformer``): joints by forward kinematics of the
   predicted rotations with the ground-truth betas (the model predicts no shape, as LiDARCap),

@@ -8,7 +8,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 
 import h5py
 import numpy as np
@@ -231,7 +230,8 @@ def test_pretrain_runs_ten_steps(tmp_path):
 @pytest.mark.slow
 def test_ctrl_c_saves_the_place_and_resume_is_identical(tiny, tmp_path):
     out, ref = tmp_path / "c", tmp_path / "ref"
-    args = [sys.executable, "-m", "bmlicap.train", "--data", str(tiny), "--epochs", "2", "--quiet", "--seed", "3"] + TINY
+    args = [sys.executable, "-m", "bmlicap.train", "--data", str(tiny), "--epochs", "2", "--quiet",
+            "--seed", "3"] + TINY
     # the uninterrupted reference runs as a subprocess too, so both see the same thread settings
     reference = subprocess.Popen(args + ["--out", str(ref)], env=ENV, stdout=subprocess.DEVNULL,
                                  stderr=subprocess.PIPE, text=True)
@@ -249,7 +249,8 @@ def test_ctrl_c_saves_the_place_and_resume_is_identical(tiny, tmp_path):
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert reference.wait(timeout=300) == 0, reference.stderr.read()
-    _same(torch.load(out / "last.pt", weights_only=True)["model"], torch.load(ref / "last.pt", weights_only=True)["model"])
+    _same(torch.load(out / "last.pt", weights_only=True)["model"],
+          torch.load(ref / "last.pt", weights_only=True)["model"])
     assert _rows(out / "log.csv") == _rows(ref / "log.csv")
 
 
@@ -259,6 +260,7 @@ def _dead_pid():
     return p.pid
 
 
+@pytest.mark.slow
 def test_a_killed_run_leaves_no_temporaries_and_no_duplicate_rows(tiny, straight, tmp_path):
     out = tmp_path / "k"
     base = ["--data", str(tiny), "--out", str(out), "--epochs", "2", "--quiet", "--seed", "3"] + TINY

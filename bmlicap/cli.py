@@ -112,13 +112,12 @@ def _local_sweep_stale(folder) -> list[pathlib.Path]:
 
 
 def sweep_temporaries(folder) -> list:
-    """Remove temporaries that killed writers left in ``folder`` (``simlidar.atomic.sweep_stale``;
-    a local stand-in until that lands)."""
-    try:
-        from simlidar.atomic import sweep_stale
-    except ImportError:
-        sweep_stale = _local_sweep_stale
-    removed = sweep_stale(folder)
+    """Remove temporaries that killed writers left in ``folder``: simlidar.atomic's sweep (named
+    ``sweep_temporaries`` on the 9a branch, ``sweep_stale`` in the brief), else a local
+    stand-in until that lands; after the merge the stand-in can go."""
+    from simlidar import atomic
+    sweep = getattr(atomic, "sweep_temporaries", None) or getattr(atomic, "sweep_stale", None) or _local_sweep_stale
+    removed = sweep(folder)
     return list(removed) if isinstance(removed, (list, tuple, set)) else []
 
 

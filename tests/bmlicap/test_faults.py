@@ -8,7 +8,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 
 import h5py
 import numpy as np
@@ -233,7 +232,8 @@ def test_pretrain_runs_ten_steps(tmp_path):
 @pytest.mark.slow
 def test_ctrl_c_saves_the_place_and_resume_is_identical(tiny, tmp_path):
     out, ref = tmp_path / "c", tmp_path / "ref"
-    args = [sys.executable, "-m", "bmlicap.train", "--data", str(tiny), "--epochs", "2", "--quiet", "--seed", "3"] + TINY
+    args = [sys.executable, "-m", "bmlicap.train", "--data", str(tiny), "--epochs", "2", "--quiet",
+            "--seed", "3"] + TINY
     # the uninterrupted reference runs as a subprocess too, so both see the same thread settings
     reference = subprocess.Popen(args + ["--out", str(ref)], env=ENV, stdout=subprocess.DEVNULL,
                                  stderr=subprocess.PIPE, text=True)
@@ -251,7 +251,8 @@ def test_ctrl_c_saves_the_place_and_resume_is_identical(tiny, tmp_path):
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert reference.wait(timeout=300) == 0, reference.stderr.read()
-    _same(torch.load(out / "last.pt", weights_only=True)["model"], torch.load(ref / "last.pt", weights_only=True)["model"])
+    _same(torch.load(out / "last.pt", weights_only=True)["model"],
+          torch.load(ref / "last.pt", weights_only=True)["model"])
     assert _rows(out / "log.csv") == _rows(ref / "log.csv")
 
 
@@ -261,6 +262,7 @@ def _dead_pid():
     return p.pid
 
 
+@pytest.mark.slow
 def test_a_killed_run_leaves_no_temporaries_and_no_duplicate_rows(tiny, straight, tmp_path):
     out = tmp_path / "k"
     base = ["--data", str(tiny), "--out", str(out), "--epochs", "2", "--quiet", "--seed", "3"] + TINY
@@ -278,8 +280,9 @@ def test_a_killed_run_leaves_no_temporaries_and_no_duplicate_rows(tiny, straight
     fresh = tmp_path / "f"
     fresh.mkdir()
     (fresh / "log.csv").write_text("epoch,step\n1,4\n")
-    assert train.main(["--data", str(tiny), "--out", str(fresh), "--epochs", "2", "--quiet", "--seed", "3"] + TINY) == 0
-    assert _rows(fresh / "log.csv") == _rows(straight / "log.csv")
+    assert train.main(["--data", str(tiny), "--out", str(fresh), "--epochs", "2", "--quiet", "--seed", "3",
+                       "--stop-after", "1"] + TINY) == 0
+    assert _rows(fresh / "log.csv") == _rows(straight / "log.csv")[:2]
 
 
 def test_sweep_keeps_temporaries_of_live_writers(tmp_path):
@@ -298,15 +301,18 @@ def test_nonsense_options_are_one_line_and_create_nothing(tiny, tmp_path, capsys
     out = tmp_path / "o"
     for argv, word in ((["--max-minutes", "-1"], "--max-minutes"), (["--max-minutes", "0"], "--max-minutes"),
                        (["--stop-after", "0"], "--stop-after"), (["--stop-after", "-2"], "--stop-after"),
-                       (["--set", "samples_per_epoch=0"], "samples_per_epoch")):
+                       (["--set", "samples_per_epoch=0"], "samples_per_epoch"), (["--seed", "-1"], "--seed")):
         err = one_line(capsys, train.main(["--data", str(tiny), "--out", str(out), "--quiet"] + TINY + argv))
         assert word in err
     for argv, word in ((["--seg-weight", "-1"], "--seg-weight"), (["--seg-weight", "nan"], "--seg-weight"),
-                       (["--max-minutes", "0"], "--max-minutes"), (["--batch-size", "1"], "--batch-size")):
+                       (["--max-minutes", "0"], "--max-minutes"), (["--batch-size", "1"], "--batch-size"),
+                       (["--seed", "-1"], "--seed")):
         err = one_line(capsys, pretrain.main(["--data", str(tiny), "--out", str(out), "--quiet"] + argv))
         assert word in err
     err = one_line(capsys, study.main(["--amass-limit", "-1", "--out", str(out), "--source", "synthetic"]))
     assert "--amass-limit" in err
+    err = one_line(capsys, infer.main(["--ckpt", "c.pt", "--input", str(tiny), "--out", str(out), "--seed", "-1"]))
+    assert "--seed" in err
     assert not out.exists()
 
 

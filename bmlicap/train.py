@@ -165,8 +165,7 @@ def preset(model: str = "lidarcap", size: str = "small") -> TrainConfig:
     those papers' code (``bmlicap.configs.presets``), laid over paper.
     """
     if size in PROTOCOLS:
-        import dataclasses
-        base, raw = protocol(size, [f.name for f in dataclasses.fields(LiDARCapConfig)])
+        base, raw = protocol(size, LiDARCapConfig)
 
         def merge(a, b):
             for k, v in b.items():
@@ -629,13 +628,14 @@ def run(args, log=print) -> dict:
                 tb.add_scalar("val/mpjpe_mm", val, global_step)
                 tb.add_scalar("lr", opt.param_groups[0]["lr"], global_step)
             score = means["loss"] if cfg.select == "train_loss" else val
+            best_unit = "(training loss)" if cfg.select == "train_loss" else "mm"
             improved = math.isfinite(score) and score < best
             if improved or not math.isfinite(score):  # without validation windows, best is the last
                 best = score if improved else best
                 checkpoint(out_dir / "best.pt", epoch, 0, val)
             checkpoint(last_path, epoch, 0, val)
             log(f"epoch {epoch}/{cfg.optim.epochs}  loss {means['loss']:.4f} (rot {means['rot']:.4f} fk "
-                f"{means['fk']:.5f} joints {means['joints']:.5f})  val MPJPE {val:.1f} mm  best {best:.1f} mm  "
+                f"{means['fk']:.5f} joints {means['joints']:.5f})  val MPJPE {val:.1f} mm  best {best:.4g} {best_unit}  "
                 f"{minutes:.1f} min")
         if args.stop_after is not None and epoch >= args.stop_after and epoch < cfg.optim.epochs:
             log(f"stopped after epoch {epoch} (--stop-after); --resume continues")

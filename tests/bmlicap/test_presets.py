@@ -11,7 +11,7 @@ import torch
 import yaml
 
 from bmlicap import data, train
-from bmlicap.baselines import LiDARCapConfig, make_config
+from bmlicap.baselines import make_config
 from bmlicap.configs import to_dict
 from test_train import write_tiny_dataset
 
@@ -26,9 +26,32 @@ def test_lidarcap_preset_is_lidarcaps_protocol():
         ("adam", 1e-4, 1e-4, 8, 200, False, 0.0)
     assert (o.schedule, o.plateau_factor, o.plateau_patience, o.plateau_threshold, o.min_lr) == \
         ("plateau", 0.9, 1, 0.01, 3e-8)
-    if "norm" in {f.name for f in dataclasses.fields(LiDARCapConfig)}:
-        assert c.net.norm == "batch"  # LiDARCap's PointNet++ uses BatchNorm
+    for part in (c.net.encoder, c.net.ik):  # LiDARCap's PointNet++ and ST-GCN use BatchNorm
+        if "norm" in {f.name for f in dataclasses.fields(part)}:
+            assert part.norm == "batch"
     assert train.preset("lidarcap", "paper").optim.optimizer == "adamw"  # our own protocol is unchanged
+
+
+def test_norm_request_follows_the_network_switch():
+    from dataclasses import dataclass, field
+
+    from bmlicap.configs.presets import protocol
+
+    @dataclass
+    class Enc:
+        norm: str = "group"
+
+    @dataclass
+    class WithSwitch:
+        dropout: float = 0.2
+        encoder: Enc = field(default_factory=Enc)
+
+    @dataclass
+    class Without:
+        dropout: float = 0.2
+
+    assert protocol("lidarcap", WithSwitch)[1]["net"] == {"dropout": 0.5, "encoder": {"norm": "batch"}}
+    assert protocol("lidarcap", Without)[1]["net"] == {"dropout": 0.5}
 
 
 def test_livehps_preset_is_livehps_protocol():

@@ -105,3 +105,20 @@ def test_a_run_under_the_lidarcap_protocol(tmp_path):
     best = torch.load(tmp_path / "run" / "best.pt", weights_only=True)
     assert best["epoch"] == int(np.argmin(losses)) + 1  # the lowest training loss, not validation MPJPE
     assert best["config"]["optim"]["optimizer"] == "adam" and best["config"]["window"]["normalise"] == "trans"
+
+
+def test_views_are_averaged_as_livehps_test_does(tmp_path, rng):
+    import pickle
+
+    from bmlicap import evaluate
+
+    rows = [[{"method": "m", "sequence": "all", "windows": 2, "mpjpe": x, "pck30": y}] for x, y in ((10.0, 0.5),
+                                                                                                   (20.0, 0.7),
+                                                                                                   (60.0, 0.9))]
+    (avg,) = evaluate.average_rows(rows)
+    assert avg == {"method": "m", "sequence": "all", "windows": 2, "mpjpe": 30.0, "pck30": pytest.approx(0.7)}
+    frames = [{"motion_id": "a", "gt": np.zeros(72), "pc_1": rng.normal(size=(9, 3)), "pc_2": rng.normal(size=(9, 3))}
+              for _ in range(3)]
+    path = tmp_path / "two_views.pkl"
+    path.write_bytes(pickle.dumps(frames))
+    assert evaluate._has_view([str(path)], 2) and not evaluate._has_view([str(path)], 3)

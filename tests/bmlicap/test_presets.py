@@ -102,6 +102,7 @@ def test_a_run_under_the_lidarcap_protocol(tmp_path):
     rows = list(csv.DictReader(open(tmp_path / "run" / "log.csv")))
     losses, lrs = [float(r["loss"]) for r in rows], [float(r["lr"]) for r in rows]
     np.testing.assert_allclose(lrs, _plateau_lrs(losses, 3e-3, factor=0.5, threshold=0.5), rtol=1e-6)
+    assert lrs[-1] < lrs[0]  # the rate was lowered at least once
     best = torch.load(tmp_path / "run" / "best.pt", weights_only=True)
     assert best["epoch"] == int(np.argmin(losses)) + 1  # the lowest training loss, not validation MPJPE
     assert best["config"]["optim"]["optimizer"] == "adam" and best["config"]["window"]["normalise"] == "trans"

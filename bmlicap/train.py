@@ -191,8 +191,7 @@ def preset(model: str = "lidarcap", size: str = "small") -> TrainConfig:
     as the baselines; paper and paper32 (32-frame windows) as section 4.1 (AdamW, lr 2.5e-4, 50 epochs).
     """
     if size in PROTOCOLS:
-        import dataclasses
-        base, raw = protocol(size, [f.name for f in dataclasses.fields(LiDARCapConfig)])
+        base, raw = protocol(size, LiDARCapConfig)
 
         def merge(a, b):
             for k, v in b.items():
@@ -717,6 +716,7 @@ def run(args, log=print, interrupt: _Interrupt | None = None) -> dict:
                 tb.add_scalar("val/mpjpe_mm", val, global_step)
                 tb.add_scalar("lr", opt.param_groups[0]["lr"], global_step)
             score = means["loss"] if cfg.select == "train_loss" else val
+            best_unit = "(training loss)" if cfg.select == "train_loss" else "mm"
             improved = math.isfinite(score) and score < best
             # without validation windows, best is the last; a non-finite score never replaces a best
             if improved or (cfg.select != "train_loss" and len(val_set) == 0):
@@ -725,7 +725,7 @@ def run(args, log=print, interrupt: _Interrupt | None = None) -> dict:
             checkpoint(last_path, epoch, 0, val)
             parts = " ".join(f"{t} {means[t]:.5f}" for t in terms_names)
             log(f"epoch {epoch}/{cfg.optim.epochs}  loss {means['loss']:.4f} ({parts})  val MPJPE {val:.1f} mm  "
-                f"best {best:.1f} {'(training loss)' if cfg.select == 'train_loss' else 'mm'}  {minutes:.1f} min")
+                f"best {best:.4g} {best_unit}  {minutes:.1f} min")
         if _all_any(interrupt.asked, world, device) and epoch < cfg.optim.epochs:
             if main_rank:
                 print(f"interrupted (Ctrl-C) after epoch {epoch}; {last_path} saved, --resume continues",

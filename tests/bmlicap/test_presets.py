@@ -11,7 +11,7 @@ import torch
 import yaml
 
 from bmlicap import data, train
-from bmlicap.baselines import LiDARCapConfig, make_config
+from bmlicap.baselines import make_config
 from bmlicap.configs import to_dict
 from test_train import write_tiny_dataset
 
@@ -26,9 +26,32 @@ def test_lidarcap_preset_is_lidarcaps_protocol():
         ("adam", 1e-4, 1e-4, 8, 200, False, 0.0)
     assert (o.schedule, o.plateau_factor, o.plateau_patience, o.plateau_threshold, o.min_lr) == \
         ("plateau", 0.9, 1, 0.01, 3e-8)
-    if "norm" in {f.name for f in dataclasses.fields(LiDARCapConfig)}:
-        assert c.net.norm == "batch"  # LiDARCap's PointNet++ uses BatchNorm
+    for part in (c.net.encoder, c.net.ik):  # LiDARCap's PointNet++ and ST-GCN use BatchNorm
+        if "norm" in {f.name for f in dataclasses.fields(part)}:
+            assert part.norm == "batch"
     assert train.preset("lidarcap", "paper").optim.optimizer == "adamw"  # our own protocol is unchanged
+
+
+def test_norm_request_follows_the_network_switch():
+    from dataclasses import dataclass, field
+
+    from bmlicap.configs.presets import protocol
+
+    @dataclass
+    class Enc:
+        norm: str = "group"
+
+    @dataclass
+    class WithSwitch:
+        dropout: float = 0.2
+        encoder: Enc = field(default_factory=Enc)
+
+    @dataclass
+    class Without:
+        dropout: float = 0.2
+
+    assert protocol("lidarcap", WithSwitch)[1]["net"] == {"dropout": 0.5, "encoder": {"norm": "batch"}}
+    assert protocol("lidarcap", Without)[1]["net"] == {"dropout": 0.5}
 
 
 def test_livehps_preset_is_livehps_protocol():
@@ -79,6 +102,24 @@ def test_a_run_under_the_lidarcap_protocol(tmp_path):
     rows = list(csv.DictReader(open(tmp_path / "run" / "log.csv")))
     losses, lrs = [float(r["loss"]) for r in rows], [float(r["lr"]) for r in rows]
     np.testing.assert_allclose(lrs, _plateau_lrs(losses, 3e-3, factor=0.5, threshold=0.5), rtol=1e-6)
+    assert lrs[-1] < lrs[0]  # the rate was lowered at least once
     best = torch.load(tmp_path / "run" / "best.pt", weights_only=True)
     assert best["epoch"] == int(np.argmin(losses)) + 1  # the lowest training loss, not validation MPJPE
     assert best["config"]["optim"]["optimizer"] == "adam" and best["config"]["window"]["normalise"] == "trans"
+
+
+def test_views_are_averaged_as_livehps_test_does(tmp_path, rng):
+    import pickle
+
+    from bmlicap import evaluate
+
+    rows = [[{"method": "m", "sequence": "all", "windows": 2, "mpjpe": x, "pck30": y}] for x, y in ((10.0, 0.5),
+                                                                                                   (20.0, 0.7),
+                                                                                                   (60.0, 0.9))]
+    (avg,) = evaluate.average_rows(rows)
+    assert avg == {"method": "m", "sequence": "all", "windows": 2, "mpjpe": 30.0, "pck30": pytest.approx(0.7)}
+    frames = [{"motion_id": "a", "gt": np.zeros(72), "pc_1": rng.normal(size=(9, 3)), "pc_2": rng.normal(size=(9, 3))}
+              for _ in range(3)]
+    path = tmp_path / "two_views.pkl"
+    path.write_bytes(pickle.dumps(frames))
+    assert evaluate._has_view([str(path)], 2) and not evaluate._has_view([str(path)], 3)

@@ -177,7 +177,7 @@ class HumanTrackingEnv(gym.Env):
     | ``smpl`` | None | a licensed SMPL file (``simlidar.body.load_body``); None: the default body |
     | ``threads`` | 1 | ray-casting threads |
     | ``torch_threads`` | 1 | torch threads while posing bodies (set for each step, then restored; one is much faster for a single body on a busy machine); None leaves torch alone |
-    | ``render_mode`` | None | None or ``"rgb_array"`` |
+    | ``render_mode`` | None | None, ``"rgb_array"`` or ``"rerun"`` |
 
     ## Cost
 
@@ -196,12 +196,20 @@ class HumanTrackingEnv(gym.Env):
     views in the sensor frame (the cast points, the subject close up from above and from the
     side with its ground-truth skeleton, the crop by body part).
 
+    ``render_mode="rerun"`` (the optional ``viewer`` extra): each ``render()`` logs the last
+    sweep into the Rerun recording ``env.unwrapped.rerun`` in ``simlidar.view``'s layout (the
+    base's sensor pose, the cast points by class, the crop by body part, the subject's and the
+    other people's truth, the scene once) at the next frame of the ``frame`` timeline and the
+    episode's time on ``time``, and returns None. Give the recording a sink before the first
+    render, e.g. ``env.unwrapped.rerun.save("run.rrd")`` or ``.spawn()``; until then Rerun
+    buffers what is logged.
+
     ## Version History
 
     - v0: initial version.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata = {"render_modes": ["rgb_array", "rerun"], "render_fps": 10}
 
     def __init__(self, scene: str = "street", sensor: str = "livox-avia", effects: str = "clean",
                  distortion_sectors: int | None = None, points: int = 256, sampling: str = "random",
@@ -256,6 +264,11 @@ class HumanTrackingEnv(gym.Env):
             bad("start_distance", start_distance, "(min, max) metres with 0 < min <= max")
 
         self.render_mode = render_mode
+        self.rerun = None
+        if render_mode == "rerun":
+            from simlidar.view import require_rerun
+            self.rerun = require_rerun().RecordingStream("simlidar-human-tracking")
+        self._rendered = 0
         self.scene = load_scene(scene)
         self.sensor = get_sensor(sensor)
         self.body = load_body(smpl)
@@ -563,7 +576,26 @@ class HumanTrackingEnv(gym.Env):
             return None
         if self._scan is None:
             raise RuntimeError("call reset() before render()")
+        if self.render_mode == "rerun":
+            return self._render_rerun()
         return self._render_rgb()
+
+    def _render_rerun(self) -> None:
+        """Log the last sweep into ``self.rerun`` (see the class docstring)."""
+        from simlidar import view
+
+        rec, scan, crop = self.rerun, self._scan, self._crop
+        if self._rendered == 0:
+            view.log_static(rec, scene=self.scene, directions=self.sensor.pattern(0).directions)
+        view.set_frame(rec, self._rendered, self._time)
+        self._rendered += 1
+        view.log_sensor_pose(rec, scan.sensor_rotation, scan.sensor_origin)
+        view.log_sweep(rec, scan.points, scan.semantic)
+        view.log_crop(rec, crop.points, crop.body_part, crop.points_num)
+        view.log_skeleton(rec, f"{view.SENSOR}/truth/skeleton", scan.people[0].joints)
+        view.log_people(rec, scan.people)
+        view.log_bodies(rec, self.scene)
+        return None
 
     def _render_rgb(self) -> np.ndarray:
         """(H, W, 3) uint8: a world bird's-eye view, then ``simlidar.preview.draw_frame``."""

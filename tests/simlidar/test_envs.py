@@ -166,6 +166,33 @@ def test_render_rgb_array():
     env.close()
 
 
+def test_render_rerun_logs_each_sweep(tmp_path):
+    pytest.importorskip("rerun", reason="rerun-sdk is the optional 'viewer' extra")
+    pytest.importorskip("datafusion", reason="reading a recording back needs rerun-sdk[catalog]")
+    from simlidar.view import read_recording
+    env = gym.make("simlidar/HumanTracking-v0", render_mode="rerun", **SMALL)
+    rec = env.unwrapped.rerun
+    rec.save(tmp_path / "episode.rrd")
+    env.reset(seed=0)
+    sweeps = []
+    for _ in range(3):
+        assert env.render() is None
+        sweeps.append(env.unwrapped._scan)
+        env.step(np.array([0.5, 0.0], np.float32))
+    env.close()
+    rec.flush()
+    rec.disconnect()
+    paths, df = read_recording(tmp_path / "episode.rrd", ["/world/sensor/sweep", "/world/sensor"])
+    for entity in ("/world/scene", "/world/sensor/frustum", "/world/sensor/crop", "/world/sensor/truth/skeleton"):
+        assert entity in paths
+    assert df["frame"].tolist() == [0, 1, 2]
+    for f, scan in enumerate(sweeps):
+        np.testing.assert_allclose(np.stack(df["/world/sensor/sweep:Points3D:positions"][f]), scan.points, atol=1e-6)
+        # The base drives forward: the logged sensor pose follows it.
+        np.testing.assert_allclose(np.stack(df["/world/sensor:Transform3D:translation"][f])[0], scan.sensor_origin,
+                                   atol=1e-5)
+
+
 def test_bad_arguments_name_themselves():
     with pytest.raises(ValueError, match="motions"):
         HumanTrackingEnv(motions=("moonwalk",))

@@ -25,6 +25,8 @@ run: setup
 	$(PY) -m simlidar.generate --scene street --workers 2 --overwrite
 	$(PY) -m simlidar.preview data/street --sequence 0 --out results/preview/street_seq0.png
 	$(PY) -m simlidar.motion preview walk --out results/preview/walk.png
+	@echo "To look at sequence 0 in 3-D over time: $(PY) -m pip install -e '.[viewer]', then"
+	@echo "  $(PY) -m simlidar.view data/street --sequence 0          (or --save seq0.rrd, or --web)"
 
 test: setup
 	$(PY) -m pytest -q

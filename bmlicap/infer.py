@@ -48,6 +48,9 @@ the temporal model; the outputs equal the batch model's for the last frame of ea
 to float tolerance (not bit for bit: FPS and ball query see the points shifted by another
 centre, which changes float rounding only).
 
+``--save-rrd FILE.rrd`` / ``--view``: a Rerun recording of the input points, the predicted
+skeleton and mesh and the ground truth, frame by frame (``bmlicap.view``; the viewer extra).
+
 Bad input: one line on stderr and exit status 2.
 """
 from __future__ import annotations
@@ -296,6 +299,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=float, default=10.0, help="frames per second of a folder of frames (default 10)")
     p.add_argument("--seed", type=int, default=0, help="point sampling seed")
     p.add_argument("--device", choices=("cpu", "cuda"), default=None)
+    p.add_argument("--save-rrd", metavar="FILE.rrd", help="also write a Rerun recording of input, prediction "
+                   "and ground truth (bmlicap.view; the viewer extra)")
+    p.add_argument("--view", action="store_true", help="also show them in the Rerun viewer (the viewer extra)")
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -308,6 +314,10 @@ def run(args) -> list[pathlib.Path]:
         raise ValueError("--device cuda: no CUDA device is available")
     if not args.fps > 0:
         raise ValueError(f"--fps is {args.fps}, expected > 0")
+    viewer = None
+    if args.save_rrd or args.view:
+        from bmlicap.view import InferenceRecording
+        viewer = InferenceRecording(args.save_rrd, args.view, truth_from=args.input)
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
     net, cfg, ckpt = load_model(args.ckpt, device)
     T = cfg.window.frames if args.window is None else args.window
@@ -339,6 +349,8 @@ def run(args) -> list[pathlib.Path]:
                 "stride": np.int64(1 if args.stream else (args.stride or T))}
         path = _atomic(out_dir / f"{stem}.npz", lambda fh: np.savez(fh, **res, **meta))
         written.append(path)
+        if viewer is not None:
+            viewer.add(name, fps, clouds, res, body=body)
         if args.meshes:
             faces = np.asarray(body.faces)
             for a in range(0, len(frames), 64):
@@ -348,6 +360,8 @@ def run(args) -> list[pathlib.Path]:
         if not args.quiet:
             print(f"{name}: {len(frames)} frames -> {path}" + (f" (+ meshes in {out_dir / (stem + '_meshes')})"
                                                               if args.meshes else ""), file=sys.stderr)
+    if viewer is not None:
+        viewer.close()
     return written
 
 

@@ -137,3 +137,61 @@ def test_cli_folder_of_frames_and_bad_input(run, tmp_path, capsys):
         assert infer.main(argv + ["--out", str(tmp_path / "x"), "--quiet"]) == 2
         err = capsys.readouterr().err.strip()
         assert err.startswith("error: ") and "\n" not in err
+
+
+# ----------------------------------------------------------------------------- Rerun recording
+
+def _read_rrd(path, entities):
+    pytest.importorskip("rerun", reason="rerun-sdk is the optional 'viewer' extra")
+    pytest.importorskip("datafusion", reason="reading a recording back needs rerun-sdk[catalog]")
+    from simlidar.view import read_recording
+    return read_recording(path, entities)
+
+
+def test_cli_save_rrd_puts_prediction_beside_truth(run, tmp_path):
+    import subprocess
+    import sys
+    pytest.importorskip("rerun", reason="rerun-sdk is the optional 'viewer' extra")
+    from bmlicap import data as bdata
+    root, data = run
+    out = tmp_path / "infer.rrd"
+    r = subprocess.run([sys.executable, "-m", "bmlicap.infer", "--ckpt", str(root / "run" / "best.pt"),
+                        "--input", str(data), "--out", str(tmp_path / "o"), "--save-rrd", str(out), "--quiet"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    truth = {s.name.replace("/", "_"): bdata.with_joints(s).joints for s in bdata.read(data)}
+    for seq in ("tiny_0000", "tiny_0001"):
+        base = f"/sequences/{seq}"
+        paths, df = _read_rrd(out, [f"{base}/prediction/skeleton", f"{base}/truth/skeleton"])
+        for e in ("input", "prediction/mesh", "prediction/skeleton/bones", "truth/skeleton"):
+            assert f"{base}/{e}" in paths
+        assert df["frame"].tolist() == list(range(9))
+        pred = np.load(tmp_path / "o" / f"{seq}.npz")["joints"]
+        for t in range(9):
+            np.testing.assert_allclose(np.stack(df[f"{base}/prediction/skeleton:Points3D:positions"][t]), pred[t],
+                                       atol=1e-6)
+            np.testing.assert_allclose(np.stack(df[f"{base}/truth/skeleton:Points3D:positions"][t]), truth[seq][t],
+                                       atol=1e-5)
+    r = subprocess.run([sys.executable, "-m", "bmlicap.infer", "--ckpt", str(root / "run" / "best.pt"),
+                        "--input", str(data), "--out", str(tmp_path / "p"), "--save-rrd", str(tmp_path / "x.txt")],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "expected a file ending in .rrd" in r.stderr and not (tmp_path / "p").exists()
+
+
+def test_recording_draws_each_level_of_a_multilevel_prediction(tmp_path):
+    pytest.importorskip("rerun", reason="rerun-sdk is the optional 'viewer' extra")
+    from bmlicap.view import InferenceRecording
+    rng = np.random.default_rng(0)
+    T, L = 4, 3
+    levels = rng.normal(size=(T, L, 24, 3)).astype(np.float32)
+    res = {"joints": levels[:, -1], "pose": np.zeros((T, 24, 3), np.float32), "betas": np.zeros((T, 10), np.float32),
+           "trans": np.zeros((T, 3), np.float32), "level_joints": levels}
+    rec = InferenceRecording(str(tmp_path / "levels.rrd"))
+    rec.add("walk/1", 10.0, [rng.normal(size=(50, 3)) for _ in range(T)], res)
+    rec.close()
+    paths, df = _read_rrd(tmp_path / "levels.rrd", ["/sequences/walk_1/prediction/levels/1"])
+    assert {f"/sequences/walk_1/prediction/levels/{k}/root" for k in range(L)} <= set(paths)
+    assert "/sequences/walk_1/truth/skeleton" not in paths, "no truth was given"
+    np.testing.assert_allclose(np.stack(df["/sequences/walk_1/prediction/levels/1:Points3D:positions"][2]),
+                               levels[2, 1], atol=1e-6)
+    np.testing.assert_allclose(df["time"].dt.total_seconds(), np.arange(T) / 10.0)

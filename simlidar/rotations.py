@@ -7,10 +7,29 @@ Plain numpy functions over arrays of any leading shape ``(...)``. Conventions:
 - matrix ``(..., 3, 3)``: acts on column vectors, ``v' = R @ v``.
 
 Angles are radians; ``rot_x(a)`` turns by ``a`` counter-clockwise about +x (right-handed).
+
+Which code does the work. ``scipy.spatial.transform.Rotation`` computes the matrices from
+axis-angle and quaternions (``axis_angle_to_matrix``, ``quat_to_matrix``, and through them
+``rotation_between``): it is 2-3x faster there. The rest stays hand-written numpy because
+scipy was measured slower on the paths that call them per frame (``benchmarks/
+rotations_bench.py``, alternating old and new; medians of new/old on a shared 2-core machine):
+``slerp`` 4.4x (24 joints) to 6.6x (300 x 24), which ``Motion.sample`` runs for every person
+at every sweep; ``axis_angle_to_quat`` 1.8x for 24 joints (the same per-sweep path);
+``quat_to_axis_angle`` 4.2x, ``matrix_to_quat`` 2.4x and ``matrix_to_axis_angle`` 2.1x on
+clips of 300 x 24 (the motion planners'); ``rot_x/y/z`` 8-35x for the scalar angles the
+planners pass. Each kept function has its twin test against scipy in ``tests/simlidar/test_rotations.py``.
 """
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
+
+def _scipy_input(x, tail: int) -> np.ndarray:
+    """x as a writeable float64 (-1, tail) stack: scipy's Cython refuses read-only buffers
+    (a np.broadcast_to view, say)."""
+    x = np.asarray(x, dtype=np.float64).reshape(-1, tail)
+    return x if x.flags.writeable else x.copy()
+
 
 # Below this angle (radians) the series expansions replace sin(a)/a, which loses precision.
 _SMALL_ANGLE = 1e-6
@@ -45,16 +64,9 @@ def quat_to_axis_angle(q: np.ndarray) -> np.ndarray:
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """(..., 4) quaternion (w, x, y, z) -> (..., 3, 3) rotation matrix."""
+    """(..., 4) quaternion (w, x, y, z) -> (..., 3, 3) rotation matrix (q need not be unit)."""
     q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    m = np.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ], axis=-1)
-    return m.reshape(q.shape[:-1] + (3, 3))
+    return Rotation.from_quat(_scipy_input(q, 4), scalar_first=True).as_matrix().reshape(q.shape[:-1] + (3, 3))
 
 
 def matrix_to_quat(m: np.ndarray) -> np.ndarray:
@@ -89,7 +101,8 @@ def matrix_to_quat(m: np.ndarray) -> np.ndarray:
 
 def axis_angle_to_matrix(aa: np.ndarray) -> np.ndarray:
     """(..., 3) axis-angle -> (..., 3, 3) rotation matrix."""
-    return quat_to_matrix(axis_angle_to_quat(aa))
+    aa = np.asarray(aa, dtype=np.float64)
+    return Rotation.from_rotvec(_scipy_input(aa, 3)).as_matrix().reshape(aa.shape[:-1] + (3, 3))
 
 
 def matrix_to_axis_angle(m: np.ndarray) -> np.ndarray:

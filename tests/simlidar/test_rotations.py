@@ -87,3 +87,28 @@ def test_rotation_between():
     np.testing.assert_allclose(np.einsum("nij,nj->ni", r, ax), ax, atol=1e-9)
     opp = rot.rotation_between([0, 0, 1.0], [0, 0, -1.0])
     np.testing.assert_allclose(opp @ [0, 0, 1.0], [0, 0, -1], atol=1e-12)
+
+
+def test_kept_hand_written_functions_match_scipy(aa):
+    # The functions kept for speed (see the module docstring), each against scipy.
+    r = Rotation.from_rotvec(aa)
+    q = r.as_quat(canonical=True, scalar_first=True)
+    np.testing.assert_allclose(rot.matrix_to_quat(r.as_matrix()), q, atol=1e-12)
+    np.testing.assert_allclose(rot.axis_angle_to_matrix(rot.quat_to_axis_angle(q)), r.as_matrix(), atol=1e-12)
+    np.testing.assert_allclose(rot.axis_angle_to_matrix(rot.matrix_to_axis_angle(r.as_matrix())), r.as_matrix(),
+                               atol=1e-9)
+    ang = np.linspace(-np.pi, np.pi, 13)
+    for f, axis in ((rot.rot_x, "x"), (rot.rot_y, "y"), (rot.rot_z, "z")):
+        np.testing.assert_allclose(f(ang), Rotation.from_euler(axis, ang[:, None]).as_matrix(), atol=1e-15)
+
+
+def test_quat_to_matrix_normalises_like_before():
+    q = np.array([[2.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 3.0]])
+    np.testing.assert_allclose(rot.quat_to_matrix(q), [np.eye(3), np.diag([-1.0, -1.0, 1.0])], atol=1e-15)
+
+
+def test_read_only_and_broadcast_inputs():
+    aa = np.broadcast_to(np.array([0.0, 0.0, 0.5]), (4, 3))
+    np.testing.assert_allclose(rot.axis_angle_to_matrix(aa), np.broadcast_to(rot.rot_z(0.5), (4, 3, 3)), atol=1e-15)
+    q = np.broadcast_to(np.array([1.0, 0.0, 0.0, 0.0]), (2, 4))
+    np.testing.assert_allclose(rot.quat_to_matrix(q), np.broadcast_to(np.eye(3), (2, 3, 3)))

@@ -1,27 +1,36 @@
 """Rotation conversions in torch: the 6-D continuous representation, matrices, axis-angle.
 
 The 6-D representation (Zhou et al., "On the Continuity of Rotation Representations in Neural
-Networks", CVPR 2019) is the first two *columns* of the rotation matrix, concatenated:
-``r6 = [R[:, 0], R[:, 1]]``. Decoding runs Gram-Schmidt on the two 3-vectors and takes their
-cross product as the third column, so any 6-vector with non-parallel halves maps to a rotation.
+Networks", CVPR 2019) holds the first two *columns* of the rotation matrix. Decoding runs
+Gram-Schmidt on the two 3-vectors and takes their cross product as the third column, so any
+6-vector with non-parallel halves maps to a rotation. Two layouts of the six numbers:
+
+- ``"concat"`` (the default, this project's): ``[R[:, 0], R[:, 1]]``, the columns one after the other;
+- ``"lidarcap"``: ``R[:, :2]`` read row by row, ``[R00, R01, R10, R11, R20, R21]``: the layout of
+  LiDARCap's (and SPIN's) ``rot6d_to_rotmat``, which views the 6-vector as (3, 2). Use it to
+  load LiDARCap's weights, whose output layer emits that order.
 
 All functions take tensors of any leading shape ``(...)``, stay on the input's device and dtype,
 and are differentiable. Matrices act on column vectors (``v' = R @ v``); axis-angle is the axis
-times the angle in radians (SMPL's pose format). These are the torch twins of the numpy helpers in
-``simlidar.rotations``; the tests hold them equal.
+times the angle in radians (SMPL's pose format). ``roma`` does the work (Gram-Schmidt,
+rotation vectors, quaternion to rotation vector); roma's quaternions are scalar *last*, ours
+scalar first ``(w, x, y, z)``, as ``simlidar.rotations``. ``matrix_to_quat`` stays
+hand-written: roma's ``rotmat_to_unitquat`` was 1.37x slower on a training batch (32 x 16 x 24
+matrices, one thread, median of 7 alternations), and the IK's pose output runs it every step.
+The tests hold all of them equal to scipy and to ``simlidar.rotations``.
 """
 from __future__ import annotations
 
+import roma
 import torch
 import torch.nn.functional as F
 
 __all__ = [
     "rot6d_to_matrix", "matrix_to_rot6d", "axis_angle_to_matrix", "matrix_to_axis_angle",
-    "matrix_to_quat", "quat_to_axis_angle",
+    "matrix_to_quat", "quat_to_axis_angle", "LAYOUTS",
 ]
 
-# Below this angle (radians) sin(a)/a and its kin switch to their Taylor series.
-_SMALL_ANGLE = 1e-4
+LAYOUTS = ("concat", "lidarcap")
 # Keeps normalisations finite for degenerate 6-D inputs (parallel or zero halves).
 _EPS = 1e-8
 
@@ -33,36 +42,31 @@ def _check_last(x: torch.Tensor, name: str, shape: tuple[int, ...]) -> None:
         raise ValueError(f"{name} has shape {tuple(x.shape)}, expected (..., {', '.join(map(str, shape))})")
 
 
-def rot6d_to_matrix(r6: torch.Tensor) -> torch.Tensor:
+def _check_layout(layout: str) -> None:
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout is {layout!r}, expected one of {', '.join(LAYOUTS)}")
+
+
+def rot6d_to_matrix(r6: torch.Tensor, layout: str = "concat") -> torch.Tensor:
     """(..., 6) 6-D rotations -> (..., 3, 3) rotation matrices (Gram-Schmidt)."""
     _check_last(r6, "r6", (6,))
-    a1, a2 = r6[..., :3], r6[..., 3:]
-    b1 = F.normalize(a1, dim=-1, eps=_EPS)
-    b2 = F.normalize(a2 - (b1 * a2).sum(-1, keepdim=True) * b1, dim=-1, eps=_EPS)
-    b3 = torch.cross(b1, b2, dim=-1)
-    return torch.stack((b1, b2, b3), dim=-1)  # columns
+    _check_layout(layout)
+    cols = r6.unflatten(-1, (3, 2)) if layout == "lidarcap" else r6.unflatten(-1, (2, 3)).transpose(-1, -2)
+    return roma.special_gramschmidt(cols, epsilon=_EPS)
 
 
-def matrix_to_rot6d(m: torch.Tensor) -> torch.Tensor:
-    """(..., 3, 3) rotation matrices -> (..., 6): the first two columns, concatenated."""
+def matrix_to_rot6d(m: torch.Tensor, layout: str = "concat") -> torch.Tensor:
+    """(..., 3, 3) rotation matrices -> (..., 6): the first two columns in ``layout``."""
     _check_last(m, "m", (3, 3))
-    return torch.cat((m[..., :, 0], m[..., :, 1]), dim=-1)
+    _check_layout(layout)
+    cols = m[..., :, :2]  # (..., 3, 2)
+    return cols.flatten(-2) if layout == "lidarcap" else cols.transpose(-1, -2).flatten(-2)
 
 
 def axis_angle_to_matrix(aa: torch.Tensor) -> torch.Tensor:
     """(..., 3) axis-angle (radians) -> (..., 3, 3) rotation matrix (Rodrigues)."""
     _check_last(aa, "aa", (3,))
-    theta2 = (aa * aa).sum(-1, keepdim=True)  # (..., 1)
-    small = theta2 < _SMALL_ANGLE ** 2
-    # Guarding the sqrt keeps the gradient finite at exactly zero rotation.
-    theta = torch.sqrt(torch.where(small, torch.ones_like(theta2), theta2))
-    a = torch.where(small, 1 - theta2 / 6, torch.sin(theta) / theta)           # sin t / t
-    b = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / theta2.clamp_min(_EPS))  # (1-cos t)/t^2
-    x, y, z = aa.unbind(-1)
-    zero = torch.zeros_like(x)
-    K = torch.stack((zero, -z, y, z, zero, -x, -y, x, zero), -1).reshape(aa.shape[:-1] + (3, 3))
-    eye = torch.eye(3, dtype=aa.dtype, device=aa.device).expand(K.shape)
-    return eye + a[..., None] * K + b[..., None] * (K @ K)
+    return roma.rotvec_to_rotmat(aa)
 
 
 def matrix_to_quat(m: torch.Tensor) -> torch.Tensor:
@@ -95,16 +99,7 @@ def matrix_to_quat(m: torch.Tensor) -> torch.Tensor:
 def quat_to_axis_angle(q: torch.Tensor) -> torch.Tensor:
     """(..., 4) unit quaternion (w, x, y, z) -> (..., 3) axis-angle with angle in [0, pi]."""
     _check_last(q, "q", (4,))
-    q = torch.where(q[..., :1] < 0, -q, q)
-    w, v = q[..., :1], q[..., 1:]
-    s2 = (v * v).sum(-1, keepdim=True)
-    small = s2 < _SMALL_ANGLE ** 2
-    s = torch.sqrt(torch.where(small, torch.ones_like(s2), s2))
-    angle = 2 * torch.atan2(s, w)
-    # angle / |v| = 2 atan(s/w) / s ~ (2/w) (1 - s^2 / (3 w^2)) near zero (w ~ 1 there)
-    wc = w.clamp_min(_EPS)
-    scale = torch.where(small, 2 / wc * (1 - s2 / (3 * wc ** 2)), angle / s)
-    return v * scale
+    return roma.unitquat_to_rotvec(roma.quat_wxyz_to_xyzw(q), shortest_arc=True)
 
 
 def matrix_to_axis_angle(m: torch.Tensor) -> torch.Tensor:

@@ -10,7 +10,7 @@ Angles are radians; ``rot_x(a)`` turns by ``a`` counter-clockwise about +x (righ
 
 Which code does the work. ``scipy.spatial.transform.Rotation`` computes the matrices from
 axis-angle and quaternions (``axis_angle_to_matrix``, ``quat_to_matrix``, and through them
-``rotation_between``): it is 2-3x faster there. The rest stays hand-written numpy because
+``rotation_between``): it is 2-5x faster there. The rest stays hand-written numpy because
 scipy was measured slower on the paths that call them per frame (``benchmarks/
 rotations_bench.py``, alternating old and new; medians of new/old on a shared 2-core machine):
 ``slerp`` 4.4x (24 joints) to 6.6x (300 x 24), which ``Motion.sample`` runs for every person
@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+
 
 def _scipy_input(x, tail: int) -> np.ndarray:
     """x as a writeable float64 (-1, tail) stack: scipy's Cython refuses read-only buffers

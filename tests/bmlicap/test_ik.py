@@ -113,3 +113,34 @@ def test_fk_of_ik_rotations_is_differentiable_and_matches_the_body(body, gen):
     torch.testing.assert_close(joints.detach().reshape(-1, 24, 3), j_ref, atol=1e-5, rtol=0)
     joints.sum().backward()
     assert net.head.weight.grad is not None and torch.isfinite(net.head.weight.grad).all()
+
+
+def _spin_rot6d_to_rotmat(x):
+    # LiDARCap's / SPIN's decoder, restated: the 6 numbers viewed as (3, 2), columns Gram-Schmidt'ed.
+    x = x.reshape(-1, 3, 2)
+    a1, a2 = x[:, :, 0], x[:, :, 1]
+    b1 = a1 / a1.norm(dim=1, keepdim=True)
+    b2 = a2 - (b1 * a2).sum(1, keepdim=True) * b1
+    b2 = b2 / b2.norm(dim=1, keepdim=True)
+    return torch.stack((b1, b2, torch.cross(b1, b2, dim=1)), dim=-1)
+
+
+def test_lidarcap_6d_layout_decodes_as_lidarcap_does(gen):
+    x = torch.randn(50, 6, generator=gen, dtype=torch.float64)
+    torch.testing.assert_close(r6.rot6d_to_matrix(x, layout="lidarcap"), _spin_rot6d_to_rotmat(x), atol=1e-12, rtol=0)
+    R = r6.rot6d_to_matrix(x)
+    for layout in r6.LAYOUTS:
+        torch.testing.assert_close(r6.rot6d_to_matrix(r6.matrix_to_rot6d(R, layout), layout), R, atol=1e-12, rtol=0)
+    # The same rotation in the two layouts: the entries of the first two columns, reordered.
+    torch.testing.assert_close(r6.matrix_to_rot6d(R, "lidarcap")[:, [0, 2, 4, 1, 3, 5]], r6.matrix_to_rot6d(R))
+    with pytest.raises(ValueError, match="layout"):
+        r6.rot6d_to_matrix(x, layout="rows")
+
+
+def test_quaternions_match_scipy(gen):
+    from scipy.spatial.transform import Rotation
+    aa = torch.randn(100, 3, generator=gen, dtype=torch.float64)
+    ref = Rotation.from_rotvec(aa.numpy())
+    q = r6.matrix_to_quat(torch.from_numpy(ref.as_matrix()))
+    np.testing.assert_allclose(q.numpy(), ref.as_quat(canonical=True, scalar_first=True), atol=1e-12)
+    np.testing.assert_allclose(r6.quat_to_axis_angle(q).numpy(), ref.as_rotvec(), atol=1e-10)

@@ -2,7 +2,8 @@
 
 For CloudCompare (scalar fields) and Open3D (``o3d.t.io.read_point_cloud`` keeps the extra
 fields as attributes; the legacy reader keeps x, y, z). Files are written atomically (temp file
-in the same folder, then ``os.replace``).
+in the same folder, then ``os.replace``). ``plyfile`` writes the PLY files and ``pypcd4`` the
+PCD files; this module checks the arrays, picks the types and names the files.
 
 PLY: ``format binary_little_endian 1.0`` (or ``ascii 1.0``), one ``element vertex M`` with
 ``property float x/y/z`` then one property per field, typed from the array's dtype
@@ -69,61 +70,29 @@ def _records(cols) -> np.ndarray:
     return rec
 
 
-def _ascii_rows(cols) -> bytes:
-    parts = []
-    for _, c in cols:
-        if c.dtype.kind == "f":
-            # repr-exact floats: %.9g round-trips float32, %.17g float64
-            parts.append(np.char.mod("%.9g" if c.dtype.itemsize == 4 else "%.17g", c))
-        else:
-            parts.append(c.astype(np.int64).astype(str))
-    if not parts or len(parts[0]) == 0:
-        return b""
-    lines = parts[0]
-    for p in parts[1:]:
-        lines = np.char.add(np.char.add(lines, " "), p)
-    return ("\n".join(lines.tolist()) + "\n").encode()
-
-
-def _atomic_write(path: Path, header: bytes, body: bytes) -> Path:
-    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-        fh.write(header)
-        fh.write(body)
-    return path
-
-
 def write_ply(path: str | os.PathLike, points: np.ndarray,
               fields: Mapping[str, np.ndarray] | None = None, *, binary: bool = True) -> Path:
     """Write points (M, 3) metres and per-point fields {name: (M,)} as PLY; returns the path."""
+    from plyfile import PlyData, PlyElement
     path = Path(path)
-    cols = _columns(path, points, fields)
-    fmt = "binary_little_endian" if binary else "ascii"
-    lines = ["ply", f"format {fmt} 1.0", "comment simlidar export", f"element vertex {len(cols[0][1])}"]
-    lines += [f"property {_TYPES[c.dtype.newbyteorder('=')][0]} {n}" for n, c in cols]
-    lines.append("end_header")
-    header = ("\n".join(lines) + "\n").encode("ascii")
-    body = _records(cols).tobytes() if binary else _ascii_rows(cols)
-    return _atomic_write(path, header, body)
+    rec = _records(_columns(path, points, fields))
+    ply = PlyData([PlyElement.describe(rec, "vertex")], text=not binary, byte_order="<",
+                  comments=["simlidar export"])
+    with atomic_path(path) as tmp:
+        ply.write(str(tmp))
+    return path
 
 
 def write_pcd(path: str | os.PathLike, points: np.ndarray,
               fields: Mapping[str, np.ndarray] | None = None, *, binary: bool = True) -> Path:
     """Write points (M, 3) metres and per-point fields {name: (M,)} as PCD v0.7; returns the path."""
+    from pypcd4 import Encoding, PointCloud
     path = Path(path)
     cols = _columns(path, points, fields)
-    m = len(cols[0][1])
-    header = "\n".join([
-        "# .PCD v0.7 - Point Cloud Data file format",
-        "VERSION 0.7",
-        "FIELDS " + " ".join(n for n, _ in cols),
-        "SIZE " + " ".join(str(c.dtype.itemsize) for _, c in cols),
-        "TYPE " + " ".join(_TYPES[c.dtype.newbyteorder("=")][1] for _, c in cols),
-        "COUNT " + " ".join("1" for _ in cols),
-        f"WIDTH {m}", "HEIGHT 1", "VIEWPOINT 0 0 0 1 0 0 0", f"POINTS {m}",
-        f"DATA {'binary' if binary else 'ascii'}",
-    ]) + "\n"
-    body = _records(cols).tobytes() if binary else _ascii_rows(cols)
-    return _atomic_write(path, header.encode("ascii"), body)
+    cloud = PointCloud.from_points([c for _, c in cols], [n for n, _ in cols], [c.dtype for _, c in cols])
+    with atomic_path(path) as tmp:
+        cloud.save(tmp, encoding=Encoding.BINARY if binary else Encoding.ASCII)
+    return path
 
 
 def export_sequence(dataset, k: int, out_dir: str | os.PathLike, *, fmt: str = "ply",
@@ -141,7 +110,9 @@ def export_sequence(dataset, k: int, out_dir: str | os.PathLike, *, fmt: str = "
         raise ValueError(f"fmt: got {fmt!r}, expected 'ply' or 'pcd'")
     if source not in ("crop", "scan"):
         raise ValueError(f"source: got {source!r}, expected 'crop' or 'scan'")
-    if not isinstance(dataset, Dataset):
+    # Duck-typed: under ``python -m simlidar.dataset`` the open file is a ``__main__.Dataset``,
+    # not this module's ``simlidar.dataset.Dataset``.
+    if not (isinstance(dataset, Dataset) or hasattr(dataset, "full_scan")):
         with open_dataset(dataset) as ds:
             return export_sequence(ds, k, out_dir, fmt=fmt, source=source, binary=binary)
     if not -len(dataset.sequences) <= int(k) < len(dataset.sequences):

@@ -28,13 +28,14 @@ def test_reader_round_trip(tmp_path, writer, suffix, binary):
 
 def test_reader_errors(tmp_path):
     (tmp_path / "a.ply").write_bytes(b"not a ply")
+    # compressed PCD is read (pypcd4), but this one holds no data after its header
     (tmp_path / "b.pcd").write_text("VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n"
                                     "WIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA binary_compressed\n")
     (tmp_path / "c.ply").write_text("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n1\n")
     (tmp_path / "d.xyz").write_text("1 2 3\n")
     path = write_ply(tmp_path / "e.ply", np.ones((10, 3), np.float32))
     path.write_bytes(path.read_bytes()[:-7])  # truncated
-    for name, words in (("a.ply", "magic"), ("b.pcd", "binary_compressed"), ("c.ply", "no y/z"),
+    for name, words in (("a.ply", "magic"), ("b.pcd", "malformed PCD"), ("c.ply", "no y/z"),
                         ("d.xyz", "unknown"), ("e.ply", "truncated")):
         with pytest.raises(PointCloudFormatError, match=words) as e:
             read_points(tmp_path / name)

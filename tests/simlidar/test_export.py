@@ -104,7 +104,7 @@ def test_round_trip_through_an_independent_reader(tmp_path, rng, fmt, binary):
         assert "property short ring" in header and "property char part" in header
         assert "property uchar body_label" in header and "property int instance" in header
     else:
-        assert header["VERSION"] == ["0.7"] and header["VIEWPOINT"] == "0 0 0 1 0 0 0".split()
+        assert header["VERSION"] == ["0.7"] and list(map(float, header["VIEWPOINT"])) == [0, 0, 0, 1, 0, 0, 0]
         assert header["TYPE"][:4] == ["F", "F", "F", "F"] and header["SIZE"][4] == "2"
     assert [p.name for p in tmp_path.iterdir()] == [f"c.{fmt}"]  # no temp file left
 
@@ -147,9 +147,34 @@ def test_export_sequence_crop_and_sweep(tmp_path, fmt):
     assert main(["export", str(data), "--sequence", "0", "--out", str(tmp_path / "cli"),
                  "--format", fmt]) == 0
     assert len(list((tmp_path / "cli").iterdir())) == ds.sequences[0].length
+    # The same through a real process: there the open file is a __main__.Dataset.
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-m", "simlidar.dataset", "export", str(data), "--sequence", "0",
+                        "--out", str(tmp_path / "cli2"), "--format", fmt], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert len(list((tmp_path / "cli2").iterdir())) == ds.sequences[0].length
     no_scans = write_run(tmp_path / "n.h5", indices=[0])
     with pytest.raises(DatasetError, match="n.h5.*no full sweeps"):
         E.export_sequence(no_scans, 0, tmp_path / "x", fmt=fmt, source="scan")
+
+
+def test_readers_take_big_endian_ply_compressed_pcd_and_meshes(tmp_path, rng):
+    from plyfile import PlyData, PlyElement
+    from pypcd4 import Encoding, PointCloud
+
+    from bmlicap.pointcloud_io import read_points
+    pts, fields = cloud(rng)
+    rec = np.empty(len(pts), [("x", ">f4"), ("y", ">f4"), ("z", ">f4")])
+    rec["x"], rec["y"], rec["z"] = pts.T
+    faces = np.array([([0, 1, 2],)], dtype=[("vertex_indices", "i4", (3,))])
+    PlyData([PlyElement.describe(rec, "vertex"), PlyElement.describe(faces, "face")], byte_order=">").write(
+        str(tmp_path / "be.ply"))
+    np.testing.assert_array_equal(read_points(tmp_path / "be.ply"), pts)
+    PointCloud.from_points([pts[:, 0], pts[:, 1], pts[:, 2], fields["ring"]], ["x", "y", "z", "ring"],
+                           [np.float32, np.float32, np.float32, np.int16]).save(tmp_path / "c.pcd",
+                                                                                 encoding=Encoding.BINARY_COMPRESSED)
+    np.testing.assert_array_equal(read_points(tmp_path / "c.pcd"), pts)
 
 
 def test_open3d_reads_the_fields_when_installed(tmp_path, rng):

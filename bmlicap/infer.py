@@ -52,6 +52,9 @@ centre, which changes float rounding only).
 for the window of the run's frames starting at ``--attention-start`` of sequence
 ``--attention-sequence`` (``bmlicap.attention``).
 
+``--save-rrd FILE.rrd`` / ``--view``: a Rerun recording of the input points, the predicted
+skeleton and mesh and the ground truth, frame by frame (``bmlicap.view``; the viewer extra).
+
 Bad input: one line on stderr and exit status 2.
 """
 from __future__ import annotations
@@ -300,6 +303,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="bmlicap: also draw the TMT's attention for one window (the paper's Fig. 8)")
     p.add_argument("--attention-sequence", type=int, default=0, help="which sequence of --input (index, default 0)")
     p.add_argument("--attention-start", type=int, default=0, help="first frame of that window (default 0)")
+    p.add_argument("--save-rrd", metavar="FILE.rrd", help="also write a Rerun recording of input, prediction "
+                   "and ground truth (bmlicap.view; the viewer extra)")
+    p.add_argument("--view", action="store_true", help="also show them in the Rerun viewer (the viewer extra)")
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -314,6 +320,10 @@ def run(args) -> list[pathlib.Path]:
         raise ValueError(f"--seed is {args.seed}, expected a whole number in [0, 2**63)")
     if not args.fps > 0:
         raise ValueError(f"--fps is {args.fps}, expected > 0")
+    viewer = None
+    if args.save_rrd or args.view:
+        from bmlicap.view import InferenceRecording
+        viewer = InferenceRecording(args.save_rrd, args.view, truth_from=args.input)
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
     out_dir = check_out_dir(args.out)
     net, cfg, ckpt = load_model(args.ckpt, device)
@@ -364,6 +374,8 @@ def run(args) -> list[pathlib.Path]:
                 "stride": np.int64(1 if args.stream else (args.stride or T))}
         path = _atomic(out_dir / f"{stem}.npz", lambda fh: np.savez(fh, **res, **meta))
         written.append(path)
+        if viewer is not None:
+            viewer.add(name, fps, clouds, res, body=body)
         if args.meshes:
             faces = np.asarray(body.faces)
             for a in range(0, len(frames), 64):
@@ -373,6 +385,8 @@ def run(args) -> list[pathlib.Path]:
         if not args.quiet:
             print(f"{name}: {len(frames)} frames -> {path}" + (f" (+ meshes in {out_dir / (stem + '_meshes')})"
                                                               if args.meshes else ""), file=sys.stderr)
+    if viewer is not None:
+        viewer.close()
     return written
 
 

@@ -25,18 +25,22 @@ stands in (sinusoidal limb swings about a skeleton walking in a straight line; s
 Writes ``<out>/representation_error.csv``, ``table.md``, ``config.json``,
 ``example_trajectory.png`` (Fig. 2a) and ``boxplot.png`` (Fig. 2b)::
 
-    python -m studies.representation_error --quick
+    python studies/representation_error.py --quick      # or: python -m studies.representation_error
 """
 from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script: put the repository root first on sys.path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import argparse
 import csv
 import io
 import json
-import sys
 import time
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -409,7 +413,7 @@ def run(cfg: Config) -> dict:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m studies.representation_error",
+    p = argparse.ArgumentParser(prog="python studies/representation_error.py",
                                 description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true", help="fewer, shorter motions (under 2 minutes)")
     p.add_argument("--amass", default="", help="folder of AMASS .npz files to add (recursive)")

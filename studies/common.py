@@ -58,7 +58,7 @@ TEST_SEED = 1000  # test set of seed s: run seed TEST_SEED + s
 ALIASES = {"base": "lidarcap-transformer"}  # the paper's "Base": LiDARCap with a transformer
 METRICS = ("mpjpe", "pa_mpjpe", "accel")
 METRIC_LABELS = {"mpjpe": "MPJPE (mm)", "pa_mpjpe": "PA-MPJPE (mm)", "accel": "Accel error (mm/frame²)",
-                 "points": "points on the body per frame"}
+                 "points": "measured points per frame (subject crop)"}
 TRIVIAL_NAME = "trivial"  # the mean training pose at the point centroid (bmlicap.evaluate's)
 # SMPL joints by body part, for per-part scores.
 BODY_PARTS = {
@@ -84,13 +84,16 @@ class Sizes:
     seeds: int = 3
     train_per_seed: bool = True
     samples_per_epoch: int = 256
+    train_overrides: tuple[str, ...] = ()  # bmlicap.train --set items
 
 
 SIZES = {
     "full": Sizes(),
     # Under ~10 minutes for a study on 2 busy cores, models shared across studies.
-    "quick": Sizes(train_sequences=16, test_sequences=3, frames=32, points=256, minutes=2.5, seeds=2,
-                   train_per_seed=False, samples_per_epoch=64),
+    # 128 points a frame and a short warm-up: the most optimiser steps a few minutes allow.
+    "quick": Sizes(train_sequences=16, test_sequences=3, frames=32, points=256, minutes=4.0, seeds=2,
+                   train_per_seed=False, samples_per_epoch=64,
+                   train_overrides=("window.points=128", "optim.warmup_steps=4")),
     # Seconds: the tests' size (a model barely trained; checks plumbing, not accuracy).
     "tiny": Sizes(train_sequences=3, test_sequences=1, frames=16, points=64, minutes=0.05, seeds=1,
                   train_per_seed=False, samples_per_epoch=8),
@@ -207,6 +210,10 @@ def known_models() -> tuple[str, ...]:
     """Model names ``bmlicap.train`` knows, with the aliases that stand for them."""
     from bmlicap.train import MODELS
     return tuple(MODELS) + tuple(a for a, m in ALIASES.items() if m in MODELS)
+
+
+def default_models() -> list[str]:
+    return ["lidarcap", "base"] + (["bmlicap"] if "bmlicap" in known_models() else [])
 
 
 def parse_models(text: str) -> list[str]:
@@ -454,6 +461,8 @@ def evaluate_level(ctx: "Context", cells: "Cells", spec: DataSpec, seed: int, fi
     """
     path = ctx.data(spec)
     models = ctx.model_paths(seed) if models is None else models
+    if not models:
+        return []
     npts = mean_points(path)
     seqs: list = []
     rows = []
@@ -496,6 +505,7 @@ class Context:
     models: list[str]  # to train when no checkpoints
     ckpts: dict[str, Path]
     args: dict
+    data_only: bool = False
     t0: float = field(default_factory=time.perf_counter)
 
     def log(self, msg: str) -> None:
@@ -521,7 +531,10 @@ class Context:
 
     def model_paths(self, seed: int, train: DataSpec | None = None, init_encoder: str = "",
                     tag: str = "") -> dict[str, Path]:
-        """{name: checkpoint} for test seed ``seed``: the --ckpt ones, else trained (cached)."""
+        """{name: checkpoint} for test seed ``seed``: the --ckpt ones, else trained (cached);
+        none with ``--data-only``."""
+        if self.data_only:
+            return {}
         if self.ckpts:
             return dict(self.ckpts)
         train = train or self.train_spec()
@@ -529,7 +542,8 @@ class Context:
         tseed = seed if self.sizes.train_per_seed else 0
         out = {}
         for m in self.models:
-            spec = TrainSpec(m, (train.key(),), tseed, self.sizes.minutes, self.sizes.samples_per_epoch, init_encoder)
+            spec = TrainSpec(m, (train.key(),), tseed, self.sizes.minutes, self.sizes.samples_per_epoch, init_encoder,
+                             self.sizes.train_overrides)
             out[(m + tag) if tag else m] = train_model(spec, [path], self.cache, self.log)
         return out
 
@@ -539,12 +553,14 @@ def add_common_args(p: argparse.ArgumentParser, study: str) -> None:
     p.add_argument("--size", choices=tuple(SIZES), default=None, help="full | quick | tiny (tests); --quick is quick")
     p.add_argument("--ckpt", action="append", default=[], metavar="NAME=PATH",
                    help="a trained checkpoint to score (repeatable); without any, models are trained")
-    p.add_argument("--models", default="lidarcap,base",
-                   help="models to train when no --ckpt is given (comma list; default lidarcap,base)")
+    p.add_argument("--models", default=None,
+                   help="models to train when no --ckpt is given (comma list; default lidarcap,base and "
+                        "bmlicap where bmlicap.train knows it)")
     p.add_argument("--seeds", type=int, default=None, help="number of seeds (default: the size's)")
     p.add_argument("--minutes", type=float, default=None, help="training budget per model, minutes")
     p.add_argument("--out", default=f"results/{study}", help=f"output folder (default results/{study})")
     p.add_argument("--cache", default="runs/study-cache", help="cache of data, runs and cells (shared by studies)")
+    p.add_argument("--data-only", action="store_true", help="only make every level's data (warm the cache), then stop")
 
 
 def context_from_args(args, study: str) -> Context:
@@ -560,13 +576,13 @@ def context_from_args(args, study: str) -> Context:
             raise ValueError(f"--minutes is {args.minutes}, expected a positive training budget")
         sizes = dataclasses.replace(sizes, minutes=args.minutes)
     ckpts = parse_ckpts(args.ckpt)
-    models = parse_models(args.models)
+    models = parse_models(args.models or ",".join(default_models()))
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: is a file, expected a folder")
     args_d = {k: v for k, v in vars(args).items()}
     return Context(study, sizes, tuple(range(sizes.seeds)), out, Path(args.cache), models, ckpts,
-                   dict(args_d, size=size))
+                   dict(args_d, size=size), data_only=bool(getattr(args, "data_only", False)))
 
 
 def parse_levels(text: str | None, default: Sequence[float], name: str, lo: float, hi: float,
@@ -633,7 +649,7 @@ def markdown_table(rows: list[dict], row_key: str, col_key: str, metric: str, fm
 
 def plot_panels(rows: list[dict], path: Path, x: str, metrics: Sequence[str], xlabel: str,
                 panels: Sequence[tuple] = (("", lambda r: True),),
-                title: str = "", xscale: str = "linear", line_key: str = "model") -> None:
+                title: str = "", xscale: str = "linear", line_key: str = "model", invert_x: bool = False) -> None:
     """PNG: a row of panels per metric and a column per ``panels`` entry ``(title, filter)`` or
     ``(title, filter, xlabel)``; a line per ``line_key`` value (mean over seeds) with a band from
     the lowest to the highest seed."""
@@ -656,10 +672,12 @@ def plot_panels(rows: list[dict], path: Path, x: str, metrics: Sequence[str], xl
                     continue
                 s.sort(key=lambda q: q[x])
                 xs = np.array([q[x] for q in s], float)
-                ax.plot(xs, [q["mean"] for q in s], "o-", color=colors[n], label=n,
+                ax.plot(xs, [q["mean"] for q in s], marker="o", color=colors[n], label=n,
                         ls="--" if n == TRIVIAL_NAME else "-", ms=4)
                 ax.fill_between(xs, [q["min"] for q in s], [q["max"] for q in s], color=colors[n], alpha=0.2)
             ax.set_xscale(xscale)
+            if invert_x:
+                ax.invert_xaxis()
             ax.set_xlabel(panel[2] if len(panel) > 2 else xlabel)
             ax.set_ylabel(METRIC_LABELS.get(metric, metric))
             if ptitle:
@@ -668,7 +686,7 @@ def plot_panels(rows: list[dict], path: Path, x: str, metrics: Sequence[str], xl
             if i == 0 and j == 0:
                 ax.legend(fontsize=8)
     if title:
-        fig.suptitle(title + "  (line: mean over seeds; band: min-max over seeds)", fontsize=10)
+        fig.suptitle(title + "\n(line: mean over seeds; band: min-max over seeds)", fontsize=10)
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=100)
@@ -686,6 +704,16 @@ def versions() -> dict:
         commit = ""
     return {"python": platform.python_version(), "numpy": np.__version__, "torch": torch.__version__,
             "simlidar_generator": GENERATOR_VERSION, "git_commit": commit}
+
+
+class DataOnly(Exception):
+    """Raised by a study after ``--data-only`` has made its data: nothing to score or write."""
+
+
+def stop_if_data_only(ctx: Context) -> None:
+    if ctx.data_only:
+        ctx.log("--data-only: stopping before scoring")
+        raise DataOnly()
 
 
 def write_results(ctx: Context, rows: list[dict], config: dict, table: str) -> None:
@@ -717,6 +745,8 @@ def main(parser: argparse.ArgumentParser, run: Callable, argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         run(args)
+    except DataOnly:
+        print("--data-only: every level's data is in the cache", flush=True)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

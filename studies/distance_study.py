@@ -78,6 +78,7 @@ def run(args) -> dict:
             for d in distances:
                 spec = ctx.test_spec(seed, scene=scene, sensor=sensor, fps=FPS, distance=[d, d], mount="lidar_pole")
                 rows += common.evaluate_level(ctx, cells, spec, seed, {"mode": sensor, "level": d}, body=body)
+    common.stop_if_data_only(ctx)
     md = ["# Distance study\n\n",
           f"Size **{ctx.args['size']}**, seeds {list(ctx.seeds)} (mean ± std over seeds); an open field, "
           f"{FPS:g} fps. Errors in mm (Accel mm/frame^2) against the subject's distance (m).\n"]

@@ -68,6 +68,7 @@ def run(args) -> dict:
                 spec = ctx.test_spec(seed, noise="clean").with_(effects=effects_for(sweep, level))
                 rows += common.evaluate_level(ctx, cells, spec, seed, {"mode": sweep, "level": float(level)},
                                               body=body)
+    common.stop_if_data_only(ctx)
     md = ["# Noise study\n\n",
           f"Size **{ctx.args['size']}**, seeds {list(ctx.seeds)} (mean ± std over seeds). Each sweep starts from the "
           "clean sensor and turns one effect up; errors in mm (Accel mm/frame^2).\n"]

@@ -186,6 +186,8 @@ def physical_cells(ctx: common.Context, cells: common.Cells, heights, rows: list
                                  mount="lidar_tripod")
             got = common.evaluate_level(ctx, cells, spec, seed, {"part": "physical", "mode": "wall",
                                                                   "wall_height_m": h, "level_index": k}, body=body)
+            if not got:  # --data-only
+                continue
             share = np.mean([r["value"] for r in got if r["metric"] == "visible_share"])
             ref = share if ref is None else ref  # the first level is the reference (no wall)
             for r in got:
@@ -249,7 +251,8 @@ def plots(rows: list, ctx: common.Context) -> list[str]:
                        panels=[(f"{m} frame loss", lambda r, m=m: r["mode"] == m) for m in MODES],
                        title="Frame loss (paper Fig. 7)")
     common.plot_panels(ph, ctx.out / "physical_occlusion.png", "level", ("mpjpe", "pa_mpjpe", "accel", "points"),
-                       "visible share of the body (% of unoccluded)", title="Physical occlusion by a wall")
+                       "visible share of the body (% of unoccluded)", title="Physical occlusion by a wall",
+                       invert_x=True)
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -269,15 +272,17 @@ def plots(rows: list, ctx: common.Context) -> list[str]:
                 if not s:
                     continue
                 xs = [q["level"] for q in s]
-                ax.plot(xs, [q["mean"] for q in s], "o-", color=plt.cm.tab10(i), label=n, ms=4,
+                ax.plot(xs, [q["mean"] for q in s], marker="o", color=plt.cm.tab10(i), label=n, ms=4,
                         ls="--" if n == common.TRIVIAL_NAME else "-")
                 ax.fill_between(xs, [q["min"] for q in s], [q["max"] for q in s], color=plt.cm.tab10(i), alpha=0.2)
             ax.set_title(lab, fontsize=9)
+            ax.invert_xaxis()  # occlusion grows to the right
             ax.set_xlabel("visible share of the body (% of unoccluded)")
             ax.grid(alpha=0.3)
         axes[0][0].set_ylabel("MPJPE (mm)")
         axes[0][0].legend(fontsize=8)
-        fig.suptitle(f"Physical occlusion by a wall: {title} (band: min-max over seeds)", fontsize=10)
+        fig.suptitle(f"Physical occlusion by a wall: {title} (line: mean over seeds; band: min-max over seeds)",
+                     fontsize=10)
         fig.tight_layout()
         with atomic_path(ctx.out / fname) as tmp:
             fig.savefig(tmp, dpi=100)
@@ -299,6 +304,7 @@ def run(args) -> dict:
         frame_loss_cells(ctx, cells, ratios, rows)
     if not args.skip_physical:
         physical_cells(ctx, cells, heights, rows)
+    common.stop_if_data_only(ctx)
     md = table(rows, ctx, ratios, heights)
     common.write_results(ctx, rows, {"loss_ratios": ratios, "wall_heights_m": heights,
                                      "placeholder_share": PLACEHOLDER_SHARE, "wall_radius_m": WALL_RADIUS,

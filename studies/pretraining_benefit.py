@@ -152,7 +152,7 @@ def run(args) -> dict:
         else:
             pre = [ctx.data(ctx.base_spec(scene=s, sequences=ctx.sizes.train_sequences, seed=common.TRAIN_SEED))
                    for s in PRETRAIN_SCENES]
-            enc = pretrain(ctx, pre, tseed, pre_epochs, ctx.sizes.points)
+            enc = None if ctx.data_only else pretrain(ctx, pre, tseed, pre_epochs, ctx.sizes.points)
         if real is None:
             pools = [ctx.base_spec(scene=s, sequences=pool_n, seed=common.TRAIN_SEED + 1, occluders=1.0)
                      for s in TARGET_SCENES]
@@ -172,9 +172,11 @@ def run(args) -> dict:
                 folder.mkdir(parents=True, exist_ok=True)
                 paths = [write_frames_pickle(subset(pool, f / 100), folder / "finetune.pkl")]
                 data_keys = (str(Path(args.real).resolve()), f"{f:g}%")
+            if ctx.data_only:
+                continue
             for arm, init in (("pretrained", str(enc)), ("scratch", "")):
                 spec = common.TrainSpec(model, data_keys, tseed, ctx.sizes.minutes, ctx.sizes.samples_per_epoch,
-                                        init_encoder=init, epochs=ft_epochs)
+                                        init_encoder=init, overrides=ctx.sizes.train_overrides, epochs=ft_epochs)
                 ckpt = common.train_model(spec, paths, ctx.cache, ctx.log)
                 key = {"test": test_key, "ckpt": str(ckpt), "mtime": ckpt.stat().st_mtime, "seed": seed}
 
@@ -189,6 +191,7 @@ def run(args) -> dict:
                 mp = next(r["value"] for r in got if r["metric"] == "mpjpe")
                 ctx.log(f"  {f:g} % {arm} seed {seed}: MPJPE {mp:.0f} mm" + (" (cached)" if cached else ""))
                 rows += got
+    common.stop_if_data_only(ctx)
     gains = []
     look = {(r["model"], r["level"], r["seed"], r["metric"]): r["value"] for r in rows}
     for (arm, f, seed, metric), v in list(look.items()):

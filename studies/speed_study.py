@@ -51,6 +51,7 @@ def run(args) -> dict:
                 spec = ctx.test_spec(seed, motions=[[gait_for(v), 1.0]], speed=[v, v], distortion=sectors)
                 rows += common.evaluate_level(ctx, cells, spec, seed, {"level": v, "mode": f"distortion {mode}",
                                                                        "gait": gait_for(v)}, body=body)
+    common.stop_if_data_only(ctx)
     md = ["# Speed study\n\n",
           f"Size **{ctx.args['size']}**, seeds {list(ctx.seeds)} (mean ± std over seeds). Errors in mm (Accel "
           "mm/frame^2), against the subject's speed (m/s). Gaits: "

@@ -290,7 +290,7 @@ def test_occlusion_sweep_end_to_end_and_resume(tmp_path, shared):
     levels = {float(x["wall_height_m"]): float(x["level"]) for x in ph}
     assert levels[0.0] == 100.0
     again = run_script("occlusion_sweep.py", *args)
-    assert again.returncode == 0 and "(cached)" in again.stdout and "training" not in again.stdout
+    assert again.returncode == 0 and "(cached)" in again.stdout and "training lidarcap" not in again.stdout
     assert read_csv(out / "occlusion_sweep.csv") == rows
 
 

@@ -19,9 +19,12 @@ Every level holds the same subjects, motions, paths and noise draws (the same ru
 the wall changes. Scored per level overall, per body part (torso, head, arms, legs), and per
 visibility bin of each joint's own measured visible share (``joint_visibility``), so the error of
 hidden joints is seen apart from that of visible ones. The models trained on the plain lab scene.
+Crowd density as well: the crowd scene with 0, 50 and 100 % of its pedestrian paths walked by
+passers-by (the subject's motion and the noise draws the same at every level), scored the same
+way against the measured visible share relative to the empty scene.
 
 Writes results/occlusion_sweep/: occlusion_sweep.csv, table.md, config.json, frame_loss.png,
-physical_occlusion.png (overall), physical_parts.png (per part), physical_visibility.png (bins).
+physical_occlusion.png (overall: a panel for the wall, one for the crowd), physical_parts.png (per part), physical_visibility.png (bins).
 """
 from __future__ import annotations
 
@@ -48,6 +51,7 @@ PLACEHOLDER_SHARE = 0.9
 WALL_HEIGHTS = (0.0, 1.0, 1.13, 1.27, 1.4)
 WALL_RADIUS = 3.5  # m from the sensor
 SUBJECT_DISTANCE = (6.5, 7.5)
+CROWD = (0.0, 0.5, 1.0)  # shares of the crowd scene's pedestrian paths walked
 
 
 # ----------------------------------------------------------------------------- frame loss
@@ -175,31 +179,40 @@ def frame_loss_cells(ctx: common.Context, cells: common.Cells, ratios, rows: lis
              if r.get("part") == "frame_loss" and r["mode"] == "continuous" and r["level"] == 0]
 
 
-def physical_cells(ctx: common.Context, cells: common.Cells, heights, rows: list) -> None:
+def physical_cells(ctx: common.Context, cells: common.Cells, heights, crowd, rows: list) -> None:
+    """Rows of the wall levels (``heights``, m) and of the crowd levels (``crowd``: the share of
+    the crowd scene's pedestrian paths walked), ``level`` the measured visible share of the body
+    in % of the first level's."""
     from simlidar.body import load_body
     body = load_body()
     scenes = ctx.cache / "scenes"
     for seed in ctx.seeds:
-        ref = None
-        for k, h in enumerate(heights):
-            spec = ctx.test_spec(seed, scene=str(wall_scene(h, scenes)), distance=list(SUBJECT_DISTANCE),
-                                 mount="lidar_tripod")
-            got = common.evaluate_level(ctx, cells, spec, seed, {"part": "physical", "mode": "wall",
-                                                                  "wall_height_m": h, "level_index": k}, body=body)
-            if not got:  # --data-only
-                continue
-            share = np.mean([r["value"] for r in got if r["metric"] == "visible_share"])
-            ref = share if ref is None else ref  # the first level is the reference (no wall)
-            for r in got:
-                r["level"] = round(100 * share / max(ref, 1e-9), 1)  # measured, relative to no wall
-            ctx.log(f"  wall {h:.2f} m seed {seed}: visible {100 * share / max(ref, 1e-9):.0f} % of unoccluded")
-            rows += got
+        for mode, levels in (("wall", heights), ("crowd", crowd)):
+            ref = None
+            for k, v in enumerate(levels):
+                if mode == "wall":
+                    spec = ctx.test_spec(seed, scene=str(wall_scene(v, scenes)), distance=list(SUBJECT_DISTANCE),
+                                         mount="lidar_tripod")
+                    fields = {"wall_height_m": v}
+                else:
+                    spec = ctx.test_spec(seed, scene="crowd", occluders=float(v))
+                    fields = {"crowd_share": v}
+                got = common.evaluate_level(ctx, cells, spec, seed, {"part": "physical", "mode": mode, **fields,
+                                                                      "level_index": k}, body=body)
+                if not got:  # --data-only
+                    continue
+                share = np.mean([r["value"] for r in got if r["metric"] == "visible_share"])
+                ref = share if ref is None else ref  # the first level is the reference
+                for r in got:
+                    r["level"] = round(100 * share / max(ref, 1e-9), 1)  # measured, relative to the first
+                ctx.log(f"  {mode} {v:g} seed {seed}: visible {100 * share / max(ref, 1e-9):.0f} % of the first level")
+                rows += got
 
 
-def physical_level_rows(rows: list) -> list:
+def physical_level_rows(rows: list, mode: str = "wall") -> list:
     """Physical rows with ``level`` set to the mean measured visibility of their level index
     over seeds (so a curve's points line up across seeds)."""
-    phys = [r for r in rows if r.get("part") == "physical"]
+    phys = [r for r in rows if r.get("part") == "physical" and r["mode"] == mode]
     by_k: dict = {}
     for r in phys:
         by_k.setdefault(r["level_index"], []).append(r["level"])
@@ -241,6 +254,15 @@ def table(rows: list, ctx: common.Context, ratios, heights) -> str:
                   if r["metric"].startswith("share_vis") and r["model"] == common.TRIVIAL_NAME]
     out.append(common.markdown_table(share_rows, "model", "level", "share", fmt="{:.2f}",
                                      col_fmt=lambda c: f"{c:g} %"))
+    cr = physical_level_rows(rows, "crowd")
+    if cr:
+        shares = {r["level"]: r["crowd_share"] for r in cr}
+        out.append("\n## Physical occlusion (crowd): against the measured visible share of the body (% of an "
+                   "empty crowd scene)\n\nShare of the crowd's paths walked: "
+                   + ", ".join(f"{v:g} % at {shares[v]:g}" for v in sorted(shares, reverse=True)) + ".\n")
+        for metric in ("mpjpe", "pa_mpjpe", "accel", "points"):
+            out.append(f"\n### {common.METRIC_LABELS[metric]}\n\n")
+            out.append(common.markdown_table(cr, "model", "level", metric, col_fmt=lambda c: f"{c:g} %"))
     return "".join(out)
 
 
@@ -250,8 +272,12 @@ def plots(rows: list, ctx: common.Context) -> list[str]:
     common.plot_panels(fl, ctx.out / "frame_loss.png", "level", common.METRICS, "frames lost (% of the window)",
                        panels=[(f"{m} frame loss", lambda r, m=m: r["mode"] == m) for m in MODES],
                        title="Frame loss (paper Fig. 7)")
-    common.plot_panels(ph, ctx.out / "physical_occlusion.png", "level", ("mpjpe", "pa_mpjpe", "accel", "points"),
-                       "visible share of the body (% of unoccluded)", title="Physical occlusion by a wall",
+    cr = physical_level_rows(rows, "crowd")
+    common.plot_panels(ph + cr, ctx.out / "physical_occlusion.png", "level", ("mpjpe", "pa_mpjpe", "accel", "points"),
+                       "visible share of the body (% of unoccluded)", title="Physical occlusion",
+                       panels=[("a wall between sensor and subject", lambda r: r["mode"] == "wall"),
+                               ("passers-by in the crowd scene", lambda r: r["mode"] == "crowd",
+                                "visible share of the body (% of an empty crowd scene)")][:2 if cr else 1],
                        invert_x=True)
     import matplotlib
     matplotlib.use("Agg")
@@ -293,6 +319,9 @@ def plots(rows: list, ctx: common.Context) -> list[str]:
 def run(args) -> dict:
     ratios = tuple(r / 100 for r in common.parse_levels(args.loss, [100 * r for r in LOSS_RATIOS], "loss", 0, 90))
     heights = common.parse_levels(args.walls, WALL_HEIGHTS, "walls", 0, 3.0)
+    crowd = common.parse_levels(args.crowd, CROWD, "crowd", 0, 1.0) if args.crowd != "" else ()
+    if crowd and crowd[0] != 0:
+        raise ValueError(f"--crowd: the first share is {crowd[0]:g}, expected 0 (the empty scene, the reference)")
     if heights[0] != 0:
         raise ValueError(f"--walls: the first height is {heights[0]:g}, expected 0 (the unoccluded reference)")
     ctx = common.context_from_args(args, STUDY)
@@ -303,12 +332,12 @@ def run(args) -> dict:
     if not args.skip_frame_loss:
         frame_loss_cells(ctx, cells, ratios, rows)
     if not args.skip_physical:
-        physical_cells(ctx, cells, heights, rows)
+        physical_cells(ctx, cells, heights, crowd, rows)
     common.stop_if_data_only(ctx)
     md = table(rows, ctx, ratios, heights)
     common.write_results(ctx, rows, {"loss_ratios": ratios, "wall_heights_m": heights,
                                      "placeholder_share": PLACEHOLDER_SHARE, "wall_radius_m": WALL_RADIUS,
-                                     "subject_distance_m": SUBJECT_DISTANCE}, md)
+                                     "subject_distance_m": SUBJECT_DISTANCE, "crowd_shares": crowd}, md)
     pngs = plots(rows, ctx)
     ctx.log(f"wrote {ctx.out}/{STUDY}.csv, table.md, config.json, {', '.join(pngs)}")
     print(md)
@@ -320,6 +349,8 @@ def parser() -> argparse.ArgumentParser:
     common.add_common_args(p, STUDY)
     p.add_argument("--loss", default=None, help="frame-loss levels in %% (default 0,10,20,30,40,50; each < 90)")
     p.add_argument("--walls", default=None, help="wall heights in m, the first 0 (default 0,1,1.13,1.27,1.4)")
+    p.add_argument("--crowd", default=None, help="shares of the crowd scene's paths walked by passers-by, the "
+                                                 "first 0 (default 0,0.5,1; empty: none)")
     p.add_argument("--skip-frame-loss", action="store_true")
     p.add_argument("--skip-physical", action="store_true")
     return p

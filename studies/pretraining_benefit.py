@@ -8,7 +8,7 @@ single frames of one domain (the lab and the street, Ouster OS1-128); the model 
 fine-tuned on another (the crowd and the slope), from that encoder or from scratch, with equal
 budgets (the same epochs of the same number of windows: equal optimiser steps), on 10, 30 and
 100 % of a fine-tuning set (the first sequences of it: the smaller sets are subsets of the
-larger), and both are tested on held-out crowd and slope sequences. Each seed pretrains,
+larger; at least 2 sequences a scene, as bmlicap.train holds one out to validate), and both are tested on held-out crowd and slope sequences. Each seed pretrains,
 fine-tunes and tests anew where the size trains per seed (full); quick shares one pretraining.
 
 ``--real FILE`` (a LiDARHuman26M or SLOPER4D file, anything ``bmlicap.data.read`` reads) fine-tunes
@@ -45,7 +45,8 @@ FRACTIONS = (10.0, 30.0, 100.0)
 PRETRAIN_SCENES = ("lab", "street")
 TARGET_SCENES = ("crowd", "slope")
 # (pretrain epochs, fine-tune epochs, fine-tune pool sequences per target scene) per size
-BUDGETS = {"full": (10, 20, 24), "quick": (2, 3, 8), "tiny": (1, 1, 2)}
+# (bmlicap.train holds out a sequence of each file for validation: a subset has at least 2.)
+BUDGETS = {"full": (10, 20, 40), "quick": (2, 3, 20), "tiny": (1, 1, 2)}
 
 
 def pretrain(ctx: common.Context, paths: list[Path], seed: int, epochs: int, points: int) -> Path:
@@ -164,7 +165,7 @@ def run(args) -> dict:
             test_key = [str(Path(args.real).resolve()), "test"]
         for f in fractions:
             if real is None:
-                specs = [p.with_(sequences=max(1, int(round(f / 100 * pool_n)))) for p in pools]
+                specs = [p.with_(sequences=max(2, int(round(f / 100 * pool_n)))) for p in pools]
                 paths = [ctx.data(s) for s in specs]
                 data_keys = tuple(s.key() for s in specs)
             else:
@@ -184,7 +185,8 @@ def run(args) -> dict:
                     m = common.load_model(arm, ckpt)
                     ws = common.cut_windows(test_seqs, m.window, seed)
                     res = common.predict(m, ws, body)
-                    return common.long_rows({"model": arm, "level": f, "seed": seed, "mode": "finetune"},
+                    return common.long_rows({"model": arm, "level": f, "seed": seed, "mode": "finetune",
+                                             "finetune_sequences": sum(len(common.read_sequences(p)) for p in paths)},
                                             common.score(res[arm], res["gt"]))
 
                 got, cached = cells.run(key, compute)
@@ -207,6 +209,9 @@ def run(args) -> dict:
     for metric in common.METRICS:
         md.append(f"\n## {common.METRIC_LABELS[metric]}\n\n")
         md.append(common.markdown_table(rows + gains, "model", "level", metric, col_fmt=lambda c: f"{c:g} %"))
+    nseq = {r["level"]: r.get("finetune_sequences") for r in rows}
+    md.append("\nFine-tuning sequences (all target scenes): " + ", ".join(f"{k:g} %: {v}" for k, v in nseq.items())
+              + ".\n")
     md.append("\n## Verdict (MPJPE gain = scratch - pretrained, mean ± std over seeds)\n\n")
     for s in common.summarise(gains, ("level",), "mpjpe"):
         verdict = ("gain" if s["mean"] > s["std"] and s["n"] > 1 else

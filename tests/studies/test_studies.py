@@ -208,6 +208,7 @@ BAD_INPUT = [
     (occlusion_sweep, ["--models", "pointnet"], "--models: pointnet unknown"),
     (occlusion_sweep, ["--loss", "0,95"], "--loss: level 95 out of range"),
     (occlusion_sweep, ["--walls", "1,2"], "--walls: the first height is 1"),
+    (occlusion_sweep, ["--crowd", "0.5,1"], "--crowd: the first share is 0.5"),
     (speed_study, ["--speeds", "9"], "--speeds: level 9 out of range"),
     (noise_study, ["--dropout", "1.5"], "--dropout: level 1.5 out of range"),
     (distance_study, ["--sensors", "sonar"], "--sensors: sonar unknown"),
@@ -274,8 +275,8 @@ def assert_outputs(out: Path, study: str, pngs):
 @pytest.mark.slow
 def test_occlusion_sweep_end_to_end_and_resume(tmp_path, shared):
     out = tmp_path / "occ"
-    args = ["--size", "tiny", "--models", "lidarcap", "--loss", "0,50", "--walls", "0,1.27", "--out", str(out),
-            "--cache", str(shared)]
+    args = ["--size", "tiny", "--models", "lidarcap", "--loss", "0,50", "--walls", "0,1.27", "--crowd", "0,1",
+            "--out", str(out), "--cache", str(shared)]
     r = run_script("occlusion_sweep.py", *args)
     assert r.returncode == 0, r.stderr[-2000:]
     rows = assert_outputs(out, "occlusion_sweep", ["frame_loss.png", "physical_occlusion.png",
@@ -289,6 +290,8 @@ def test_occlusion_sweep_end_to_end_and_resume(tmp_path, shared):
     assert share[1.27] < 0.8 * share[0.0]  # the wall hides a good part of the body
     levels = {float(x["wall_height_m"]): float(x["level"]) for x in ph}
     assert levels[0.0] == 100.0
+    crowd = [x for x in rows if x["part"] == "physical" and x["mode"] == "crowd" and x["metric"] == "visible_share"]
+    assert {float(x["crowd_share"]) for x in crowd} == {0.0, 1.0}
     again = run_script("occlusion_sweep.py", *args)
     assert again.returncode == 0 and "(cached)" in again.stdout and "training lidarcap" not in again.stdout
     assert read_csv(out / "occlusion_sweep.csv") == rows

@@ -78,7 +78,7 @@ class BMLiCapConfig:
     aggregator : the Multi-level Motion Aggregator (False: joints from the finest level alone)
     width, layers, heads, ff, dropout : the TMT (paper: 512, 12, 16; ff and dropout *unverified*)
     head_hidden : hidden width of each level's head and of the aggregator's MLPs (*unverified*)
-    ik : the ST-GCN solver; its ``feature_dim`` must equal ``encoder.out_features``
+    ik : the ST-GCN solver; its ``feature_dim`` is ``encoder.out_features`` or 0 (joints only)
     """
     encoder: PointNet2Config = field(default_factory=PointNet2Config)
     frames: int = 16
@@ -105,9 +105,9 @@ class BMLiCapConfig:
             raise ValueError(f"width {self.width} is not divisible by heads {self.heads}")
         if self.layers < 1:
             raise ValueError(f"layers is {self.layers}, expected >= 1")
-        if self.ik.feature_dim != self.encoder.out_features:
+        if self.ik.feature_dim not in (0, self.encoder.out_features):
             raise ValueError(f"ik.feature_dim is {self.ik.feature_dim}, expected encoder.out_features "
-                             f"{self.encoder.out_features} (the IK takes the frame features)")
+                             f"{self.encoder.out_features} (the IK takes the frame features) or 0 (joints only)")
 
     @property
     def channels(self) -> int:
@@ -365,7 +365,7 @@ class BMLiCap(nn.Module):
         levels = [head(x[:, a:b]).view(B, b - a, K, C) for head, (a, b) in zip(self.heads, self.slices[1:])]
         fused = self.aggregate(levels)
         joints = self.level_joints(fused[-1])[:, -T:]  # (B, T, 24, 3)
-        ik = self.ik(joints, feats_BTD)
+        ik = self.ik(joints, feats_BTD if self.cfg.ik.feature_dim else None)
         return BMLiCapOutput(feats_BTD, joints, ik.rot6d, ik.rotmats, ik.pose, tuple(levels), tuple(fused))
 
     def forward(self, points: torch.Tensor) -> BMLiCapOutput:
@@ -384,4 +384,5 @@ def build(cfg: BMLiCapConfig) -> BMLiCap:
 
 def with_encoder(cfg: BMLiCapConfig, encoder: PointNet2Config) -> BMLiCapConfig:
     """``cfg`` with another encoder, the IK's feature width following it."""
-    return replace(cfg, encoder=encoder, ik=replace(cfg.ik, feature_dim=encoder.out_features))
+    return replace(cfg, encoder=encoder,
+                   ik=replace(cfg.ik, feature_dim=encoder.out_features if cfg.ik.feature_dim else 0))

@@ -174,10 +174,12 @@ def test_paper_sizes():
 SWITCHES = ([{"schedule": s, "tad": t} for s in ((16,), (8, 16), (4, 8, 16), (2, 4, 8, 16)) for t in (True, False)]
             + [{"representation": r} for r in ("linear", "dct", "bspline")]
             + [{"block_mask": False}, {"aggregator": False}, {"schedule": (16,), "block_mask": False,
-                                                              "aggregator": False}])
+                                                              "aggregator": False},
+               {"ik": IKConfig(feature_dim=0, channels=(8, 8), dropout=0.0)}])  # a joints-only IK
 
 
-@pytest.mark.parametrize("kw", SWITCHES, ids=lambda kw: ",".join(f"{k}={v}" for k, v in kw.items()))
+@pytest.mark.parametrize("kw", SWITCHES, ids=lambda kw: ",".join(f"{k}={v}" if k != "ik" else "ik-joints-only"
+                                                                  for k, v in kw.items()))
 def test_every_switch_builds_and_trains_a_step(kw, body):
     torch.manual_seed(0)
     net = BMLiCap(tiny_config(**kw)).train()

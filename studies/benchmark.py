@@ -290,7 +290,7 @@ def collect(p: Profile, runs: list[Run], work: pathlib.Path) -> tuple[list[dict]
         res[r.name] = m
         for method, vals in m.items():
             rows.append({"run": r.name, "table": r.table, "label": r.label, "seed": r.seed, "method": method, **vals})
-    tables: dict[str, list] = {"main": [], "t2": [], "t3": [], "t4": []}
+    tables: dict[str, list] = {"main": [], "regressed": [], "t2": [], "t3": [], "t4": []}
     # the main comparison: mean +- sd over seeds of each model's row, the trivial baseline beside
     groups: dict[str, list[dict]] = {}
     for r in runs:
@@ -301,6 +301,13 @@ def collect(p: Profile, runs: list[Run], work: pathlib.Path) -> tuple[list[dict]
         if label in groups:
             g = groups[label]
             tables["main"].append((label, len(g), {k: _mean_sd([x[k] for x in g]) for k, _ in METRICS}))
+    # the joints before the IK (the temporal model's / the aggregator's): where the error comes from
+    reg: dict[str, list[dict]] = {}
+    for r in runs:
+        if r.table == "main" and r.name in res:
+            reg.setdefault(r.label, []).append(res[r.name][f"{r.model} (regressed joints)"])
+    for label, g in reg.items():
+        tables["regressed"].append((label, len(g), {k: _mean_sd([x[k] for x in g]) for k, _ in METRICS}))
     s0 = p.seeds[0]
     ref = {lab: res.get(f"main/{lab}/s{s0}") for lab in ("base", "bmlicap")}
     for t in ("t2", "t3", "t4"):
@@ -317,6 +324,8 @@ def collect(p: Profile, runs: list[Run], work: pathlib.Path) -> tuple[list[dict]
 
 
 TITLES = {"main": "Main comparison (test split, best validation checkpoint; mean ± sd over seeds)",
+          "regressed": "The same runs' joints before the IK (LiDARCap/Base: the joint head; BMLiCap: the finest "
+                       "fused level; no mesh, so no PVE)",
           "t2": "Table 2: the representation behind L_M (seed {s0})",
           "t3": "Table 3: level schedules x TAD (seed {s0})",
           "t4": "Table 4: components (ms multi-level tokens, ml motion loss, bm block mask, mma aggregator; seed {s0})"}
@@ -341,7 +350,7 @@ def to_markdown(p: Profile, tables: dict, command: str, missing: list[str], logs
         tail.append("")
     head = "| model | n | " + " | ".join(h for _, h in METRICS) + " |"
     sep = "|---|---:|" + "---:|" * len(METRICS)
-    for t in ("main", "t2", "t3", "t4"):
+    for t in ("main", "regressed", "t2", "t3", "t4"):
         if not tables[t]:
             continue
         lines += [f"## {TITLES[t].format(s0=p.seeds[0])}", "", head, sep]

@@ -44,9 +44,12 @@ STUDY = "pretraining_benefit"
 FRACTIONS = (10.0, 30.0, 100.0)
 PRETRAIN_SCENES = ("lab", "street")
 TARGET_SCENES = ("crowd", "slope")
-# (pretrain epochs, fine-tune epochs, fine-tune pool sequences per target scene) per size
-# (bmlicap.train holds out a sequence of each file for validation: a subset has at least 2.)
-BUDGETS = {"full": (10, 20, 40), "quick": (2, 3, 20), "tiny": (1, 1, 2)}
+# (pretrain epochs, fine-tune epochs, windows per fine-tune epoch, pool sequences per target
+# scene, default fractions) per size. bmlicap.train holds out a sequence of each file for
+# validation: a subset has at least 2. Quick is two fine-tune epochs of 32 windows (8 steps):
+# what a few minutes per run give on 2 busy cores, a check of the machinery more than a result.
+BUDGETS = {"full": (10, 20, 256, 40, FRACTIONS), "quick": (2, 2, 32, 20, (10.0, 100.0)),
+           "tiny": (1, 1, 8, 2, FRACTIONS)}
 
 
 def pretrain(ctx: common.Context, paths: list[Path], seed: int, epochs: int, points: int) -> Path:
@@ -119,7 +122,7 @@ def subset(seqs: list, fraction: float) -> list:
 
 
 def run(args) -> dict:
-    fractions = common.parse_levels(args.fractions, FRACTIONS, "fractions", 1.0, 100.0)
+    fractions = common.parse_levels(args.fractions, (1.0,), "fractions", 1.0, 100.0)  # validated here
     if args.ckpt:
         raise ValueError("--ckpt: this study trains its own pairs (pretrained and scratch); "
                          "give --encoder PATH to use an encoder pretrained elsewhere")
@@ -130,7 +133,9 @@ def run(args) -> dict:
         load_checkpoint(args.encoder, kind="encoder")
     ctx = common.context_from_args(args, STUDY)
     model = ctx.models[0]
-    pre_epochs, ft_epochs, pool_n = BUDGETS[ctx.args["size"]]
+    pre_epochs, ft_epochs, ft_samples, pool_n, default_fractions = BUDGETS[ctx.args["size"]]
+    if args.fractions is None:
+        fractions = default_fractions
     if args.epochs is not None:
         if args.epochs < 1:
             raise ValueError(f"--epochs is {args.epochs}, expected >= 1")
@@ -141,7 +146,7 @@ def run(args) -> dict:
         real = bdata.read(args.real)  # DatasetFormatError is a ValueError: one line, exit 2
     cells = common.Cells(ctx.cache, STUDY)
     ctx.log(f"{STUDY}: size {ctx.args['size']}, seeds {list(ctx.seeds)}, model {model}, fractions {list(fractions)} %, "
-            f"pretrain {pre_epochs} epochs, fine-tune {ft_epochs} epochs x {ctx.sizes.samples_per_epoch} windows"
+            f"pretrain {pre_epochs} epochs, fine-tune {ft_epochs} epochs x {ft_samples} windows"
             + (f", real data {args.real}" if real else ""))
     from simlidar.body import load_body
     body = load_body()
@@ -176,7 +181,7 @@ def run(args) -> dict:
             if ctx.data_only:
                 continue
             for arm, init in (("pretrained", str(enc)), ("scratch", "")):
-                spec = common.TrainSpec(model, data_keys, tseed, ctx.sizes.minutes, ctx.sizes.samples_per_epoch,
+                spec = common.TrainSpec(model, data_keys, tseed, ctx.sizes.minutes, ft_samples,
                                         init_encoder=init, overrides=ctx.sizes.train_overrides, epochs=ft_epochs)
                 ckpt = common.train_model(spec, paths, ctx.cache, ctx.log)
                 key = {"test": test_key, "ckpt": str(ckpt), "mtime": ckpt.stat().st_mtime, "seed": seed}
@@ -204,7 +209,7 @@ def run(args) -> dict:
           f"Size **{ctx.args['size']}**, seeds {list(ctx.seeds)}, model {model}. "
           + (f"Fine-tuned and tested on {args.real}." if real else
              f"Pretrained on {' + '.join(PRETRAIN_SCENES)}; fine-tuned ({ft_epochs} epochs x "
-             f"{ctx.sizes.samples_per_epoch} windows, both arms) and tested on {' + '.join(TARGET_SCENES)}.")
+             f"{ft_samples} windows, both arms) and tested on {' + '.join(TARGET_SCENES)}.")
           + " Errors in mm (Accel mm/frame^2) against the share of the fine-tuning set used (%).\n"]
     for metric in common.METRICS:
         md.append(f"\n## {common.METRIC_LABELS[metric]}\n\n")
@@ -220,7 +225,8 @@ def run(args) -> dict:
     md = "".join(md)
     common.write_results(ctx, rows + gains, {"fractions_pct": fractions, "pretrain_scenes": PRETRAIN_SCENES,
                                              "target_scenes": TARGET_SCENES, "pretrain_epochs": pre_epochs,
-                                             "finetune_epochs": ft_epochs, "pool_sequences": pool_n,
+                                             "finetune_epochs": ft_epochs, "finetune_windows_per_epoch": ft_samples,
+                                             "pool_sequences": pool_n,
                                              "real": args.real, "encoder": args.encoder, "model": model}, md)
     common.plot_panels(rows, ctx.out / "pretraining.png", "level", common.METRICS,
                        "fine-tuning data used (% of the set)", title="Pretrained encoder vs scratch", xscale="log")
@@ -237,7 +243,8 @@ def run(args) -> dict:
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python studies/pretraining_benefit.py", description=__doc__.split("\n")[0])
     common.add_common_args(p, STUDY)
-    p.add_argument("--fractions", default=None, help="shares of the fine-tuning set in %% (1..100; default 10,30,100)")
+    p.add_argument("--fractions", default=None, help="shares of the fine-tuning set in %% (1..100; default 10,30,100; "
+                                                     "quick 10,100)")
     p.add_argument("--real", default=None, help="a real dataset file to fine-tune and test on instead")
     p.add_argument("--encoder", default=None, help="a pretrained encoder checkpoint (bmlicap.pretrain) to use")
     p.add_argument("--epochs", type=int, default=None, help="fine-tuning epochs (both arms)")

@@ -77,11 +77,16 @@ def pretrain(ctx: common.Context, paths: list[Path], seed: int, epochs: int, poi
 
 def write_frames_pickle(seqs: list, path: Path) -> Path:
     """Sequences as a frame-list pickle (``bmlicap.readers.livehps``' keys), for bmlicap.train."""
+    from simlidar.body import load_body
+    body = load_body()
     frames = []
     for s in seqs:
+        # LiveHPS's T is the pelvis position, not SMPL's translation (bmlicap.readers.livehps)
+        _, joints = body.forward(np.asarray(s.pose).reshape(-1, 24, 3), np.asarray(s.betas), np.asarray(s.trans))
+        pelvis = np.asarray(joints, np.float32)[:, 0]
         for t in range(len(s.points)):
             frames.append({"motion_id": s.name, "pc": np.asarray(s.points[t], np.float32),
-                           "T_1": np.asarray(s.trans[t], np.float32), "gt": np.asarray(s.pose[t], np.float32).reshape(72),
+                           "T_1": pelvis[t], "gt": np.asarray(s.pose[t], np.float32).reshape(72),
                            "shape": np.asarray(s.betas[t], np.float32)})
     from simlidar.atomic import atomic_path
     with atomic_path(path) as tmp:

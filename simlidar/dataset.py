@@ -70,9 +70,10 @@ Writing (atomic, resumable, sharded)
 Each finished sequence is written atomically as its own part, ``<dir>/.<name>.parts/
 seq-<index>.h5`` (through ``simlidar.atomic.atomic_path``), carrying the config hash. ``finalize``
 copies the parts in sequence order into the temporary ``<dir>/.<name>.tmp-<pid>.h5``, renames it
-onto the final name and removes the parts folder. A resume refuses parts of another
-configuration, naming the options that differ, rather than throwing finished work away. Nothing half-written ever has the final name, and an existing final
-file (``overwrite=True``) is replaced only by the complete new one.
+onto the final name and removes the parts folder. Nothing half-written ever has the final name,
+and an existing final file (``overwrite=True``) is replaced only by the complete new one. A
+resume refuses parts of another configuration, naming the options that differ, rather than
+throwing finished work away.
 
 ``frames`` maps every name of ``FRAME_KEYS`` to an array with T leading rows (``stack_frames``
 turns a list of per-frame dicts into that); ``frame_index`` defaults to ``arange(T)`` and
@@ -424,57 +425,51 @@ def _write_file(tmp: Path, attrs: dict, sources: list, points: int, full_scans: 
     can crash the interpreter at exit (seen on a full tmpfs).
     """
     import h5py
-    if in_memory:
-        with h5py.File(str(tmp), "w", libver="earliest", driver="core", backing_store=False) as f:
-            _fill_file(f, attrs, sources, points, full_scans, compression)
-            f.flush()
-            image = f.id.get_file_image()
-        with open(tmp, "wb") as fh:
-            fh.write(image)
-        return
-    with h5py.File(tmp, "w", libver="earliest") as f:
-        _fill_file(f, attrs, sources, points, full_scans, compression)
-
-
-def _fill_file(f, attrs: dict, sources: list, points: int, full_scans: bool, compression: str | None) -> None:
-    import h5py
     lengths = [len(s) for s in sources]
     n = int(sum(lengths))
     starts = np.concatenate([[0], np.cumsum(lengths, dtype=np.int64)])[:-1].astype(np.int64)
-    for key, value in attrs.items():
-        f.attrs[key] = value
-    for name, (spec, dtype) in FRAME_KEYS.items():
-        dset = _create(f, name, (n,) + _tail(spec, points), dtype, compression)
-        for s, a in zip(sources, starts):
-            if len(s):
-                dset[a:a + len(s)] = s.frame_array(name)
-    g = f.create_group("sequences")
-    infos = [s.info for s in sources]
-    g.create_dataset("index", data=np.array([i.index for i in infos], np.int32).reshape(-1))
-    g.create_dataset("start", data=starts.reshape(-1))
-    g.create_dataset("length", data=np.array(lengths, np.int64).reshape(-1))
-    g.create_dataset("fps", data=np.array([i.fps for i in infos], np.float64).reshape(-1))
-    g.create_dataset("seed", data=np.array([i.seed for i in infos], np.int64).reshape(-1))
-    for field in ("scene", "sensor", "motion"):
-        g.create_dataset(field, data=np.array([getattr(i, field) for i in infos], dtype=object),
-                         dtype=h5py.string_dtype())
-    if full_scans:
-        s_counts = [int(s.offsets[-1]) for s in sources]
-        m = int(sum(s_counts))
-        sg = f.create_group("scans")
-        offsets = [np.zeros(1, np.int64)]
-        base = 0
-        for s, c in zip(sources, s_counts):
-            offsets.append(s.offsets[1:] + base)
-            base += c
-        sg.create_dataset("offsets", data=np.concatenate(offsets))
-        for name, (spec, dtype) in SCAN_KEYS.items():
-            dset = _create(sg, name, (m,) + spec, dtype, compression)
+    memory = {"driver": "core", "backing_store": False} if in_memory else {}
+    with h5py.File(str(tmp), "w", libver="earliest", **memory) as f:
+        for key, value in attrs.items():
+            f.attrs[key] = value
+        for name, (spec, dtype) in FRAME_KEYS.items():
+            dset = _create(f, name, (n,) + _tail(spec, points), dtype, compression)
+            for s, a in zip(sources, starts):
+                if len(s):
+                    dset[a:a + len(s)] = s.frame_array(name)
+        g = f.create_group("sequences")
+        infos = [s.info for s in sources]
+        g.create_dataset("index", data=np.array([i.index for i in infos], np.int32).reshape(-1))
+        g.create_dataset("start", data=starts.reshape(-1))
+        g.create_dataset("length", data=np.array(lengths, np.int64).reshape(-1))
+        g.create_dataset("fps", data=np.array([i.fps for i in infos], np.float64).reshape(-1))
+        g.create_dataset("seed", data=np.array([i.seed for i in infos], np.int64).reshape(-1))
+        for field in ("scene", "sensor", "motion"):
+            g.create_dataset(field, data=np.array([getattr(i, field) for i in infos], dtype=object),
+                             dtype=h5py.string_dtype())
+        if full_scans:
+            s_counts = [int(s.offsets[-1]) for s in sources]
+            m = int(sum(s_counts))
+            sg = f.create_group("scans")
+            offsets = [np.zeros(1, np.int64)]
             base = 0
             for s, c in zip(sources, s_counts):
-                if c:
-                    dset[base:base + c] = s.scan_array(name)
+                offsets.append(s.offsets[1:] + base)
                 base += c
+            sg.create_dataset("offsets", data=np.concatenate(offsets))
+            for name, (spec, dtype) in SCAN_KEYS.items():
+                dset = _create(sg, name, (m,) + spec, dtype, compression)
+                base = 0
+                for s, c in zip(sources, s_counts):
+                    if c:
+                        dset[base:base + c] = s.scan_array(name)
+                    base += c
+        if in_memory:
+            f.flush()
+            image = f.id.get_file_image()
+    if in_memory:
+        with open(tmp, "wb") as fh:
+            fh.write(image)
 
 
 class DatasetWriter:

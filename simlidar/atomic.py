@@ -118,13 +118,16 @@ def _create_like_open(tmp: Path, final: Path) -> None:
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | os.PathLike, *, sweep: bool = True) -> Iterator[Path]:
+def atomic_path(path: str | os.PathLike, *, sweep: bool = True, durable: bool = True) -> Iterator[Path]:
     """A temporary path beside ``path`` to write to; when the block ends without error it is
     fsynced and renamed onto ``path`` (and the folder fsynced); when it fails it is removed.
 
     The temporary exists (empty) when the block starts, with the mode a plain ``open`` would
     give ``path``; writers may truncate or replace it. ``sweep`` first deletes stale
-    temporaries of ``path`` left by dead processes (``sweep_temporaries``).
+    temporaries of ``path`` left by dead processes (``sweep_temporaries``). ``durable=False``
+    skips the two fsyncs (still atomic, but a power cut may lose the file): for bulk derived
+    files such as thousands of per-frame exports, where the fsyncs cost ~16 ms a file on this
+    project's VM disks against ~2 ms for the rest of the write.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -134,13 +137,15 @@ def atomic_path(path: str | os.PathLike, *, sweep: bool = True) -> Iterator[Path
     _create_like_open(tmp, path)
     try:
         yield tmp
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+        if durable:
+            fd = os.open(tmp, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
         os.replace(tmp, path)
-        fsync_folder(path.parent)
+        if durable:
+            fsync_folder(path.parent)
     finally:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)

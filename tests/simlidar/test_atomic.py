@@ -94,3 +94,7 @@ def test_file_and_folder_are_fsynced_before_and_after_the_rename(tmp_path, monke
     with atomic_path(tmp_path / "a.txt") as tmp:
         tmp.write_text("x")
     assert calls == [("fsync", False), ("replace", None), ("fsync", True)]
+    calls.clear()
+    with atomic_path(tmp_path / "b.txt", durable=False) as tmp:
+        tmp.write_text("x")
+    assert calls == [("replace", None)] and (tmp_path / "b.txt").read_text() == "x"

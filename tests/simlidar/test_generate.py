@@ -203,6 +203,7 @@ def _disk_full_at(monkeypatch, when):
     monkeypatch.setattr(D, "_write_file", write)
 
 
+@pytest.mark.slow
 def test_full_disk_is_one_line_keeps_the_parts_and_resume_finishes(tmp_path, capsys, monkeypatch):
     out = tmp_path / "full"
     args = TINY + ["--out", str(out)]

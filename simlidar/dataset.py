@@ -87,9 +87,10 @@ Writing (atomic, resumable, sharded)
 Each finished sequence is written atomically as its own part, ``<dir>/.<name>.parts/
 seq-<index>.h5`` (through ``simlidar.atomic.atomic_path``), carrying the config hash. ``finalize``
 copies the parts in sequence order into the temporary ``<dir>/.<name>.tmp-<pid>.h5``, renames it
-onto the final name and removes the parts folder. A resume refuses parts of another
-configuration, naming the options that differ, rather than throwing finished work away. Nothing half-written ever has the final name, and an existing final
-file (``overwrite=True``) is replaced only by the complete new one.
+onto the final name and removes the parts folder. Nothing half-written ever has the final name,
+and an existing final file (``overwrite=True``) is replaced only by the complete new one. A
+resume refuses parts of another configuration, naming the options that differ, rather than
+throwing finished work away.
 
 ``frames`` maps every name of ``FRAME_KEYS`` to an array with T leading rows (``stack_frames``
 turns a list of per-frame dicts into that); ``frame_index`` defaults to ``arange(T)`` and

@@ -401,6 +401,7 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--smpl", help="licensed SMPL model file or folder (default: the built-in body)")
     ap.add_argument("--workers", type=int, default=1, help="processes generating sequences in parallel")
     ap.add_argument("--shard", default="0/1", help="K/N: make only the sequences with index %% N == K")
+    ap.add_argument("--cluster", help="dask, or dask:ADDRESS: sequences as tasks of a Dask cluster (simlidar.cluster)")
     ap.add_argument("--out", help="output folder (default data/<scene>)")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     ap.add_argument("--resume", action="store_true", help="continue an interrupted run")
@@ -455,8 +456,11 @@ def _worker_generator(config, threads):
 
 
 def run(config: GenerateConfig, out_dir: Path, shard=(0, 1), workers: int = 1, overwrite: bool = False,
-        resume: bool = False, quiet: bool = False) -> dict:
-    """Generate the shard's sequences into ``out_dir``; returns the summary."""
+        resume: bool = False, quiet: bool = False, cluster=None) -> dict:
+    """Generate the shard's sequences into ``out_dir``; returns the summary.
+
+    cluster : None, or a ``simlidar.cluster.Cluster`` that makes the sequences as its tasks.
+    """
     from tqdm import tqdm
 
     from simlidar.dataset import DatasetWriter, default_path, open_dataset, shard_indices
@@ -480,7 +484,15 @@ def run(config: GenerateConfig, out_dir: Path, shard=(0, 1), workers: int = 1, o
                file=sys.stderr, dynamic_ncols=True)
     timing = {"planning": 0.0, "posing": 0.0, "building": 0.0, "casting": 0.0, "effects": 0.0, "crop": 0.0,
               "writing": 0.0}
-    if workers > 1 and len(todo) > 1:
+    if cluster is not None:
+        for index, frames, info, scans, t in cluster.map_sequences(config, todo):
+            t0 = time.perf_counter()
+            writer.write_sequence(info, frames, scans)
+            timing["writing"] += time.perf_counter() - t0
+            for k_, v in t.items():
+                timing[k_] += v
+            bar.update(config.frames)
+    elif workers > 1 and len(todo) > 1:
         import multiprocessing as mp
         ctx = mp.get_context("spawn")  # torch and embree threads do not survive fork well
         with ctx.Pool(workers) as pool:
@@ -536,7 +548,12 @@ def main(argv=None) -> int:
             raise ValueError(f"workers is {args.workers}, expected a whole number >= 1")
         config = build_config(args)
         out = Path(args.out) if args.out else Path("data") / Path(config.scene).stem
-        summary = run(config, out, shard, args.workers, args.overwrite, args.resume, args.quiet)
+        if args.cluster:
+            from simlidar.cluster import Cluster
+            with Cluster(args.cluster, args.workers) as cluster:
+                summary = run(config, out, shard, args.workers, args.overwrite, args.resume, args.quiet, cluster)
+        else:
+            summary = run(config, out, shard, args.workers, args.overwrite, args.resume, args.quiet)
     except (ValueError, OSError) as exc:
         print(f"simlidar.generate: {exc}", file=sys.stderr)
         return 2

@@ -6,89 +6,111 @@
   dataclasses, tuples of them, ``X | None``); unknown keys are refused with the key's path.
 - :func:`override` applies ``"a.b.c=value"`` strings (values parsed as YAML) to a dataclass.
 - :func:`load_yaml` reads a YAML mapping.
+
+Which library does what. ``dacite`` builds the dataclasses from the data (``from_dict``: type
+hints, unions, nested dataclasses and tuples of them, unknown keys refused), the standard
+library's ``dataclasses.asdict`` takes them apart, PyYAML parses files and override values.
+Not OmegaConf's structured configs: they turn tuple fields into lists (a frozen dataclass
+built back would no longer equal, or hash like, the original), take unions only of
+primitives (``augment: AugmentConfig | None`` is a union with a dataclass), and read override
+values with their own grammar rather than YAML, which ``--set`` has always used. A field
+someone adds keeps working with no change here: everything follows the type hints.
 """
 from __future__ import annotations
 
 import dataclasses
-import types
-import typing
 from typing import Any
 
 __all__ = ["to_dict", "from_dict", "override", "load_yaml", "diff"]
 
 
-def to_dict(obj) -> Any:
-    """Dataclasses -> dicts, tuples -> lists, recursively; scalars unchanged."""
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+def _plain(obj) -> Any:
     if isinstance(obj, (list, tuple)):
-        return [to_dict(v) for v in obj]
+        return [_plain(v) for v in obj]
     if isinstance(obj, dict):
-        return {str(k): to_dict(v) for k, v in obj.items()}
+        return {str(k): _plain(v) for k, v in obj.items()}
     return obj
 
 
-def _convert(hint, value, where: str):
-    origin = typing.get_origin(hint)
-    if origin in (typing.Union, types.UnionType):
-        args = typing.get_args(hint)
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for a in args:
-            if a is type(None):
-                continue
+def to_dict(obj) -> Any:
+    """Dataclasses -> dicts, tuples -> lists, recursively; scalars unchanged."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        obj = dataclasses.asdict(obj)
+    return _plain(obj)
+
+
+def _number(hint):
+    """The ``type_hooks`` that read numbers as before: an int or a numeric string ("3e-4", which
+    YAML 1.1 reads as a string) for a float, a whole float for an int. Anything else is passed
+    on unchanged, so dacite's type check names the field it fails on."""
+    def to_float(v):
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            return float(v)
+        if isinstance(v, str):
             try:
-                return _convert(a, value, where)
-            except (TypeError, ValueError) as e:
-                errors.append(str(e))
-        raise ValueError(errors[0] if errors else f"{where}: cannot convert {value!r}")
-    if dataclasses.is_dataclass(hint):
-        if dataclasses.is_dataclass(value) and isinstance(value, hint):
-            return value
-        if not isinstance(value, dict):
-            raise ValueError(f"{where}: got {value!r}, expected a mapping for {hint.__name__}")
-        return from_dict(hint, value, where)
-    if origin is tuple:
-        if not isinstance(value, (list, tuple)):
-            raise ValueError(f"{where}: got {value!r}, expected a list")
-        args = typing.get_args(hint)
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
-        if args and len(args) != len(value):
-            raise ValueError(f"{where}: got {len(value)} items, expected {len(args)}")
-        return tuple(_convert(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value))) if args \
-            else tuple(value)
-    if hint is float and isinstance(value, (int, float)) and not isinstance(value, bool):
-        return float(value)
-    if hint is float and isinstance(value, str):  # YAML 1.1 reads "3e-4" as a string
-        try:
-            return float(value)
-        except ValueError:
-            raise ValueError(f"{where}: got {value!r}, expected a number") from None
-    if hint is int and isinstance(value, bool):
-        raise ValueError(f"{where}: got {value!r}, expected an integer")
-    if hint in (int, str, bool) and not isinstance(value, hint):
-        if hint is int and isinstance(value, float) and value.is_integer():
-            return int(value)
-        raise ValueError(f"{where}: got {value!r}, expected {hint.__name__}")
-    return value
+                return float(v)
+            except ValueError:
+                return v
+        return v
+
+    def to_int(v):
+        return int(v) if isinstance(v, float) and v.is_integer() else v
+    return {float: to_float, int: to_int}[hint]
+
+
+def _unknown_key(cls, data, where: str) -> str | None:
+    """The first key of ``data`` (a path under ``where``) that no field of ``cls`` has, with the
+    names expected there; dacite says which key, not where."""
+    import typing
+    if isinstance(data, (list, tuple)) and typing.get_origin(cls) is tuple:
+        args = [a for a in typing.get_args(cls) if a is not Ellipsis]
+        for i, item in enumerate(data):
+            found = _unknown_key(args[min(i, len(args) - 1)], item, f"{where}.{i}") if args else None
+            if found:
+                return found
+        return None
+    if not (dataclasses.is_dataclass(cls) and isinstance(data, dict)):
+        return None
+    hints = typing.get_type_hints(cls)
+    names = sorted(f.name for f in dataclasses.fields(cls))
+    for k in sorted(data, key=str):
+        if k not in names:
+            return f"unknown key {where}.{k} (expected one of {names})"
+        hint = hints[k]
+        for sub in ((hint,) if typing.get_origin(hint) is tuple else (typing.get_args(hint) or (hint,))):
+            found = _unknown_key(sub, data[k], f"{where}.{k}")
+            if found:
+                return found
+    return None
+
+
+_DACITE_CONFIG = None
+
+
+def _dacite_config():
+    global _DACITE_CONFIG
+    if _DACITE_CONFIG is None:
+        import dacite
+        _DACITE_CONFIG = dacite.Config(strict=True, cast=[tuple], type_hooks={float: _number(float), int: _number(int)})
+    return _DACITE_CONFIG
 
 
 def from_dict(cls, data: dict, where: str = "config"):
     """Build dataclass ``cls`` from ``data`` (missing keys take their defaults)."""
+    import dacite
+
     if not isinstance(data, dict):
         raise ValueError(f"{where}: got {type(data).__name__}, expected a mapping")
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise ValueError(f"{where}: unknown key {where}.{unknown[0]} (expected one of {sorted(names)})")
-    kwargs = {k: _convert(hints[k], v, f"{where}.{k}") for k, v in data.items()}
     try:
-        return cls(**kwargs)
-    except TypeError as e:
-        raise ValueError(f"{where}: {e}") from None
+        return dacite.from_dict(cls, data, config=_dacite_config())
+    except dacite.UnexpectedDataError as e:
+        found = _unknown_key(cls, data, where) or f"unknown key {sorted(e.keys)[0]}"
+        raise ValueError(f"{where}: {found}") from None
+    except dacite.WrongTypeError as e:
+        want = getattr(e.field_type, "__name__", str(e.field_type))
+        raise ValueError(f"{where}.{e.field_path}: got {e.value!r}, expected {want}") from None
+    except (dacite.DaciteError, TypeError, ValueError) as e:
+        raise ValueError(f"{where}: {' '.join(str(e).split())}") from None
 
 
 def override(cfg, assignments) -> Any:

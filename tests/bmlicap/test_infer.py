@@ -149,6 +149,7 @@ def _read_rrd(path, entities):
     return read_recording(path, entities)
 
 
+@pytest.mark.slow
 def test_cli_save_rrd_puts_prediction_beside_truth(run, tmp_path):
     import subprocess
     import sys

@@ -94,6 +94,7 @@ def test_frustum_of_a_spinning_and_a_forward_sensor():
     np.testing.assert_allclose([az.min(), az.max()], [-35, 35], atol=1e-6)
 
 
+@pytest.mark.slow
 def test_bad_input_is_one_line_and_writes_nothing(data, tmp_path):
     r = _view(data, "--sequence", "4", "--save", tmp_path / "x.rrd")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "sequence is 4" in r.stderr

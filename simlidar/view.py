@@ -349,7 +349,8 @@ def main(argv=None) -> int:
             rr.serve_web_viewer(web_port=args.web_port, open_browser=False, connect_to=url)
             summary = record(rec, p, args.sequence, not args.stored_only, bar.update)
             rec.flush()
-            where = f"serving http://localhost:{args.web_port}/?url={url} (Ctrl-C to stop)"
+            from urllib.parse import quote
+            where = f"serving http://localhost:{args.web_port}/?url={quote(url, safe=':/')} (Ctrl-C to stop)"
         else:
             rec.spawn()
             summary = record(rec, p, args.sequence, not args.stored_only, bar.update)

@@ -167,7 +167,8 @@ def test_web_viewer_shows_the_sweep_in_chromium(data, tmp_path):
     try:
         line = proc.stdout.readline()
         assert "serving http://localhost" in line, line
-        url = line.split("serving ", 1)[1].split()[0].replace("+", "%2B")
+        url = line.split("serving ", 1)[1].split()[0]
+        assert "url=rerun%2Bhttp" in url, "the data address is escaped in the printed link"
         shot = tmp_path / "viewer.png"
         _chromium_screenshot(url, shot, wait=20)
     finally:

@@ -236,8 +236,8 @@ def _dataset_file(path) -> Path:
 def record(rec, path, sequence: int = 0, resimulate: bool = True, progress=None) -> dict:
     """Log sequence position ``sequence`` of a dataset file (or folder) into recording ``rec``.
 
-    resimulate : without stored sweeps, re-simulate each frame's sweep, people and car from
-        the file's configuration (else only the file's crop, truth and sensor pose are shown)
+    resimulate : re-simulate each frame's people and car (and its sweep, where the file stores
+        none) from the file's configuration; else only what the file holds is shown
     Returns a summary: file, sequence index, frames, whether sweeps were shown and how.
     """
     from simlidar.body import load_body
@@ -250,7 +250,7 @@ def record(rec, path, sequence: int = 0, resimulate: bool = True, progress=None)
         info = ds.sequences[sequence]
         seq = ds.sequence(sequence)
         gen = None
-        if resimulate or ds.has_full_scans:
+        if resimulate:
             from simlidar.generate import Generator, config_from_mapping
             cfg = {k: v for k, v in ds.config.items() if k != "shard"}
             gen = Generator(config_from_mapping(cfg, f"{p}'s configuration"))
@@ -274,12 +274,13 @@ def record(rec, path, sequence: int = 0, resimulate: bool = True, progress=None)
             joints = seq["full_joints"][f] + seq["trans"][f]
             log_skeleton(rec, f"{SENSOR}/truth/skeleton", joints)
             log_body_mesh(rec, f"{SENSOR}/truth/mesh", verts[f], body.faces, (90, 160, 90, 110))
+            if ds.has_full_scans:
+                s = ds.full_scan(row)
+                log_sweep(rec, s["points"], s["semantic"])
             if gen is not None:
+                # The people and the car are in no file: re-simulated even beside a stored sweep.
                 scan = gen.sweep(info.index, f)
-                if ds.has_full_scans:
-                    s = ds.full_scan(row)
-                    log_sweep(rec, s["points"], s["semantic"])
-                else:
+                if not ds.has_full_scans:
                     log_sweep(rec, scan.points, scan.semantic)
                 log_people(rec, scan.people)
                 gen.scene.step_to(scan.timestamp)

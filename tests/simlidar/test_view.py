@@ -76,6 +76,16 @@ def test_saved_recording_holds_the_entities_and_frames(data, saved):
     np.testing.assert_allclose(secs, seq["timestamp"], atol=1e-6)
 
 
+def test_stored_only_shows_just_the_file(data, tmp_path):
+    from simlidar.view import main
+    out = tmp_path / "stored.rrd"
+    assert main([str(data), "--save", str(out), "--stored-only", "--quiet"]) == 0
+    paths, df = read_recording(out, ["/world/sensor/crop"])
+    assert "/world/sensor/truth/mesh" in paths and "/world/sensor/crop" in paths
+    assert not any(p.startswith(("/world/sensor/sweep", "/world/sensor/people", "/world/scene")) for p in paths)
+    assert df["frame"].tolist() == [0, 1, 2]
+
+
 def test_frustum_of_a_spinning_and_a_forward_sensor():
     from simlidar.sensors import get_sensor
     d = get_sensor("ouster-os1-128").pattern(0).directions

@@ -469,6 +469,7 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--workers", type=int, help="processes generating sequences in parallel (default 1)")
     ap.add_argument("--shard", help="K/N: make only the sequences with index %% N == K (default 0/1); "
                     "the output is then shard-K-of-N.h5")
+    ap.add_argument("--cluster", help="dask, or dask:ADDRESS: sequences as tasks of a Dask cluster (simlidar.cluster)")
     ap.add_argument("--out", help="output folder (default data/<scene>)")
     ap.add_argument("--overwrite", action="store_true", default=None, help="replace an existing output file")
     ap.add_argument("--resume", action="store_true", default=None, help="continue an interrupted run")
@@ -599,12 +600,14 @@ def _remove_if_empty(folders: list[Path]) -> None:
 
 
 def run(config: GenerateConfig, out_dir: Path, shard=(0, 1), workers: int = 1, overwrite: bool = False,
-        resume: bool = False, quiet: bool = False) -> dict:
+        resume: bool = False, quiet: bool = False, cluster=None) -> dict:
     """Generate the shard's sequences into ``out_dir``; returns the summary.
 
     Everything is checked before the output folder is made (scene, sensor, mount, distance,
     body, memory); a second run on the same output file refuses while this one holds its lock.
     A full disk raises DiskFullError (the finished parts stay for ``resume``).
+
+    cluster : None, or a ``simlidar.cluster.Cluster`` that makes the sequences as its tasks.
     """
     from simlidar.dataset import default_path
     from simlidar.lockfile import OutputLock
@@ -620,13 +623,13 @@ def run(config: GenerateConfig, out_dir: Path, shard=(0, 1), workers: int = 1, o
             raise ValueError(f"the output folder {out_dir} is not writable")
         path = default_path(out_dir, shard)
         with OutputLock(path):
-            return _run_locked(gen, path, shard, workers, overwrite, resume, quiet)
+            return _run_locked(gen, path, shard, workers, overwrite, resume, quiet, cluster)
     except BaseException:
         _remove_if_empty(created)
         raise
 
 
-def _run_locked(gen: "Generator", path: Path, shard, workers, overwrite, resume, quiet) -> dict:
+def _run_locked(gen: "Generator", path: Path, shard, workers, overwrite, resume, quiet, cluster=None) -> dict:
     """The body of ``run``, under the output's lock."""
     from tqdm import tqdm
 
@@ -644,7 +647,15 @@ def _run_locked(gen: "Generator", path: Path, shard, workers, overwrite, resume,
                file=sys.stderr, dynamic_ncols=True)
     timing = {"planning": 0.0, "posing": 0.0, "building": 0.0, "casting": 0.0, "effects": 0.0, "crop": 0.0,
               "writing": 0.0}
-    if workers > 1 and len(todo) > 1:
+    if cluster is not None:
+        for index, frames, info, scans, t in cluster.map_sequences(config, todo):
+            t0 = time.perf_counter()
+            writer.write_sequence(info, frames, scans)
+            timing["writing"] += time.perf_counter() - t0
+            for k_, v in t.items():
+                timing[k_] += v
+            bar.update(config.frames)
+    elif workers > 1 and len(todo) > 1:
         import multiprocessing as mp
         ctx = mp.get_context("spawn")  # torch and embree threads do not survive fork well
         with ctx.Pool(workers, initializer=_init_worker) as pool:
@@ -697,7 +708,13 @@ def main(argv=None) -> int:
         config, job = build_job(args)
         shard = parse_shard(job["shard"])
         out = Path(job["out"]) if job["out"] else Path("data") / Path(config.scene).stem
-        summary = run(config, out, shard, job["workers"], job["overwrite"], job["resume"], job["quiet"])
+        if args.cluster:
+            from simlidar.cluster import Cluster
+            with Cluster(args.cluster, job["workers"]) as cluster:
+                summary = run(config, out, shard, job["workers"], job["overwrite"], job["resume"], job["quiet"],
+                              cluster)
+        else:
+            summary = run(config, out, shard, job["workers"], job["overwrite"], job["resume"], job["quiet"])
     except (ValueError, OSError) as exc:
         print(f"simlidar.generate: {exc}", file=sys.stderr)
         return 2

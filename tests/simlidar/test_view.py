@@ -76,6 +76,16 @@ def test_saved_recording_holds_the_entities_and_frames(data, saved):
     np.testing.assert_allclose(secs, seq["timestamp"], atol=1e-6)
 
 
+def test_stored_only_shows_just_the_file(data, tmp_path):
+    from simlidar.view import main
+    out = tmp_path / "stored.rrd"
+    assert main([str(data), "--save", str(out), "--stored-only", "--quiet"]) == 0
+    paths, df = read_recording(out, ["/world/sensor/crop"])
+    assert "/world/sensor/truth/mesh" in paths and "/world/sensor/crop" in paths
+    assert not any(p.startswith(("/world/sensor/sweep", "/world/sensor/people", "/world/scene")) for p in paths)
+    assert df["frame"].tolist() == [0, 1, 2]
+
+
 def test_frustum_of_a_spinning_and_a_forward_sensor():
     from simlidar.sensors import get_sensor
     d = get_sensor("ouster-os1-128").pattern(0).directions
@@ -94,6 +104,7 @@ def test_frustum_of_a_spinning_and_a_forward_sensor():
     np.testing.assert_allclose([az.min(), az.max()], [-35, 35], atol=1e-6)
 
 
+@pytest.mark.slow
 def test_bad_input_is_one_line_and_writes_nothing(data, tmp_path):
     r = _view(data, "--sequence", "4", "--save", tmp_path / "x.rrd")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "sequence is 4" in r.stderr
@@ -166,7 +177,8 @@ def test_web_viewer_shows_the_sweep_in_chromium(data, tmp_path):
     try:
         line = proc.stdout.readline()
         assert "serving http://localhost" in line, line
-        url = line.split("serving ", 1)[1].split()[0].replace("+", "%2B")
+        url = line.split("serving ", 1)[1].split()[0]
+        assert "url=rerun%2Bhttp" in url, "the data address is escaped in the printed link"
         shot = tmp_path / "viewer.png"
         _chromium_screenshot(url, shot, wait=20)
     finally:

@@ -474,6 +474,21 @@ class Capture:
                                         self._slice_length(person_rays, speed, period, n_sec))
             main = int(np.argmin([abs(g[1] - t_s) if g[2] else np.inf for g in groups])) if groups else -1
             dyn = list(self.scene.dynamic_targets())
+            # Every (group, person) of the sector skinned in one batch.
+            tic = time.perf_counter()
+            pairs = [(gi, k) for gi, g in enumerate(groups) for k in g[2]]
+            if pairs:
+                ks = [k for _, k in pairs]
+                smpl = {k: self.actors[k].world_smpl(np.array([groups[gi][1] for gi, kk in pairs if kk == k]),
+                                                     self._pelvis_rest[k]) for k in set(ks)}
+                seen_k = dict.fromkeys(smpl, 0)
+                pose_b, trans_b = [], []
+                for _, k in pairs:
+                    pose_b.append(smpl[k][0][seen_k[k]])
+                    trans_b.append(smpl[k][1][seen_k[k]])
+                    seen_k[k] += 1
+                verts_all = dict(zip(pairs, self._skin(ks, np.stack(pose_b), np.stack(trans_b))))
+            self._tick("posing", tic)
             for gi, (rays_g, t_g, needed) in enumerate(groups):
                 if n_sub > 1:
                     # Spread in the sensor frame, where each beam's footprint axes are defined
@@ -485,12 +500,7 @@ class Capture:
                 else:
                     d_cast = pattern.directions[rays_g].astype(np.float64) @ r_s.T
                 tic = time.perf_counter()
-                if t_g == t_s:
-                    pose_g, trans_g = pose_w[needed, s], trans_w[needed, s]
-                else:
-                    pose_g, trans_g = self._smpl_at(needed, t_g)
-                verts_s = self._skin(needed, pose_g, trans_g)
-                tic = self._tick("posing", tic)
+                verts_s = [verts_all[gi, k] for k in needed]
                 people = [EmbreeMesh(self._person_mesh(k, v), deforming=True) for k, v in zip(needed, verts_s)]
                 self.builds += len(people)
                 tic = self._tick("building", tic)

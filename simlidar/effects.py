@@ -513,20 +513,21 @@ def detection_probability(ranges: np.ndarray, incidence: np.ndarray, reflectivit
 
 def keep_probability(ranges: np.ndarray, incidence: np.ndarray, reflectivity: np.ndarray,
                      config: DropoutConfig, sensor: "Sensor",
-                     coverage: np.ndarray | None = None) -> np.ndarray:
+                     coverage: np.ndarray | None = None, *, log_s=None) -> np.ndarray:
     """(N,) -> (N,) float64: ``(1 - base_rate) * p_detect`` (1 everywhere when off).
 
     p_detect is calibrated on the sensor's two datasheet ranges (simlidar.return_signal):
     ``sensor.datasheet_detection`` for an 80 % target at range_at_80 and a 10 % one at
     range_at_10 (both times ``config.range_scale``), face on and wholly in the beam.
     coverage : (N,) beam energy share of each return, scaling its signal, or None (= 1)
+    log_s : (N,) the returns' ln S with the config's exponents, when already computed
     """
     shape = np.shape(ranges)
     if not config.enabled:
         return np.ones(shape)
     p = np.full(shape, 1.0 - config.base_rate)
     if config.detection:
-        log_s = rs.log_signal(ranges, incidence, reflectivity, rs.range_exponent(sensor), coverage,
+        log_s = log_s if log_s is not None else rs.log_signal(ranges, incidence, reflectivity, rs.range_exponent(sensor), coverage,
                               reflectivity_exponent=config.reflectivity_exponent,
                               incidence_exponent=config.incidence_exponent)
         p = p * rs.detection_from_log_signal(log_s, sensor, config.softness, config.range_scale)
@@ -599,6 +600,10 @@ def apply_point_effects(ranges: np.ndarray, incidence: np.ndarray, reflectivity:
     ring = np.asarray(ring)
     noise_rng, drop_rng = rng.spawn(2)
     exponent = rs.range_exponent(sensor)
+    with np.errstate(invalid="ignore"):
+        hit = np.isfinite(r_true) & (r_true > 0)
+    # One signal per return (Lambertian), shared by noise, detection and intensity.
+    log_s = rs.log_signal(np.where(hit, r_true, 1.0), incidence, reflectivity, exponent, coverage)
 
     nc = config.noise
     if nc.enabled:
@@ -611,10 +616,9 @@ def apply_point_effects(ranges: np.ndarray, incidence: np.ndarray, reflectivity:
             r_meas = add_range_noise(r_true, ring, noise_rng, sigma=nc.scale * sigma,
                                      sigma_per_m=nc.scale * per_m, bias=bias)
         else:
-            with np.errstate(invalid="ignore"):
-                hit = np.isfinite(r_true) & (r_true > 0)
             std = rs.range_sigma(np.where(hit, r_true, 1.0), incidence, reflectivity, sensor,
-                                 coverage, pulse_range=max(config.divergence.range_resolution, 1e-3))
+                                 coverage, pulse_range=max(config.divergence.range_resolution, 1e-3),
+                                 log_s=log_s)
             r_meas = add_range_noise(r_true, ring, noise_rng, std=nc.scale * np.where(hit, std, 0.0),
                                      bias=bias)
         r_meas = r_meas.astype(dtype)
@@ -625,8 +629,10 @@ def apply_point_effects(ranges: np.ndarray, incidence: np.ndarray, reflectivity:
             & range_gate(r_meas, sensor.min_range, sensor.max_range))
     if config.dropout.enabled:
         # Gated-out entries (misses too) get a harmless range; they stay dropped anyway.
-        p = keep_probability(np.where(keep, r_true, 1.0), incidence, reflectivity,
-                             config.dropout, sensor, coverage)
+        d = config.dropout
+        shared = d.reflectivity_exponent == 1.0 and d.incidence_exponent == 1.0
+        p = keep_probability(np.where(keep, r_true, 1.0), incidence, reflectivity, d, sensor,
+                             coverage, log_s=np.where(keep, log_s, 0.0) if shared else None)
         keep = keep & (drop_rng.random(n) < p)
     intensity = compute_intensity(r_true, incidence, reflectivity, config.intensity, coverage,
                                   range_exponent=exponent)

@@ -142,8 +142,12 @@ def footprint_broadening(ranges, incidence, sensor: "Sensor", pulse_range: float
 
 
 def range_sigma(ranges, incidence, reflectivity, sensor: "Sensor", coverage=None, *,
-                pulse_range: float = 0.5) -> np.ndarray:
-    """(N,) 1-sigma range noise in metres of each return, from its signal (see the module)."""
-    log_s = log_signal(ranges, incidence, reflectivity, range_exponent(sensor), coverage)
+                pulse_range: float = 0.5, log_s=None) -> np.ndarray:
+    """(N,) 1-sigma range noise in metres of each return, from its signal (see the module).
+
+    log_s : (N,) the returns' ln S when already computed (Lambertian exponents), else None
+    """
+    if log_s is None:
+        log_s = log_signal(ranges, incidence, reflectivity, range_exponent(sensor), coverage)
     sigma = precision_at_snr(snr_from_log_signal(log_s, sensor), sensor)
     return sigma * footprint_broadening(ranges, incidence, sensor, pulse_range)

@@ -113,6 +113,8 @@ class Sensor:
             driver: Ouster top down, Velodyne bottom up)
         columns : azimuth columns per revolution
         azimuth_offsets : radians, per-ring azimuth offsets (empty = all zero)
+        firing_delays : seconds, per-ring delay after its column's time (empty = all zero):
+            the beam fires that much later, the head turned that much further
         azimuth_start : radians, azimuth of column 0 (pi = backward)
         clockwise : True if the azimuth decreases with time (seen from above)
 
@@ -141,6 +143,7 @@ class Sensor:
     elevations: tuple[float, ...] = ()
     columns: int = 0
     azimuth_offsets: tuple[float, ...] = ()
+    firing_delays: tuple[float, ...] = ()
     azimuth_start: float = math.pi
     clockwise: bool = True
     points_per_second: float = 0.0
@@ -152,7 +155,7 @@ class Sensor:
 
     def __post_init__(self) -> None:
         # YAML gives lists; tuples keep the record hashable (it keys the pattern cache).
-        for name in ("elevations", "azimuth_offsets", "prism_rates"):
+        for name in ("elevations", "azimuth_offsets", "firing_delays", "prism_rates"):
             value = getattr(self, name)
             if not isinstance(value, tuple):
                 object.__setattr__(self, name, tuple(value))
@@ -288,6 +291,14 @@ def _validate(s: Sensor) -> None:
             raise _bad("azimuth_offsets", s.azimuth_offsets,
                        f"empty or one per beam ({len(s.elevations)} values)")
         _angles(s, "azimuth_offsets", math.pi)
+        if s.firing_delays and len(s.firing_delays) != len(s.elevations):
+            raise _bad("firing_delays", s.firing_delays,
+                       f"empty or one per beam ({len(s.elevations)} values)")
+        period = 1.0 / s.frame_rate if s.frame_rate > 0 else 0.0
+        for i, v in enumerate(s.firing_delays):
+            if not _is_real(v) or not abs(float(v)) < period:
+                raise ValueError(f"sensor field 'firing_delays[{i}]' = {v!r}: expected seconds "
+                                 f"within +-{period:g} (one frame)")
         _number(s, "azimuth_start", lo=-2 * math.pi, hi=2 * math.pi)
     else:
         _number(s, "points_per_second", lo=0.0, hi=1e8, lo_open=True)
@@ -335,17 +346,23 @@ def _spinning_pattern(s: Sensor) -> RayPattern:
     n_rings, n_cols = len(s.elevations), s.columns
     elev = np.asarray(s.elevations, dtype=np.float64)
     offsets = np.asarray(s.azimuth_offsets or (0.0,) * n_rings, dtype=np.float64)
+    delays = np.asarray(s.firing_delays or (0.0,) * n_rings, dtype=np.float64)
     step = (-2.0 if s.clockwise else 2.0) * math.pi / n_cols
     col = np.arange(n_cols, dtype=np.float64)
-    az = s.azimuth_start + step * col[:, None] + offsets[None, :]  # (C, B) radians
+    # A beam's delay is time the head keeps turning: columns of n_cols * frame_rate a second.
+    fired = col[:, None] + delays[None, :] * (n_cols * s.frame_rate)  # (C, B) in columns
+    az = s.azimuth_start + step * fired + offsets[None, :]  # (C, B) radians
     az = np.angle(np.exp(1j * az))  # wrap to (-pi, pi]
     el = np.broadcast_to(elev[None, :], az.shape)
     dirs = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1)
-    # Float32 rounding of n_cols / n_cols would touch the frame period, so stay below it.
-    t = (col / (n_cols * s.frame_rate)).astype(np.float32)
+    # Wrapped into the frame (a late beam of the last column fires in the next frame's time,
+    # which the sweep's own period stands for); float32 rounding of n_cols / n_cols would touch
+    # the frame period, so stay below it.
+    t = np.mod(fired / (n_cols * s.frame_rate), s.frame_period)
+    t = np.minimum(t.astype(np.float32), np.nextafter(np.float32(s.frame_period), np.float32(0)))
     return _freeze(RayPattern(
         directions=dirs.reshape(-1, 3).astype(np.float32),  # (C*B, 3), column-major
-        time_offset=np.repeat(t, n_rings),
+        time_offset=t.reshape(-1),
         ring=np.tile(np.arange(n_rings, dtype=np.int16), n_cols),
         column=np.repeat(np.arange(n_cols, dtype=np.int32), n_rings),
     ))
@@ -424,12 +441,19 @@ def _uniform(top_deg: float, bottom_deg: float, n: int) -> tuple[float, ...]:
     return tuple(float(x) for x in np.linspace(top_deg, bottom_deg, n) * _DEG)
 
 
-def _hdl64e_elevations() -> tuple[float, ...]:
-    # Two blocks of 32 lasers: the upper at 1/3 deg steps from +2 deg, the lower spread down
-    # to -24.9 deg (the datasheet's extents; the per-laser calibration differs: unverified).
-    upper = np.linspace(2.0, 2.0 - 31 / 3, 32)
-    lower = np.linspace(-8.83, -24.9, 32)
-    return tuple(float(x) for x in np.concatenate([upper, lower]) * _DEG)
+@functools.lru_cache(maxsize=None)
+def _hdl64e_calibration() -> dict[str, tuple[float, ...]]:
+    # A real unit's per-laser elevations (+2.02 to -24.71 deg) and azimuth corrections (up to
+    # +-10 deg), in the ROS driver's ring order (simlidar/calibrations/velodyne-hdl64e.yaml).
+    from simlidar.calibration import CALIBRATIONS_DIR, load_calibration
+    return load_calibration(CALIBRATIONS_DIR / "velodyne-hdl64e.yaml")
+
+
+def _vlp16_firing_delays() -> tuple[float, ...]:
+    # VLP-16 manual: the 16 lasers fire 2.304 us apart in laser_id order within a 55.296 us
+    # sequence (one column at 10 Hz); laser_id 2k points at -15 + 2k deg, 2k + 1 at 1 + 2k.
+    # Rings here run by elevation (ring r at -15 + 2r deg), laser_id = 2r or 2(r - 8) + 1.
+    return tuple((2 * r if r < 8 else 2 * (r - 8) + 1) * 2.304e-6 for r in range(16))
 
 
 _OUSTER_MODES = {"512x10": (512, 10.0), "1024x10": (1024, 10.0), "2048x10": (2048, 10.0),
@@ -470,7 +494,7 @@ _CATALOG: dict[str, tuple[dict[str, Any], str, dict[str, Any]]] = {
         # the 80 % range and the 10 % one from the radar equation: unverified
         scan="spinning", min_range=0.5, max_range=100.0, range_sigma=0.03,
         divergence=3.0e-3, divergence_vertical=1.5e-3,
-        range_at_80=100.0, range_at_10=100.0 / math.sqrt(8.0),
+        range_at_80=100.0, range_at_10=100.0 / math.sqrt(8.0), firing_delays=_vlp16_firing_delays(),
         elevations=_velodyne_order(_uniform(15.0, -15.0, 16)))),
     "velodyne-hdl64e": ({"4000x5": (4000, 5.0), "2000x10": (2000, 10.0),
                          "1333x15": (1333, 15.0)}, "2000x10", dict(
@@ -478,7 +502,8 @@ _CATALOG: dict[str, tuple[dict[str, Any], str, dict[str, Any]]] = {
         # 50 m at 10 %: unconfirmed (REFERENCE)
         scan="spinning", min_range=0.9, max_range=120.0, range_sigma=0.02, divergence=3.4e-3,
         range_at_80=120.0, range_at_10=50.0,
-        elevations=_velodyne_order(_hdl64e_elevations()))),
+        elevations=_hdl64e_calibration()["elevations"],
+        azimuth_offsets=_hdl64e_calibration()["azimuth_offsets"])),
     "livox-avia": ({"10hz": 10.0, "20hz": 20.0}, "10hz", dict(
         # Beam 0.03 deg across x 0.28 deg up (REFERENCE); min range 1 m, prism rates, the
         # 190 m / 320 m ranges at 10 % / 80 % (Livox's figures at 100 klx) and the 6 channels
@@ -551,8 +576,13 @@ def sensor_to_dict(sensor: Sensor) -> dict[str, Any]:
     return out
 
 
-def sensor_from_dict(data: Mapping[str, Any], source: str = "sensor") -> Sensor:
+def sensor_from_dict(data: Mapping[str, Any], source: str = "sensor",
+                     base_dir: str | Path | None = None) -> Sensor:
     """A Sensor from a mapping with the Sensor's field names.
+
+    ``calibration: FILE`` (relative to base_dir) takes ``elevations``, ``azimuth_offsets``
+    and ``firing_delays`` from an Ouster metadata file, a Velodyne calibration or simlidar's
+    own calibration YAML (simlidar.calibration); those fields may then not be given too.
 
     Angle fields may be given in degrees instead, with a ``_deg`` suffix
     (``elevations_deg``, ``divergence_deg``, ...). ``elevations_deg`` may also be
@@ -562,6 +592,21 @@ def sensor_from_dict(data: Mapping[str, Any], source: str = "sensor") -> Sensor:
     if not isinstance(data, Mapping):
         raise ValueError(f"{source}: expected a mapping of sensor fields, got {type(data).__name__}")
     kwargs: dict[str, Any] = {}
+    data = dict(data)
+    if "calibration" in data:
+        from simlidar.calibration import load_calibration
+        cal_file = data.pop("calibration")
+        if not isinstance(cal_file, str) or not cal_file:
+            raise ValueError(f"{source}: sensor field 'calibration' = {cal_file!r}: expected a file path")
+        clash = sorted(k for k in data if k in ("elevations", "elevations_deg", "azimuth_offsets",
+                                                 "azimuth_offsets_deg", "firing_delays"))
+        if clash:
+            raise ValueError(f"{source}: give either 'calibration' or {', '.join(map(repr, clash))}, "
+                             "not both")
+        cal_path = Path(cal_file)
+        if base_dir is not None and not cal_path.is_absolute():
+            cal_path = Path(base_dir) / cal_path
+        kwargs.update(load_calibration(cal_path))
     for key, value in data.items():
         base = key[:-4] if isinstance(key, str) and key.endswith("_deg") else key
         if base in _ANGLE_FIELDS and key != base:
@@ -570,7 +615,7 @@ def sensor_from_dict(data: Mapping[str, Any], source: str = "sensor") -> Sensor:
                                  f"(degrees), not both")
             value = _degrees(key, value, source)
         elif key not in _FIELDS:
-            valid = sorted(set(_FIELDS) | {f + "_deg" for f in _ANGLE_FIELDS})
+            valid = sorted(set(_FIELDS) | {f + "_deg" for f in _ANGLE_FIELDS} | {"calibration"})
             raise ValueError(f"{source}: unknown sensor field {key!r}; valid fields: "
                              f"{', '.join(valid)}")
         if isinstance(value, list):
@@ -626,7 +671,7 @@ def load_sensor(path: str | Path) -> Sensor:
     path = Path(path)
     with path.open() as fh:
         data = yaml.safe_load(fh)
-    return sensor_from_dict(data if data is not None else {}, source=str(path))
+    return sensor_from_dict(data if data is not None else {}, source=str(path), base_dir=path.parent)
 
 
 def save_sensor(sensor: Sensor, path: str | Path) -> None:

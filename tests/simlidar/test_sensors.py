@@ -25,7 +25,9 @@ VERTICAL = {
     "ouster-os1-64": (64, 16.6, -16.6),
     "ouster-os0-128": (128, 45.0, -45.0),
     "velodyne-vlp16": (16, 15.0, -15.0),
-    "velodyne-hdl64e": (64, 2.0, -24.9),
+    # a real unit's calibration (simlidar/calibrations/velodyne-hdl64e.yaml; the datasheet
+    # says +2 to -24.9 deg)
+    "velodyne-hdl64e": (64, 2.0208, -24.7110),
 }
 
 
@@ -64,7 +66,9 @@ def test_pattern_shapes_dtypes_and_documented_ranges(name, mode):
     assert p.column.shape == (n,) and p.column.dtype == np.int32
     np.testing.assert_allclose(np.linalg.norm(p.directions, axis=1), 1.0, atol=1e-6)
     assert p.time_offset.min() >= 0.0 and p.time_offset.max() < 1.0 / s.frame_rate
-    assert np.all(np.diff(p.time_offset) >= 0), "time must not decrease with ray index"
+    # columns fire in order; inside one, a beam's own firing delay (Velodyne) comes on top
+    delay = np.asarray(s.firing_delays or (0.0,) * s.n_rings)[p.ring] if s.scan == "spinning" else 0.0
+    assert np.all(np.diff(p.time_offset - delay) >= -1e-7), "time must not decrease with the column"
     assert sorted(np.unique(p.ring)) == list(range(s.n_rings))
     assert not p.directions.flags.writeable
 
@@ -90,7 +94,8 @@ def test_spinning_rings_columns_and_vertical_fov(name):
 
 @pytest.mark.parametrize("name,mode", [(n, m) for n, m in ALL_MODES if n in SPINNING])
 def test_spinning_azimuth_covers_the_circle_clockwise(name, mode):
-    s = get_sensor(name, mode)
+    # the head's own geometry, without the per-beam calibration (tests/simlidar/test_calibration.py)
+    s = dataclasses.replace(get_sensor(name, mode), azimuth_offsets=(), firing_delays=())
     p = s.pattern()
     az = azimuth(p.directions.astype(np.float64)).reshape(s.columns, s.n_rings)[:, 0]
     step = 2 * np.pi / s.columns
@@ -122,7 +127,7 @@ def test_ouster_worked_example_forward_at_mid_frame():
 
 
 def test_azimuth_offsets_and_counterclockwise_custom_sensor():
-    base = get_sensor("velodyne-vlp16")
+    base = dataclasses.replace(get_sensor("velodyne-vlp16"), firing_delays=())
     offs = tuple(np.linspace(-0.01, 0.01, 16))
     s = dataclasses.replace(base, azimuth_offsets=offs, clockwise=False, azimuth_start=0.0)
     d = s.pattern().directions.astype(np.float64).reshape(s.columns, 16, 3)

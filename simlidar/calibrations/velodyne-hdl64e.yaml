@@ -1,0 +1,70 @@
+# One Velodyne HDL-64E unit's per-laser intrinsics, in the format of the ROS velodyne
+# driver's calibration files (radians), restated from its velodyne_pointcloud/params/
+# 64e_utexas.yaml (BSD licence): vert_correction (elevation) and rot_correction (azimuth
+# correction) per laser_id; the distance corrections are not used by simlidar.
+lasers:
+  - {laser_id: 0, rot_correction: -0.0698131695389748, vert_correction: -0.124932751059532}
+  - {laser_id: 1, rot_correction: -0.0392699092626572, vert_correction: -0.118993431329727}
+  - {laser_id: 2, rot_correction: 0.0698131695389748, vert_correction: 0.0055470340885222}
+  - {laser_id: 3, rot_correction: 0.104719758033752, vert_correction: 0.0114863449707627}
+  - {laser_id: 4, rot_correction: 0.013962633907795, vert_correction: -0.113056324422359}
+  - {laser_id: 5, rot_correction: 0.0392699092626572, vert_correction: -0.107121199369431}
+  - {laser_id: 6, rot_correction: 0, vert_correction: -0.148716226220131}
+  - {laser_id: 7, rot_correction: 0.0226892791688442, vert_correction: -0.142765983939171}
+  - {laser_id: 8, rot_correction: 0.0820304751396179, vert_correction: -0.101187855005264}
+  - {laser_id: 9, rot_correction: 0.113446399569511, vert_correction: -0.0952560678124428}
+  - {laser_id: 10, rot_correction: 0.0698131695389748, vert_correction: -0.136818811297417}
+  - {laser_id: 11, rot_correction: 0.104719758033752, vert_correction: -0.130874469876289}
+  - {laser_id: 12, rot_correction: -0.068067841231823, vert_correction: -0.05375986546278}
+  - {laser_id: 13, rot_correction: -0.0349065847694874, vert_correction: -0.0478330813348293}
+  - {laser_id: 14, rot_correction: -0.0837758108973503, vert_correction: -0.0893256440758705}
+  - {laser_id: 15, rot_correction: -0.0479965545237064, vert_correction: -0.0833963677287102}
+  - {laser_id: 16, rot_correction: 0.00872664619237185, vert_correction: -0.0419059917330742}
+  - {laser_id: 17, rot_correction: 0.0392699092626572, vert_correction: -0.035978376865387}
+  - {laser_id: 18, rot_correction: 0, vert_correction: -0.0774680152535439}
+  - {laser_id: 19, rot_correction: 0.0305432621389627, vert_correction: -0.0715404152870178}
+  - {laser_id: 20, rot_correction: 0.0855211317539215, vert_correction: -0.0300500374287367}
+  - {laser_id: 21, rot_correction: 0.109083078801632, vert_correction: -0.024120757356286}
+  - {laser_id: 22, rot_correction: 0.0698131695389748, vert_correction: -0.0656133219599724}
+  - {laser_id: 23, rot_correction: 0.104719758033752, vert_correction: -0.0596865378320217}
+  - {laser_id: 24, rot_correction: -0.0610865242779255, vert_correction: 0.0174280721694231}
+  - {laser_id: 25, rot_correction: -0.0349065847694874, vert_correction: 0.0233724191784859}
+  - {laser_id: 26, rot_correction: -0.0785398185253143, vert_correction: -0.0181903336197138}
+  - {laser_id: 27, rot_correction: -0.0471238903701305, vert_correction: -0.0122585473582149}
+  - {laser_id: 28, rot_correction: 0.0104719763621688, vert_correction: 0.0293195936828852}
+  - {laser_id: 29, rot_correction: 0.0349065847694874, vert_correction: 0.0352698266506195}
+  - {laser_id: 30, rot_correction: -0.00436332309618592, vert_correction: -0.00632520206272602}
+  - {laser_id: 31, rot_correction: 0.0296705979853868, vert_correction: -0.000390077300835401}
+  - {laser_id: 32, rot_correction: -0.122173048555851, vert_correction: -0.396850973367691}
+  - {laser_id: 33, rot_correction: -0.0610865242779255, vert_correction: -0.387918144464493}
+  - {laser_id: 34, rot_correction: 0.0959931090474129, vert_correction: -0.200955957174301}
+  - {laser_id: 35, rot_correction: 0.148352980613708, vert_correction: -0.192023113369942}
+  - {laser_id: 36, rot_correction: -0.00872664619237185, vert_correction: -0.378992766141891}
+  - {laser_id: 37, rot_correction: 0.0610865242779255, vert_correction: -0.370074152946472}
+  - {laser_id: 38, rot_correction: -0.0174532923847437, vert_correction: -0.43128889799118}
+  - {laser_id: 39, rot_correction: 0.0349065847694874, vert_correction: -0.423701733350754}
+  - {laser_id: 40, rot_correction: 0.122173048555851, vert_correction: -0.361161530017853}
+  - {laser_id: 41, rot_correction: 0.174532920122147, vert_correction: -0.352254241704941}
+  - {laser_id: 42, rot_correction: 0.104719758033752, vert_correction: -0.414742022752762}
+  - {laser_id: 43, rot_correction: 0.165806278586388, vert_correction: -0.405792057514191}
+  - {laser_id: 44, rot_correction: -0.113446399569511, vert_correction: -0.28999200463295}
+  - {laser_id: 45, rot_correction: -0.0567231997847557, vert_correction: -0.281101644039154}
+  - {laser_id: 46, rot_correction: -0.13962633907795, vert_correction: -0.343351542949677}
+  - {laser_id: 47, rot_correction: -0.0872664600610733, vert_correction: -0.334452718496323}
+  - {laser_id: 48, rot_correction: 0, vert_correction: -0.272210210561752}
+  - {laser_id: 49, rot_correction: 0.0558505356311798, vert_correction: -0.26331701874733}
+  - {laser_id: 50, rot_correction: -0.0174532923847437, vert_correction: -0.323895305395126}
+  - {laser_id: 51, rot_correction: 0.0349065847694874, vert_correction: -0.316663861274719}
+  - {laser_id: 52, rot_correction: 0.122173048555851, vert_correction: -0.254421383142471}
+  - {laser_id: 53, rot_correction: 0.165806278586388, vert_correction: -0.245522528886795}
+  - {laser_id: 54, rot_correction: 0.104719758033752, vert_correction: -0.307772427797318}
+  - {laser_id: 55, rot_correction: 0.157079637050629, vert_correction: -0.298882067203522}
+  - {laser_id: 56, rot_correction: -0.104719758033752, vert_correction: -0.183082059025764}
+  - {laser_id: 57, rot_correction: -0.0610865242779255, vert_correction: -0.17413204908371}
+  - {laser_id: 58, rot_correction: -0.13962633907795, vert_correction: -0.236619830131531}
+  - {laser_id: 59, rot_correction: -0.0785398185253143, vert_correction: -0.22771255671978}
+  - {laser_id: 60, rot_correction: 0, vert_correction: -0.16517236828804}
+  - {laser_id: 61, rot_correction: 0.0436332300305367, vert_correction: -0.156202226877213}
+  - {laser_id: 62, rot_correction: -0.0174532923847437, vert_correction: -0.218799933791161}
+  - {laser_id: 63, rot_correction: 0.0314159244298935, vert_correction: -0.209881335496902}
+num_lasers: 64

@@ -479,14 +479,21 @@ class Capture:
             pairs = [(gi, k) for gi, g in enumerate(groups) for k in g[2]]
             if pairs:
                 ks = [k for _, k in pairs]
-                smpl = {k: self.actors[k].world_smpl(np.array([groups[gi][1] for gi, kk in pairs if kk == k]),
-                                                     self._pelvis_rest[k]) for k in set(ks)}
-                seen_k = dict.fromkeys(smpl, 0)
+                # At the sector's own time the poses are those already made for it.
+                sliced = {k: [groups[gi][1] for gi, kk in pairs if kk == k and groups[gi][1] != t_s]
+                          for k in set(ks)}
+                smpl = {k: self.actors[k].world_smpl(np.array(ts), self._pelvis_rest[k])
+                        for k, ts in sliced.items() if ts}
+                used = dict.fromkeys(smpl, 0)
                 pose_b, trans_b = [], []
-                for _, k in pairs:
-                    pose_b.append(smpl[k][0][seen_k[k]])
-                    trans_b.append(smpl[k][1][seen_k[k]])
-                    seen_k[k] += 1
+                for gi, k in pairs:
+                    if groups[gi][1] == t_s:
+                        pose_b.append(pose_w[k, s])
+                        trans_b.append(trans_w[k, s])
+                    else:
+                        pose_b.append(smpl[k][0][used[k]])
+                        trans_b.append(smpl[k][1][used[k]])
+                        used[k] += 1
                 verts_all = dict(zip(pairs, self._skin(ks, np.stack(pose_b), np.stack(trans_b))))
             self._tick("posing", tic)
             for gi, (rays_g, t_g, needed) in enumerate(groups):

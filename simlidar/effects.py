@@ -602,8 +602,11 @@ def apply_point_effects(ranges: np.ndarray, incidence: np.ndarray, reflectivity:
     exponent = rs.range_exponent(sensor)
     with np.errstate(invalid="ignore"):
         hit = np.isfinite(r_true) & (r_true > 0)
-    # One signal per return (Lambertian), shared by noise, detection and intensity.
-    log_s = rs.log_signal(np.where(hit, r_true, 1.0), incidence, reflectivity, exponent, coverage)
+    d = config.dropout
+    shared = d.enabled and d.detection and d.reflectivity_exponent == 1.0 and d.incidence_exponent == 1.0
+    # One signal per return (Lambertian), shared by noise and detection (when either needs it).
+    log_s = (rs.log_signal(np.where(hit, r_true, 1.0), incidence, reflectivity, exponent, coverage)
+             if shared or (config.noise.enabled and config.noise.model == "signal") else None)
 
     nc = config.noise
     if nc.enabled:
@@ -629,8 +632,6 @@ def apply_point_effects(ranges: np.ndarray, incidence: np.ndarray, reflectivity:
             & range_gate(r_meas, sensor.min_range, sensor.max_range))
     if config.dropout.enabled:
         # Gated-out entries (misses too) get a harmless range; they stay dropped anyway.
-        d = config.dropout
-        shared = d.reflectivity_exponent == 1.0 and d.incidence_exponent == 1.0
         p = keep_probability(np.where(keep, r_true, 1.0), incidence, reflectivity, d, sensor,
                              coverage, log_s=np.where(keep, log_s, 0.0) if shared else None)
         keep = keep & (drop_rng.random(n) < p)

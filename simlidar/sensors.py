@@ -40,10 +40,10 @@ Risley-prism sensors (Livox Avia, Mid-70)
     (``t = frame_index / frame_rate + time_offset``), so the pattern never repeats from frame to
     frame and is not cached.
 
-The catalog's numbers come from REFERENCE.md section 5; those it does not give (minimum ranges,
-the OS0's divergence, the Livox prism rates, the Avia's channel spacing, the HDL-64E's per-block
-beam spacing, the VLP-16's divergence) are sensible defaults, marked *unverified* where they are
-set.
+The catalog's numbers come from REFERENCE.md section 5 and the files it names; those it does
+not give (minimum ranges, the OS0's divergence, the Livox prism rates and ranges, the Avia's
+channel layout, the VLP-16's 10 % range) are sensible defaults, marked *unverified* where they
+are set. The README's sensor table lists every figure's source.
 """
 from __future__ import annotations
 

@@ -27,7 +27,7 @@ import os
 import threading
 import weakref
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from embreex import mesh_construction as _emc
@@ -312,7 +312,9 @@ class Hits:
     Attributes
     ----------
     range : (R,) float32, metres along the unit direction; inf where nothing was hit
-    point : (R, 3) float64, metres, world; nan where nothing was hit
+    point : (R, 3) float64, metres, world; nan where nothing was hit (computed on first use
+        from ``origins`` and ``directions``: a capture never asks, and for 655k sub-rays a
+        frame it cost tens of milliseconds)
     normal : (R, 3) float32, unit, world, facing the ray (dot(normal, direction) <= 0); nan
         where nothing was hit
     incidence : (R,) float32, radians in [0, pi/2]: angle between the ray and the normal; nan
@@ -328,7 +330,6 @@ class Hits:
     """
 
     range: np.ndarray
-    point: np.ndarray
     normal: np.ndarray
     incidence: np.ndarray
     instance: np.ndarray
@@ -339,6 +340,17 @@ class Hits:
     material_names: tuple[str, ...]
     source: np.ndarray
     triangle: np.ndarray
+    origins: np.ndarray | None = field(default=None, repr=False)  # (3,) or (R, 3) metres
+    directions: np.ndarray | None = field(default=None, repr=False)  # (R, 3) unit
+    _point: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def point(self) -> np.ndarray:
+        """(R, 3) float64 metres, world; nan where nothing was hit."""
+        if self._point is None:
+            self._point = self.origins + np.where(self.hit, self.range, np.float32(np.nan))[:, None].astype(
+                np.float64) * self.directions
+        return self._point
 
     @property
     def hit(self) -> np.ndarray:
@@ -350,10 +362,10 @@ class Hits:
 
     def take(self, index) -> "Hits":
         """The hits of a subset of rays (index: (K,) int or (R,) bool)."""
-        keys = ("range", "point", "normal", "incidence", "instance", "semantic", "part",
+        keys = ("range", "normal", "incidence", "instance", "semantic", "part",
                 "geom", "material", "source", "triangle")
         return Hits(**{k: getattr(self, k)[index] for k in keys},
-                    material_names=self.material_names)
+                    material_names=self.material_names, _point=self.point[index])
 
 
 _POOLS: dict[int, ThreadPoolExecutor] = {}
@@ -636,13 +648,13 @@ def _gather(origins, d32, best, src, prim, targets, sources, threads=1, override
         normal[override[0]] = override[1]
     hit = src >= 0
     rng = np.where(hit, best, np.float32(np.inf)).astype(np.float32)
-    point = origins + np.where(hit, best, np.float32(np.nan))[:, None].astype(np.float64) * d32
     cos = np.einsum("ij,ij->i", normal, d32)
     # Face the ray: Embree hits both sides, the label of a surface does not depend on it.
     np.negative(normal, out=normal, where=(cos > 0)[:, None])
     incidence = np.arccos(np.minimum(np.abs(cos), np.float32(1.0))).astype(np.float32)
-    return Hits(rng, point, normal, incidence, labels["instance"], labels["semantic"], labels["part"],
-                labels["geom"], labels["material"], tuple(names or [DEFAULT_MATERIAL]), src, prim)
+    return Hits(rng, normal, incidence, labels["instance"], labels["semantic"], labels["part"],
+                labels["geom"], labels["material"], tuple(names or [DEFAULT_MATERIAL]), src, prim,
+                origins=origins, directions=d32)
 
 
 def _azimuth_elevation(directions):

@@ -425,11 +425,25 @@ class Capture:
         r_gt = o_gt = None
         look = None  # actor -> the sector whose time its visibility is measured at
         seen = {}
+        # The scene's state at every sector time (and the stamp), stepped once in time order:
+        # the sensor's pose and the movers. A moving sensor's rays then start from its pose at
+        # their own firing time, interpolated between the sectors' poses.
+        states = {}
         for s in order:
             t_s = times[s] if s < n_sec else stamp
             self.scene.step_to(t_s)
             r_s, o_s = self.scene.sensor_pose(self.mount) if sensor_pose is None else sensor_pose(t_s)
-            r_s, o_s = np.asarray(r_s, np.float64), np.asarray(o_s, np.float64)
+            states[s] = (np.asarray(r_s, np.float64), np.asarray(o_s, np.float64),
+                         list(self.scene.dynamic_targets()))
+        ego = None
+        if cfg.distortion.enabled and cfg.distortion.per_ray_sensor_pose and n_sec > 1:
+            poses_r = np.stack([states[k][0] for k in range(n_sec)])
+            poses_o = np.stack([states[k][1] for k in range(n_sec)])
+            if np.ptp(poses_o, axis=0).max() > 0 or np.ptp(poses_r, axis=0).max() > 0:
+                ego = _PoseTrack(times, poses_r, poses_o)
+        for s in order:
+            t_s = times[s] if s < n_sec else stamp
+            r_s, o_s, dyn = states[s]
             if look is None:
                 look = self._look_sectors(visibility_actors, coarse_lo[:, n_sec], coarse_hi[:, n_sec],
                                           r_s, o_s, selector, sector)
@@ -439,7 +453,7 @@ class Capture:
                 for k in visibility_actors:
                     if look[k] is None:  # nobody's rays reach it: judge it at the stamp
                         mesh = EmbreeMesh(self._person_mesh(k, verts_stamp[k]), deforming=True)
-                        seen[k] = self._visibility(verts_stamp[k], mesh, [mesh], o_s)
+                        seen[k] = self._visibility(verts_stamp[k], mesh, [mesh], o_s, dyn)
                 self._tick("casting", tic)
                 continue
             # Rays of this sector that point at each person (its box seen from the sensor,
@@ -473,7 +487,6 @@ class Capture:
             groups = self._slice_groups(rays, person_rays, pattern.time_offset, t0, t_s,
                                         self._slice_length(person_rays, speed, period, n_sec))
             main = int(np.argmin([abs(g[1] - t_s) if g[2] else np.inf for g in groups])) if groups else -1
-            dyn = list(self.scene.dynamic_targets())
             # Every (group, person) of the sector skinned in one batch.
             tic = time.perf_counter()
             pairs = [(gi, k) for gi, g in enumerate(groups) for k in g[2]]
@@ -500,18 +513,24 @@ class Capture:
                 if n_sub > 1:
                     # Spread in the sensor frame, where each beam's footprint axes are defined
                     # (horizontal = the scan's azimuth direction), then carried into the world.
-                    d_cast = fx.subray_directions(pattern.directions[rays_g], divergence, n_sub,
-                                                  cfg.divergence.pattern,
-                                                  rng=PerRayDraws(sub_rng, pattern.n_rays, rays_g, jitter_draws)
-                                                  ).reshape(-1, 3).astype(np.float64) @ r_s.T
+                    d_sensor = fx.subray_directions(pattern.directions[rays_g], divergence, n_sub,
+                                                    cfg.divergence.pattern,
+                                                    rng=PerRayDraws(sub_rng, pattern.n_rays, rays_g, jitter_draws)
+                                                    ).astype(np.float64)  # (K, S, 3)
                 else:
-                    d_cast = pattern.directions[rays_g].astype(np.float64) @ r_s.T
+                    d_sensor = pattern.directions[rays_g].astype(np.float64)[:, None, :]
+                if ego is None:
+                    o_cast, d_cast = o_s, d_sensor.reshape(-1, 3) @ r_s.T
+                else:  # each ray from the sensor's pose when it fired
+                    r_ray, o_ray = ego.at(t0 + pattern.time_offset[rays_g].astype(np.float64))
+                    d_cast = np.einsum("kij,ksj->ksi", r_ray, d_sensor).reshape(-1, 3)
+                    o_cast = np.repeat(o_ray, n_sub, axis=0)
                 tic = time.perf_counter()
                 verts_s = [verts_all[gi, k] for k in needed]
                 people = [EmbreeMesh(self._person_mesh(k, v), deforming=True) for k, v in zip(needed, verts_s)]
                 self.builds += len(people)
                 tic = self._tick("building", tic)
-                hits = cast(o_s, d_cast, sensor.max_range, self._static, dyn + people, threads=self.threads)
+                hits = cast(o_cast, d_cast, sensor.max_range, self._static, dyn + people, threads=self.threads)
                 for k in visibility_actors:
                     if look[k] == s and gi == main:
                         if k in needed:
@@ -520,7 +539,7 @@ class Capture:
                             v_k = self._skin([k], *self._smpl_at([k], t_g))[0]
                             mesh_k = EmbreeMesh(self._person_mesh(k, v_k), deforming=True)
                             others = people + [mesh_k]
-                        seen[k] = self._visibility(v_k, mesh_k, others, o_s)
+                        seen[k] = self._visibility(v_k, mesh_k, others, o_s, dyn)
                 self._tick("casting", tic)
                 rays_cast += len(d_cast)
                 shape = (len(rays_g), n_sub)
@@ -683,13 +702,13 @@ class Capture:
             look[k] = int(np.bincount(sector[idx]).argmax()) if len(idx) else None
         return look
 
-    def _visibility(self, verts_V3, mesh: EmbreeMesh, people, origin) -> tuple[float, np.ndarray]:
+    def _visibility(self, verts_V3, mesh: EmbreeMesh, people, origin, movers) -> tuple[float, np.ndarray]:
         """Visible share of one person's surface, total and per part, seen from ``origin``.
 
         One ray from the sensor to each probed triangle's centroid: the triangle is seen when
         that ray's first hit is the triangle itself (the body's own far side and anything in
         between hide it). ``mesh`` is the person's built mesh, ``people`` every person mesh that
-        may stand in the way (``mesh`` among them).
+        may stand in the way (``mesh`` among them), ``movers`` the scene's movers at that time.
         """
         probe, weight = self._visibility_sample()
         tri = verts_V3[self._faces[probe]].astype(np.float64)  # (F', 3, 3)
@@ -697,7 +716,7 @@ class Capture:
         area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1) * weight
         d = centroid - origin
         dist = np.linalg.norm(d, axis=1)
-        movers = list(self.scene.dynamic_targets())
+        movers = list(movers)
         hits = cast(origin, d / dist[:, None], float(dist.max()) + 1.0, self._static, movers + list(people),
                     threads=self.threads)
         own_source = len(movers) + 1 + [id(m) for m in people].index(id(mesh))
@@ -721,6 +740,32 @@ class Capture:
                                    trans[0].astype(np.float32), j.astype(np.float32),
                                    np.stack([v.min(0), v.max(0)]).astype(np.float32)))
         return out
+
+
+class _PoseTrack:
+    """The sensor's pose between sector times: positions linear, rotations along the
+    relative rotation's axis (second order in the time step for a smooth motion);
+    extrapolated along the end segments before the first and after the last sector time.
+
+    times : (S,) seconds, rising; rotations : (S, 3, 3) sensor -> world; origins : (S, 3)
+    """
+
+    def __init__(self, times, rotations, origins):
+        self.times = np.asarray(times, np.float64)
+        self.rotations = np.asarray(rotations, np.float64)
+        self.origins = np.asarray(origins, np.float64)
+        # Each segment's relative rotation as an axis-angle, so R(t) = R_j exp(u [w_j]x).
+        rel = np.einsum("sji,sjk->sik", self.rotations[:-1], self.rotations[1:])
+        self.steps = rot.matrix_to_axis_angle(rel)  # (S - 1, 3)
+
+    def at(self, t) -> tuple[np.ndarray, np.ndarray]:
+        """(K,) seconds -> rotations (K, 3, 3) and origins (K, 3) metres."""
+        t = np.asarray(t, np.float64)
+        j = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, len(self.times) - 2)
+        u = (t - self.times[j]) / (self.times[j + 1] - self.times[j])  # < 0 or > 1 outside
+        o = self.origins[j] + u[:, None] * (self.origins[j + 1] - self.origins[j])
+        r = self.rotations[j] @ rot.axis_angle_to_matrix(u[:, None] * self.steps[j])
+        return r, o
 
 
 def _overlap(a, b) -> bool:

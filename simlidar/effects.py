@@ -280,6 +280,10 @@ class DistortionConfig:
         time: 1 ms slices for a body part at 6 m/s and 3 mm; one per sector for people who
         stand still. 0 poses people at their sector's time (the old sectors, with seams).
 
+    per_ray_sensor_pose : a moving sensor casts each ray from its pose at the ray's firing
+        time (interpolated between the sectors' poses); False: from the sector's pose
+        (movers stay at their sector's pose either way)
+
     Off means one sector and no slices: the whole frame sees one frozen scene.
     """
 
@@ -288,11 +292,13 @@ class DistortionConfig:
     # ahead and the subject usually stands: no sector seam cuts it there.
     n_sectors: int = 9
     person_tolerance: float = 0.003
+    per_ray_sensor_pose: bool = True
 
     def __post_init__(self) -> None:
         _check_bool("DistortionConfig", "enabled", self.enabled)
         _check("DistortionConfig", "n_sectors", self.n_sectors, 1, 1 << 16, integer=True)
         _check("DistortionConfig", "person_tolerance", self.person_tolerance, 0.0, 10.0)
+        _check_bool("DistortionConfig", "per_ray_sensor_pose", self.per_ray_sensor_pose)
 
     @property
     def sectors(self) -> int:

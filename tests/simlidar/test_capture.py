@@ -215,3 +215,27 @@ def test_people_are_posed_at_their_returns_firing_time(body, street):
     assert other.keys() == sliced.keys()
     for k in other:
         np.testing.assert_allclose(other[k], sliced[k], atol=1e-4)
+
+
+def test_a_moving_sensor_casts_each_ray_from_its_pose_when_fired(body, street):
+    """OS1-64 on the street's car roof at 8 m/s against the slow twin (one sector a column):
+    9 sectors with per-ray sensor poses agree to float rounding; from the sectors' poses
+    they were off by centimetres."""
+    sensor = get_sensor("ouster-os1-64", "512x10")
+
+    def points(n_sectors, per_ray):
+        cap = Capture(street, sensor, body, [], mount="lidar_car_roof", start_time=2.0,
+                      effects=fx.EffectsConfig(distortion=fx.DistortionConfig(
+                          n_sectors=n_sectors, per_ray_sensor_pose=per_ray)))
+        s = cap.capture(0, np.random.default_rng(0), visibility_actors=())
+        m = (s.semantic != int(Semantic.UNLABELLED)) & (s.semantic != int(Semantic.GROUND))
+        return {(int(a), int(b)): p for a, b, p in zip(s.ring[m], s.column[m], s.points[m])}
+
+    def error(a, b):
+        keys = a.keys() & b.keys()
+        assert len(keys) > 0.99 * len(a) > 10000
+        return np.array([np.linalg.norm(a[k] - b[k]) for k in keys])
+
+    twin = points(sensor.columns, True)
+    assert np.quantile(error(twin, points(9, True)), 0.99) < 1e-3
+    assert np.quantile(error(twin, points(9, False)), 0.99) > 0.02

@@ -1,15 +1,17 @@
 """One LiDAR frame, and a sequence of them, end to end.
 
 A frame is a sweep. Its rays are cut into sectors by firing time (``effects.sector_of``); each
-sector sees the scene, the sensor's own pose and every person at the sector's own time, so a
-spinning sensor smears moving people as a real one does (one sector is a frozen frame at
-mid-sweep). Per sector:
+sector sees the scene's movers at the sector's own time. A moving sensor casts each ray from
+its pose at the ray's own firing time (interpolated between the sectors' poses), and people
+are posed in time slices of at most ``2 * person_tolerance / speed`` (one grid from the
+sweep's start), so a spinning sensor smears moving people as a real one does with no seam at
+the sectors' edges (one sector is a frozen frame at mid-sweep). Per sector:
 
-1. the MuJoCo scene is stepped to the sector's time; rigid movers are placed (free of cost:
-   rays go into their frame) and the sensor site gives the origin and rotation;
-2. people are posed at that time with the body layer (all people and all sectors in one batch
-   per frame) and become labelled dynamic meshes, built only when the sector's rays enter
-   their box;
+1. the MuJoCo scene is stepped to the sector's time (all sectors first, in time order); rigid
+   movers are placed (free of cost: rays go into their frame) and the sensor site gives the
+   origin and rotation;
+2. people are posed at their slices' times with the body layer (one batch per sector) and
+   become labelled dynamic meshes, built only when the slice's rays enter their box;
 3. rays (and their beam-divergence sub-rays) are cast against the static scene, the movers and
    the people; the nearest hit wins.
 

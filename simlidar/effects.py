@@ -554,18 +554,21 @@ def compute_intensity(ranges: np.ndarray, incidence: np.ndarray, reflectivity: n
     range_exponent : c, the sensor's (``return_signal.range_exponent``); 2 is the radar equation
     returns : (...) float32; zeros when the config is off
     """
-    r = np.asarray(ranges, dtype=np.float64)
+    # float32 throughout, the output's precision: a non-integer power of 655k sub-rays a frame
+    # costs 12x less than in float64.
+    f32 = np.float32
+    r = np.asarray(ranges, dtype=f32)
     if not config.enabled:
-        return np.zeros(r.shape, dtype=np.float32)
-    cos_i = np.clip(np.cos(np.asarray(incidence, dtype=np.float64)), 0.0, 1.0)
-    value = np.asarray(reflectivity, dtype=np.float64) * cos_i
+        return np.zeros(r.shape, dtype=f32)
+    cos_i = np.clip(np.cos(np.asarray(incidence, dtype=f32)), f32(0.0), f32(1.0))
+    value = np.asarray(reflectivity, dtype=f32) * cos_i
     if coverage is not None:
-        value = value * np.asarray(coverage, dtype=np.float64)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = config.reference_range / r
-        value = value * (ratio * ratio if range_exponent == 2.0 else ratio ** range_exponent)
-    value = np.where(np.isfinite(r) & (r > 0), value, 0.0)
-    return np.clip(value, 0.0, 1.0).astype(np.float32)
+        value = value * np.asarray(coverage, dtype=f32)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        ratio = f32(config.reference_range) / r
+        value = value * (ratio * ratio if range_exponent == 2.0 else ratio ** f32(range_exponent))
+    value = np.where(np.isfinite(r) & (r > 0), value, f32(0.0))
+    return np.clip(value, f32(0.0), f32(1.0)).astype(f32, copy=False)
 
 
 # --------------------------------------------------------------------------------------------

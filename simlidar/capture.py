@@ -635,9 +635,9 @@ class Capture:
         """The casts of one sector: [(rays (K,), scene time of the people, people to build)].
 
         Without slices (slice_s = 0): one cast at the sector's time. With them: the rays
-        that point at nobody in one cast at the sector's time, and the others grouped by
-        the slice of the sweep they fire in, ``floor(time_offset / slice_s)``, posed at that
-        slice's mid time.
+        that point at someone grouped by the slice of the sweep they fire in,
+        ``floor(time_offset / slice_s)``, posed at that slice's mid time; the rays that point
+        at nobody join the slice nearest the sector's time.
         """
         n_act = len(person_rays)
         if slice_s <= 0 or not any(len(r) for r in person_rays):
@@ -645,9 +645,6 @@ class Capture:
         near = np.unique(np.concatenate([r for r in person_rays if len(r)]))
         near = near[np.isin(near, rays, assume_unique=True)]
         groups = []
-        far = np.setdiff1d(rays, near, assume_unique=True)
-        if len(far):
-            groups.append((far, t_s, []))
         # (a ray a hair below a slice's edge from float32 rounding counts as on it, as in
         # effects.sector_of)
         slot = np.floor(time_offset[near].astype(np.float64) / slice_s + 1e-5).astype(np.int64)
@@ -656,6 +653,15 @@ class Capture:
             needed = [k for k in range(n_act)
                       if len(person_rays[k]) and np.isin(rays_g, person_rays[k], assume_unique=True).any()]
             groups.append((rays_g, t0 + (q + 0.5) * slice_s, needed))
+        far = np.setdiff1d(rays, near, assume_unique=True)
+        if len(far) and groups:
+            # The rays that point at nobody ride along with the slice nearest the sector's
+            # time: its people lie outside their boxes, so no result changes, one cast less.
+            j = int(np.argmin([abs(g[1] - t_s) for g in groups]))
+            merged = np.sort(np.concatenate([groups[j][0], far]))
+            groups[j] = (merged, groups[j][1], groups[j][2])
+        elif len(far):
+            groups.append((far, t_s, []))
         return groups
 
     def _tick(self, stage: str, since: float) -> float:

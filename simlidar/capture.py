@@ -1,15 +1,17 @@
 """One LiDAR frame, and a sequence of them, end to end.
 
 A frame is a sweep. Its rays are cut into sectors by firing time (``effects.sector_of``); each
-sector sees the scene, the sensor's own pose and every person at the sector's own time, so a
-spinning sensor smears moving people as a real one does (one sector is a frozen frame at
-mid-sweep). Per sector:
+sector sees the scene's movers at the sector's own time. A moving sensor casts each ray from
+its pose at the ray's own firing time (interpolated between the sectors' poses), and people
+are posed in time slices of at most ``2 * person_tolerance / speed`` (one grid from the
+sweep's start), so a spinning sensor smears moving people as a real one does with no seam at
+the sectors' edges (one sector is a frozen frame at mid-sweep). Per sector:
 
-1. the MuJoCo scene is stepped to the sector's time; rigid movers are placed (free of cost:
-   rays go into their frame) and the sensor site gives the origin and rotation;
-2. people are posed at that time with the body layer (all people and all sectors in one batch
-   per frame) and become labelled dynamic meshes, built only when the sector's rays enter
-   their box;
+1. the MuJoCo scene is stepped to the sector's time (all sectors first, in time order); rigid
+   movers are placed (free of cost: rays go into their frame) and the sensor site gives the
+   origin and rotation;
+2. people are posed at their slices' times with the body layer (one batch per sector) and
+   become labelled dynamic meshes, built only when the slice's rays enter their box;
 3. rays (and their beam-divergence sub-rays) are cast against the static scene, the movers and
    the people; the nearest hit wins.
 
@@ -425,11 +427,25 @@ class Capture:
         r_gt = o_gt = None
         look = None  # actor -> the sector whose time its visibility is measured at
         seen = {}
+        # The scene's state at every sector time (and the stamp), stepped once in time order:
+        # the sensor's pose and the movers. A moving sensor's rays then start from its pose at
+        # their own firing time, interpolated between the sectors' poses.
+        states = {}
         for s in order:
             t_s = times[s] if s < n_sec else stamp
             self.scene.step_to(t_s)
             r_s, o_s = self.scene.sensor_pose(self.mount) if sensor_pose is None else sensor_pose(t_s)
-            r_s, o_s = np.asarray(r_s, np.float64), np.asarray(o_s, np.float64)
+            states[s] = (np.asarray(r_s, np.float64), np.asarray(o_s, np.float64),
+                         list(self.scene.dynamic_targets()))
+        ego = None
+        if cfg.distortion.enabled and cfg.distortion.per_ray_sensor_pose and n_sec > 1:
+            poses_r = np.stack([states[k][0] for k in range(n_sec)])
+            poses_o = np.stack([states[k][1] for k in range(n_sec)])
+            if np.ptp(poses_o, axis=0).max() > 0 or np.ptp(poses_r, axis=0).max() > 0:
+                ego = _PoseTrack(times, poses_r, poses_o)
+        for s in order:
+            t_s = times[s] if s < n_sec else stamp
+            r_s, o_s, dyn = states[s]
             if look is None:
                 look = self._look_sectors(visibility_actors, coarse_lo[:, n_sec], coarse_hi[:, n_sec],
                                           r_s, o_s, selector, sector)
@@ -439,7 +455,7 @@ class Capture:
                 for k in visibility_actors:
                     if look[k] is None:  # nobody's rays reach it: judge it at the stamp
                         mesh = EmbreeMesh(self._person_mesh(k, verts_stamp[k]), deforming=True)
-                        seen[k] = self._visibility(verts_stamp[k], mesh, [mesh], o_s)
+                        seen[k] = self._visibility(verts_stamp[k], mesh, [mesh], o_s, dyn)
                 self._tick("casting", tic)
                 continue
             # Rays of this sector that point at each person (its box seen from the sensor,
@@ -473,28 +489,50 @@ class Capture:
             groups = self._slice_groups(rays, person_rays, pattern.time_offset, t0, t_s,
                                         self._slice_length(person_rays, speed, period, n_sec))
             main = int(np.argmin([abs(g[1] - t_s) if g[2] else np.inf for g in groups])) if groups else -1
-            dyn = list(self.scene.dynamic_targets())
+            # Every (group, person) of the sector skinned in one batch.
+            tic = time.perf_counter()
+            pairs = [(gi, k) for gi, g in enumerate(groups) for k in g[2]]
+            if pairs:
+                ks = [k for _, k in pairs]
+                # At the sector's own time the poses are those already made for it.
+                sliced = {k: [groups[gi][1] for gi, kk in pairs if kk == k and groups[gi][1] != t_s]
+                          for k in set(ks)}
+                smpl = {k: self.actors[k].world_smpl(np.array(ts), self._pelvis_rest[k])
+                        for k, ts in sliced.items() if ts}
+                used = dict.fromkeys(smpl, 0)
+                pose_b, trans_b = [], []
+                for gi, k in pairs:
+                    if groups[gi][1] == t_s:
+                        pose_b.append(pose_w[k, s])
+                        trans_b.append(trans_w[k, s])
+                    else:
+                        pose_b.append(smpl[k][0][used[k]])
+                        trans_b.append(smpl[k][1][used[k]])
+                        used[k] += 1
+                verts_all = dict(zip(pairs, self._skin(ks, np.stack(pose_b), np.stack(trans_b))))
+            self._tick("posing", tic)
             for gi, (rays_g, t_g, needed) in enumerate(groups):
                 if n_sub > 1:
                     # Spread in the sensor frame, where each beam's footprint axes are defined
                     # (horizontal = the scan's azimuth direction), then carried into the world.
-                    d_cast = fx.subray_directions(pattern.directions[rays_g], divergence, n_sub,
-                                                  cfg.divergence.pattern,
-                                                  rng=PerRayDraws(sub_rng, pattern.n_rays, rays_g, jitter_draws)
-                                                  ).reshape(-1, 3).astype(np.float64) @ r_s.T
+                    d_sensor = fx.subray_directions(pattern.directions[rays_g], divergence, n_sub,
+                                                    cfg.divergence.pattern,
+                                                    rng=PerRayDraws(sub_rng, pattern.n_rays, rays_g, jitter_draws)
+                                                    ).astype(np.float64)  # (K, S, 3)
                 else:
-                    d_cast = pattern.directions[rays_g].astype(np.float64) @ r_s.T
+                    d_sensor = pattern.directions[rays_g].astype(np.float64)[:, None, :]
+                if ego is None:
+                    o_cast, d_cast = o_s, d_sensor.reshape(-1, 3) @ r_s.T
+                else:  # each ray from the sensor's pose when it fired
+                    r_ray, o_ray = ego.at(t0 + pattern.time_offset[rays_g].astype(np.float64))
+                    d_cast = np.einsum("kij,ksj->ksi", r_ray, d_sensor).reshape(-1, 3)
+                    o_cast = np.repeat(o_ray, n_sub, axis=0)
                 tic = time.perf_counter()
-                if t_g == t_s:
-                    pose_g, trans_g = pose_w[needed, s], trans_w[needed, s]
-                else:
-                    pose_g, trans_g = self._smpl_at(needed, t_g)
-                verts_s = self._skin(needed, pose_g, trans_g)
-                tic = self._tick("posing", tic)
+                verts_s = [verts_all[gi, k] for k in needed]
                 people = [EmbreeMesh(self._person_mesh(k, v), deforming=True) for k, v in zip(needed, verts_s)]
                 self.builds += len(people)
                 tic = self._tick("building", tic)
-                hits = cast(o_s, d_cast, sensor.max_range, self._static, dyn + people, threads=self.threads)
+                hits = cast(o_cast, d_cast, sensor.max_range, self._static, dyn + people, threads=self.threads)
                 for k in visibility_actors:
                     if look[k] == s and gi == main:
                         if k in needed:
@@ -503,7 +541,7 @@ class Capture:
                             v_k = self._skin([k], *self._smpl_at([k], t_g))[0]
                             mesh_k = EmbreeMesh(self._person_mesh(k, v_k), deforming=True)
                             others = people + [mesh_k]
-                        seen[k] = self._visibility(v_k, mesh_k, others, o_s)
+                        seen[k] = self._visibility(v_k, mesh_k, others, o_s, dyn)
                 self._tick("casting", tic)
                 rays_cast += len(d_cast)
                 shape = (len(rays_g), n_sub)
@@ -597,9 +635,9 @@ class Capture:
         """The casts of one sector: [(rays (K,), scene time of the people, people to build)].
 
         Without slices (slice_s = 0): one cast at the sector's time. With them: the rays
-        that point at nobody in one cast at the sector's time, and the others grouped by
-        the slice of the sweep they fire in, ``floor(time_offset / slice_s)``, posed at that
-        slice's mid time.
+        that point at someone grouped by the slice of the sweep they fire in,
+        ``floor(time_offset / slice_s)``, posed at that slice's mid time; the rays that point
+        at nobody join the slice nearest the sector's time.
         """
         n_act = len(person_rays)
         if slice_s <= 0 or not any(len(r) for r in person_rays):
@@ -607,9 +645,6 @@ class Capture:
         near = np.unique(np.concatenate([r for r in person_rays if len(r)]))
         near = near[np.isin(near, rays, assume_unique=True)]
         groups = []
-        far = np.setdiff1d(rays, near, assume_unique=True)
-        if len(far):
-            groups.append((far, t_s, []))
         # (a ray a hair below a slice's edge from float32 rounding counts as on it, as in
         # effects.sector_of)
         slot = np.floor(time_offset[near].astype(np.float64) / slice_s + 1e-5).astype(np.int64)
@@ -618,6 +653,15 @@ class Capture:
             needed = [k for k in range(n_act)
                       if len(person_rays[k]) and np.isin(rays_g, person_rays[k], assume_unique=True).any()]
             groups.append((rays_g, t0 + (q + 0.5) * slice_s, needed))
+        far = np.setdiff1d(rays, near, assume_unique=True)
+        if len(far) and groups:
+            # The rays that point at nobody ride along with the slice nearest the sector's
+            # time: its people lie outside their boxes, so no result changes, one cast less.
+            j = int(np.argmin([abs(g[1] - t_s) for g in groups]))
+            merged = np.sort(np.concatenate([groups[j][0], far]))
+            groups[j] = (merged, groups[j][1], groups[j][2])
+        elif len(far):
+            groups.append((far, t_s, []))
         return groups
 
     def _tick(self, stage: str, since: float) -> float:
@@ -666,13 +710,13 @@ class Capture:
             look[k] = int(np.bincount(sector[idx]).argmax()) if len(idx) else None
         return look
 
-    def _visibility(self, verts_V3, mesh: EmbreeMesh, people, origin) -> tuple[float, np.ndarray]:
+    def _visibility(self, verts_V3, mesh: EmbreeMesh, people, origin, movers) -> tuple[float, np.ndarray]:
         """Visible share of one person's surface, total and per part, seen from ``origin``.
 
         One ray from the sensor to each probed triangle's centroid: the triangle is seen when
         that ray's first hit is the triangle itself (the body's own far side and anything in
         between hide it). ``mesh`` is the person's built mesh, ``people`` every person mesh that
-        may stand in the way (``mesh`` among them).
+        may stand in the way (``mesh`` among them), ``movers`` the scene's movers at that time.
         """
         probe, weight = self._visibility_sample()
         tri = verts_V3[self._faces[probe]].astype(np.float64)  # (F', 3, 3)
@@ -680,7 +724,7 @@ class Capture:
         area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1) * weight
         d = centroid - origin
         dist = np.linalg.norm(d, axis=1)
-        movers = list(self.scene.dynamic_targets())
+        movers = list(movers)
         hits = cast(origin, d / dist[:, None], float(dist.max()) + 1.0, self._static, movers + list(people),
                     threads=self.threads)
         own_source = len(movers) + 1 + [id(m) for m in people].index(id(mesh))
@@ -704,6 +748,32 @@ class Capture:
                                    trans[0].astype(np.float32), j.astype(np.float32),
                                    np.stack([v.min(0), v.max(0)]).astype(np.float32)))
         return out
+
+
+class _PoseTrack:
+    """The sensor's pose between sector times: positions linear, rotations along the
+    relative rotation's axis (second order in the time step for a smooth motion);
+    extrapolated along the end segments before the first and after the last sector time.
+
+    times : (S,) seconds, rising; rotations : (S, 3, 3) sensor -> world; origins : (S, 3)
+    """
+
+    def __init__(self, times, rotations, origins):
+        self.times = np.asarray(times, np.float64)
+        self.rotations = np.asarray(rotations, np.float64)
+        self.origins = np.asarray(origins, np.float64)
+        # Each segment's relative rotation as an axis-angle, so R(t) = R_j exp(u [w_j]x).
+        rel = np.einsum("sji,sjk->sik", self.rotations[:-1], self.rotations[1:])
+        self.steps = rot.matrix_to_axis_angle(rel)  # (S - 1, 3)
+
+    def at(self, t) -> tuple[np.ndarray, np.ndarray]:
+        """(K,) seconds -> rotations (K, 3, 3) and origins (K, 3) metres."""
+        t = np.asarray(t, np.float64)
+        j = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, len(self.times) - 2)
+        u = (t - self.times[j]) / (self.times[j + 1] - self.times[j])  # < 0 or > 1 outside
+        o = self.origins[j] + u[:, None] * (self.origins[j + 1] - self.origins[j])
+        r = self.rotations[j] @ rot.axis_angle_to_matrix(u[:, None] * self.steps[j])
+        return r, o
 
 
 def _overlap(a, b) -> bool:

@@ -281,6 +281,10 @@ class DistortionConfig:
         time: 1 ms slices for a body part at 6 m/s and 3 mm; one per sector for people who
         stand still. 0 poses people at their sector's time (the old sectors, with seams).
 
+    per_ray_sensor_pose : a moving sensor casts each ray from its pose at the ray's firing
+        time (interpolated between the sectors' poses); False: from the sector's pose
+        (movers stay at their sector's pose either way)
+
     Off means one sector and no slices: the whole frame sees one frozen scene.
     """
 
@@ -289,11 +293,13 @@ class DistortionConfig:
     # ahead and the subject usually stands: no sector seam cuts it there.
     n_sectors: int = 9
     person_tolerance: float = 0.003
+    per_ray_sensor_pose: bool = True
 
     def __post_init__(self) -> None:
         _check_bool("DistortionConfig", "enabled", self.enabled)
         _check("DistortionConfig", "n_sectors", self.n_sectors, 1, 1 << 16, integer=True)
         _check("DistortionConfig", "person_tolerance", self.person_tolerance, 0.0, 10.0)
+        _check_bool("DistortionConfig", "per_ray_sensor_pose", self.per_ray_sensor_pose)
 
     @property
     def sectors(self) -> int:
@@ -514,20 +520,21 @@ def detection_probability(ranges: np.ndarray, incidence: np.ndarray, reflectivit
 
 def keep_probability(ranges: np.ndarray, incidence: np.ndarray, reflectivity: np.ndarray,
                      config: DropoutConfig, sensor: "Sensor",
-                     coverage: np.ndarray | None = None) -> np.ndarray:
+                     coverage: np.ndarray | None = None, *, log_s=None) -> np.ndarray:
     """(N,) -> (N,) float64: ``(1 - base_rate) * p_detect`` (1 everywhere when off).
 
     p_detect is calibrated on the sensor's two datasheet ranges (simlidar.return_signal):
     ``sensor.datasheet_detection`` for an 80 % target at range_at_80 and a 10 % one at
     range_at_10 (both times ``config.range_scale``), face on and wholly in the beam.
     coverage : (N,) beam energy share of each return, scaling its signal, or None (= 1)
+    log_s : (N,) the returns' ln S with the config's exponents, when already computed
     """
     shape = np.shape(ranges)
     if not config.enabled:
         return np.ones(shape)
     p = np.full(shape, 1.0 - config.base_rate)
     if config.detection:
-        log_s = rs.log_signal(ranges, incidence, reflectivity, rs.range_exponent(sensor), coverage,
+        log_s = log_s if log_s is not None else rs.log_signal(ranges, incidence, reflectivity, rs.range_exponent(sensor), coverage,
                               reflectivity_exponent=config.reflectivity_exponent,
                               incidence_exponent=config.incidence_exponent)
         p = p * rs.detection_from_log_signal(log_s, sensor, config.softness, config.range_scale)
@@ -548,18 +555,21 @@ def compute_intensity(ranges: np.ndarray, incidence: np.ndarray, reflectivity: n
     range_exponent : c, the sensor's (``return_signal.range_exponent``); 2 is the radar equation
     returns : (...) float32; zeros when the config is off
     """
-    r = np.asarray(ranges, dtype=np.float64)
+    # float32 throughout, the output's precision: a non-integer power of 655k sub-rays a frame
+    # costs 12x less than in float64.
+    f32 = np.float32
+    r = np.asarray(ranges, dtype=f32)
     if not config.enabled:
-        return np.zeros(r.shape, dtype=np.float32)
-    cos_i = np.clip(np.cos(np.asarray(incidence, dtype=np.float64)), 0.0, 1.0)
-    value = np.asarray(reflectivity, dtype=np.float64) * cos_i
+        return np.zeros(r.shape, dtype=f32)
+    cos_i = np.clip(np.cos(np.asarray(incidence, dtype=f32)), f32(0.0), f32(1.0))
+    value = np.asarray(reflectivity, dtype=f32) * cos_i
     if coverage is not None:
-        value = value * np.asarray(coverage, dtype=np.float64)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = config.reference_range / r
-        value = value * (ratio * ratio if range_exponent == 2.0 else ratio ** range_exponent)
-    value = np.where(np.isfinite(r) & (r > 0), value, 0.0)
-    return np.clip(value, 0.0, 1.0).astype(np.float32)
+        value = value * np.asarray(coverage, dtype=f32)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        ratio = f32(config.reference_range) / r
+        value = value * (ratio * ratio if range_exponent == 2.0 else ratio ** f32(range_exponent))
+    value = np.where(np.isfinite(r) & (r > 0), value, f32(0.0))
+    return np.clip(value, f32(0.0), f32(1.0)).astype(f32, copy=False)
 
 
 # --------------------------------------------------------------------------------------------
@@ -600,6 +610,13 @@ def apply_point_effects(ranges: np.ndarray, incidence: np.ndarray, reflectivity:
     ring = np.asarray(ring)
     noise_rng, drop_rng = rng.spawn(2)
     exponent = rs.range_exponent(sensor)
+    with np.errstate(invalid="ignore"):
+        hit = np.isfinite(r_true) & (r_true > 0)
+    d = config.dropout
+    shared = d.enabled and d.detection and d.reflectivity_exponent == 1.0 and d.incidence_exponent == 1.0
+    # One signal per return (Lambertian), shared by noise and detection (when either needs it).
+    log_s = (rs.log_signal(np.where(hit, r_true, 1.0), incidence, reflectivity, exponent, coverage)
+             if shared or (config.noise.enabled and config.noise.model == "signal") else None)
 
     nc = config.noise
     if nc.enabled:
@@ -612,10 +629,9 @@ def apply_point_effects(ranges: np.ndarray, incidence: np.ndarray, reflectivity:
             r_meas = add_range_noise(r_true, ring, noise_rng, sigma=nc.scale * sigma,
                                      sigma_per_m=nc.scale * per_m, bias=bias)
         else:
-            with np.errstate(invalid="ignore"):
-                hit = np.isfinite(r_true) & (r_true > 0)
             std = rs.range_sigma(np.where(hit, r_true, 1.0), incidence, reflectivity, sensor,
-                                 coverage, pulse_range=max(config.divergence.range_resolution, 1e-3))
+                                 coverage, pulse_range=max(config.divergence.range_resolution, 1e-3),
+                                 log_s=log_s)
             r_meas = add_range_noise(r_true, ring, noise_rng, std=nc.scale * np.where(hit, std, 0.0),
                                      bias=bias)
         r_meas = r_meas.astype(dtype)
@@ -626,8 +642,8 @@ def apply_point_effects(ranges: np.ndarray, incidence: np.ndarray, reflectivity:
             & range_gate(r_meas, sensor.min_range, sensor.max_range))
     if config.dropout.enabled:
         # Gated-out entries (misses too) get a harmless range; they stay dropped anyway.
-        p = keep_probability(np.where(keep, r_true, 1.0), incidence, reflectivity,
-                             config.dropout, sensor, coverage)
+        p = keep_probability(np.where(keep, r_true, 1.0), incidence, reflectivity, d, sensor,
+                             coverage, log_s=np.where(keep, log_s, 0.0) if shared else None)
         keep = keep & (drop_rng.random(n) < p)
     intensity = compute_intensity(r_true, incidence, reflectivity, config.intensity, coverage,
                                   range_exponent=exponent)

@@ -23,7 +23,6 @@ Frames: world is z up (MuJoCo's); the sensor frame is the mount site's (x forwar
 """
 from __future__ import annotations
 
-import functools
 import os
 import time
 from dataclasses import dataclass, field
@@ -35,9 +34,10 @@ from simlidar import return_signal
 from simlidar import rotations as rot
 from simlidar.body import Body
 from simlidar.labels import Semantic
-from simlidar.motion import Motion
 from simlidar.raycast import EmbreeMesh, Mesh, RoiSelector, angular_box, cast
-from simlidar.scene import Path, Scene
+# Placement lives with scenario sampling; re-exported here, where callers first found it.
+from simlidar.scenario import Actor, facing_yaw, transform_smpl  # noqa: F401
+from simlidar.scene import Scene
 from simlidar.sensors import Sensor
 from simlidar.skeleton import JOINT_INDEX, NUM_JOINTS
 
@@ -53,89 +53,6 @@ _VISIBILITY_MIN_PER_PART = 48
 # Angular margin (radians) when picking the rays that point at a person's box: half a column
 # of a 2048-column sensor, so a ray grazing the box edge is never left out.
 _ANGLE_MARGIN = np.radians(0.1)
-
-
-# ----------------------------------------------------------------------------- placing bodies
-
-def transform_smpl(pose, trans, pelvis_rest, rotation, translation):
-    """Carry SMPL parameters through a rigid map x -> rotation @ x + translation.
-
-    smplx places the body as ``R_root (v - J0) + J0 + trans``, so moving the body rigidly
-    turns the root and moves the pelvis ``J0 + trans``, not ``trans`` itself.
-
-    Parameters
-    ----------
-    pose : (N, 24, 3) axis-angle; only the root (joint 0) changes
-    trans : (N, 3) metres
-    pelvis_rest : (3,) J0 of the body's shape in the canonical frame (``Body.rest_joints()[0]``)
-    rotation : (3, 3) or (N, 3, 3); translation : (3,) or (N, 3)
-
-    Returns
-    -------
-    pose (N, 24, 3), trans (N, 3) float64
-    """
-    pose = np.array(pose, dtype=np.float64)
-    trans = np.asarray(trans, dtype=np.float64)
-    r = np.broadcast_to(np.asarray(rotation, dtype=np.float64), (len(pose), 3, 3))
-    root = rot.axis_angle_to_matrix(pose[:, 0])
-    pose[:, 0] = rot.matrix_to_axis_angle(r @ root)
-    pelvis = np.einsum("nij,nj->ni", r, pelvis_rest + trans) + translation
-    return pose, pelvis - pelvis_rest
-
-
-def facing_yaw(pose_root) -> np.ndarray:
-    """(N,) yaw (about world z, 0 = +x) of where a body faces; canonical +z is its front."""
-    m = rot.axis_angle_to_matrix(np.asarray(pose_root, dtype=np.float64).reshape(-1, 3))
-    front = m[:, :, 2]
-    return np.arctan2(front[:, 1], front[:, 0])
-
-
-@dataclass(frozen=True, eq=False)
-class Actor:
-    """A person in the scene.
-
-    motion : the person's motion in the z-up world (ground at z = 0), time 0 at ``start``
-    instance : instance id (``simlidar.labels.person_instance``); the subject is 1
-    path : when given, the motion is walked along this scene path instead: its drift is
-        replaced by the path's position and its heading by the path's direction of travel
-        (the gait's own sway and bounce stay)
-    start : scene time (s) at which the motion's first frame plays
-    path_offset : seconds added to the scene time when reading the path, so that people
-        sharing a path are spread along it
-    """
-
-    motion: Motion
-    instance: int
-    path: Path | None = None
-    start: float = 0.0
-    path_offset: float = 0.0
-
-    @functools.cached_property
-    def _drift_and_facing(self) -> tuple[np.ndarray, float]:
-        """The motion's mean horizontal velocity (3,) m/s and mean facing yaw, computed once."""
-        m = self.motion
-        drift = (m.trans[-1] - m.trans[0]) / max(m.duration, 1e-9)
-        drift[2] = 0.0
-        return drift, float(np.angle(np.exp(1j * facing_yaw(m.pose[:, 0])).mean()))
-
-    def world_smpl(self, times, pelvis_rest) -> tuple[np.ndarray, np.ndarray]:
-        """SMPL pose (N, 24, 3) and trans (N, 3) in the world at scene times (N,) s."""
-        t = np.asarray(times, dtype=np.float64)
-        pose, trans = self.motion.sample(t - self.start)
-        if self.path is None:
-            return pose, trans
-        m = self.motion
-        p0 = m.trans[0] + pelvis_rest
-        drift, yaw0 = self._drift_and_facing
-        rel = trans + pelvis_rest - (p0 + np.outer(np.clip(t - self.start, 0, m.duration), drift))
-        rel[:, 2] = trans[:, 2] + pelvis_rest[2]  # height of the pelvis above the ground
-        tp = t + self.path_offset
-        turn = rot.rot_z(self.path.heading(tp) - yaw0)  # (N, 3, 3)
-        pelvis = self.path.position(tp) + np.einsum("nij,nj->ni", turn, rel)
-        root = rot.axis_angle_to_matrix(pose[:, 0])
-        pose = pose.copy()
-        pose[:, 0] = rot.matrix_to_axis_angle(turn @ root)
-        return pose, pelvis - pelvis_rest
 
 
 class PerRayDraws:

@@ -30,8 +30,12 @@ from pathlib import Path
 
 import numpy as np
 
-GENERATOR_VERSION = "0.1.0"
-NOISE_LEVELS = ("clean", "realistic", "heavy")
+from simlidar.scenario import EFFECTS_PRESETS
+
+# 0.2.0: the subject stands on the ground under its pelvis (simlidar.scenario.on_ground), not
+# under ``trans``; crops record crop_points_num.
+GENERATOR_VERSION = "0.2.0"
+NOISE_LEVELS = EFFECTS_PRESETS
 
 # Bounds checked before any work starts, so a typo (an extra zero, 1e9) is one line, not an
 # out-of-memory kill or a hang hours later.
@@ -314,19 +318,15 @@ class Generator:
         return int(cfg.frames * per_frame + motion_frames * 24 * 3 * 8 * 4)
 
     def _effects(self, seed: int):
-        from simlidar import effects as fx
-        cfg = fx.effects_preset(self.config.noise)
+        from simlidar.scenario import effects_config
         # A sensor unit's beam biases are fixed: one draw per sequence (a different unit each).
-        cfg = dataclasses.replace(cfg, noise=dataclasses.replace(cfg.noise, bias_seed=seed % (2**31)))
-        if self.config.distortion is not None:
-            cfg = dataclasses.replace(cfg, distortion=fx.DistortionConfig(
-                enabled=self.config.distortion > 1, n_sectors=self.config.distortion))
-        return cfg
+        return effects_config(self.config.noise, self.config.distortion, bias_seed=seed % (2**31))
 
     def _subject_motion(self, rng: np.random.Generator, betas, duration: float):
         """The subject's motion, placed in the scene, and its action name."""
         from simlidar import motions
         from simlidar.motion import Motion
+        from simlidar.scenario import on_ground, pelvis_rest
 
         names = [n for n, _ in self.config.motions]
         w = np.array([wt for _, wt in self.config.motions], float)
@@ -344,8 +344,7 @@ class Generator:
         mid = m.trans[len(m.trans) // 2, :2]
         trans = m.trans.copy()
         trans[:, :2] += centre - mid
-        ground = self.scene.ground_height(trans[:, 0], trans[:, 1])
-        trans[:, 2] += np.nan_to_num(ground, nan=0.0)  # feet follow the terrain under the pelvis
+        trans = on_ground(self.scene, trans, pelvis_rest(self.body, betas))
         return Motion(pose=m.pose, trans=trans, betas=np.asarray(betas, float), fps=m.fps, name=name), name
 
     def _subject_position(self, rng: np.random.Generator) -> np.ndarray:
@@ -362,38 +361,20 @@ class Generator:
                 return p
         raise ValueError(f"distance {self.config.distance}: found no ground at that distance in front of {self.mount}")
 
-    def _others(self, rng: np.random.Generator, duration: float):
-        from simlidar import motions
-        from simlidar.capture import Actor
-        from simlidar.labels import person_instance
-
-        actors, betas = [], []
-        for path in self.scene.people_paths:
-            if rng.random() >= self.config.occluders:
-                continue
-            b = np.clip(rng.standard_normal(10), -2, 2) * np.r_[1.0, 1.0, np.full(8, 0.5)]
-            speed = float(np.clip(path.speed, *motions.gait.GAITS["walk"].speeds))
-            m = motions.make("walk", rng, fps=30.0, duration=duration + 1.0, speed=speed, betas=b)
-            # Spread people along their paths: a random point of the there-and-back loop.
-            offset = float(rng.uniform(0, 2 * path.length / max(path.speed, 1e-6)))
-            actors.append(Actor(m.with_speed(path.speed / speed) if path.speed > 0 else m,
-                                person_instance(len(actors) + 1), path=path, path_offset=offset))
-            betas.append(b)
-        return actors, betas
-
     def _prepare(self, index: int):
         """Sequence ``index``'s capture (people planned), its per-frame generators and info."""
-        from simlidar.capture import Actor, Capture
+        from simlidar.capture import Capture
         from simlidar.dataset import SequenceInfo
+        from simlidar.scenario import Actor, passersby, subject_betas
 
         cfg = self.config
         seed = sequence_seed(cfg.seed, index)
         rng = np.random.default_rng(seed)
         duration = cfg.frames / self.fps
-        betas = np.clip(rng.standard_normal(10), -2.5, 2.5) * np.r_[1.0, 1.0, np.full(8, 0.6)]
+        betas = subject_betas(rng)
         t = time.perf_counter()
         subject, action = self._subject_motion(rng, betas, duration)
-        others, other_betas = self._others(rng, duration)
+        others, other_betas = passersby(self.scene, rng, duration + 1.0, cfg.occluders)
         self.timing["planning"] += time.perf_counter() - t
         actors = [Actor(subject, 1)] + others
         cap = Capture(self.scene, self.sensor, self.body, actors, betas=np.stack([betas] + other_betas),

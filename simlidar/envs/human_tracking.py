@@ -12,7 +12,7 @@ import numpy as np
 from gymnasium import spaces
 
 from simlidar import rotations as rot
-from simlidar.labels import Semantic, person_instance
+from simlidar.labels import Semantic
 from simlidar.raycast import cast
 from simlidar.skeleton import NUM_JOINTS, PARENTS
 
@@ -219,10 +219,10 @@ class HumanTrackingEnv(gym.Env):
                  start_distance=(3.0, 6.0), base_radius: float = 0.3, max_step_height: float = 0.2,
                  smpl: str | None = None, threads: int = 1, torch_threads: int | None = 1,
                  render_mode: str | None = None):
-        from simlidar import effects as fx
         from simlidar import motions as motion_library
         from simlidar.body import load_body
         from simlidar.crop import SAMPLING
+        from simlidar.scenario import EFFECTS_PRESETS, effects_config
         from simlidar.scene import load_scene
         from simlidar.sensors import get_sensor
 
@@ -231,8 +231,8 @@ class HumanTrackingEnv(gym.Env):
 
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             bad("render_mode", render_mode, f"None or one of {self.metadata['render_modes']}")
-        if effects not in ("clean", "realistic", "heavy"):
-            bad("effects", effects, "'clean', 'realistic' or 'heavy'")
+        if effects not in EFFECTS_PRESETS:
+            bad("effects", effects, f"one of {', '.join(map(repr, EFFECTS_PRESETS))}")
         if sampling not in SAMPLING:
             bad("sampling", sampling, f"one of {SAMPLING}")
         motions = (motions,) if isinstance(motions, str) else tuple(motions)
@@ -272,11 +272,7 @@ class HumanTrackingEnv(gym.Env):
         self.scene = load_scene(scene)
         self.sensor = get_sensor(sensor)
         self.body = load_body(smpl)
-        cfg = fx.effects_preset(effects)
-        if distortion_sectors is not None:
-            cfg = dataclasses.replace(cfg, distortion=fx.DistortionConfig(
-                enabled=distortion_sectors > 1, n_sectors=int(distortion_sectors)))
-        self.effects = cfg
+        self.effects = effects_config(effects, distortion_sectors)
         self.effects_name = effects
         self.size = int(points)
         self.sampling = sampling
@@ -331,15 +327,16 @@ class HumanTrackingEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Draw a subject, its motion, other people and the base's start; cast the first sweep."""
-        from simlidar.capture import Actor, Capture
+        from simlidar.capture import Capture
+        from simlidar.scenario import Actor, passersby, subject_betas
 
         super().reset(seed=seed)
         rng = self.np_random
         self.scene.reset()
         duration = (self.max_steps + 2) * self.dt + _MOTION_MARGIN
-        betas = np.clip(rng.standard_normal(10), -2.5, 2.5) * np.r_[1.0, 1.0, np.full(8, 0.6)]
+        betas = subject_betas(rng)
         subject, self._motion_name = self._subject_motion(rng, betas, duration)
-        others, other_betas = self._others(rng, duration)
+        others, other_betas = passersby(self.scene, rng, duration, self.occluders, fps=_MOTION_FPS)
         self._capture = Capture(self.scene, self.sensor, self.body, [Actor(subject, 1)] + others,
                                 betas=np.stack([betas] + other_betas), effects=self.effects,
                                 threads=self.threads, torch_threads=self.torch_threads)
@@ -497,16 +494,16 @@ class HumanTrackingEnv(gym.Env):
         Planned once facing heading 0 at the origin, then turned about z and moved; of
         ``_HEADING_TRIES`` headings the first whose path stays on the ground and meets no static
         geometry is kept (else the one that goes furthest before it does). Feet follow the
-        ground under the pelvis, as the generator places them.
+        ground under the pelvis (``simlidar.scenario.on_ground``), as the generator places them.
         """
         from simlidar import motions as motion_library
-        from simlidar.capture import transform_smpl
         from simlidar.motion import Motion
+        from simlidar.scenario import on_ground, pelvis_rest as rest_pelvis, transform_smpl
 
         name = self.motions[int(rng.integers(len(self.motions)))]
         m = motion_library.make(name, rng, fps=_MOTION_FPS, duration=duration, betas=betas,
                                 heading=0.0, start=(0.0, 0.0))
-        pelvis_rest = self.body.rest_joints(np.asarray(betas, np.float32))[0].astype(np.float64)
+        pelvis_rest = rest_pelvis(self.body, betas)
         centre = self.scene.sample_subject_position(rng)[:2]
         stride = max(1, int(round(_PATH_CHECK_STEP * m.fps)))
         path0 = (m.trans + pelvis_rest)[::stride, :2]  # (K, 2) pelvis xy from the origin
@@ -526,27 +523,8 @@ class HumanTrackingEnv(gym.Env):
         turn = rot.rot_z(best)
         shift = np.r_[centre, 0.0] - turn @ np.r_[path0[0], 0.0]
         pose, trans = transform_smpl(m.pose, m.trans, pelvis_rest, turn, shift)
-        ground = self.scene.ground_height(trans[:, 0] + pelvis_rest[0], trans[:, 1] + pelvis_rest[1])
-        trans[:, 2] += np.nan_to_num(ground, nan=0.0)
+        trans = on_ground(self.scene, trans, pelvis_rest)
         return Motion(pose=pose, trans=trans, betas=np.asarray(betas, float), fps=m.fps, name=name), name
-
-    def _others(self, rng: np.random.Generator, duration: float):
-        """People walking the scene's pedestrian paths (each kept with chance ``occluders``)."""
-        from simlidar import motions as motion_library
-        from simlidar.capture import Actor
-
-        actors, betas = [], []
-        for path in self.scene.people_paths:
-            if rng.random() >= self.occluders:
-                continue
-            b = np.clip(rng.standard_normal(10), -2, 2) * np.r_[1.0, 1.0, np.full(8, 0.5)]
-            speed = float(np.clip(path.speed, *motion_library.gait.GAITS["walk"].speeds))
-            m = motion_library.make("walk", rng, fps=_MOTION_FPS, duration=duration, speed=speed, betas=b)
-            offset = float(rng.uniform(0, 2 * path.length / max(path.speed, 1e-6)))  # spread along the loop
-            actors.append(Actor(m.with_speed(path.speed / speed) if path.speed > 0 else m,
-                                person_instance(len(actors) + 1), path=path, path_offset=offset))
-            betas.append(b)
-        return actors, betas
 
     def _place_base(self, rng: np.random.Generator, pelvis_T3) -> _Base:
         """A start pose facing the subject, ``start_distance`` away, on the ground, in clear sight.

@@ -235,7 +235,7 @@ def with_joints(seq: Sequence, body=None, chunk: int = 512) -> Sequence:
 
 def fix_point_count(points: np.ndarray, P: int, rng: np.random.Generator,
                     method: str = "random") -> tuple[np.ndarray, np.ndarray]:
-    """One frame's cloud to exactly ``P`` points.
+    """One frame's cloud to exactly ``P`` points, by ``simlidar.crop.resample_indices``.
 
     Parameters
     ----------
@@ -260,18 +260,11 @@ def fix_point_count(points: np.ndarray, P: int, rng: np.random.Generator,
     mask = np.zeros(P, bool)
     if n == 0:
         return np.zeros((P, 3), np.float32), mask
-    if n <= P:
-        mask[:n] = True
-        extra = p[rng.integers(0, n, P - n)]
-        return np.concatenate((p, extra)), mask
-    mask[:] = True
-    if method == "random":
-        return p[np.sort(rng.choice(n, P, replace=False))], mask
-    import torch
-    from bmlicap.pointnet2 import farthest_point_sample
-    start = torch.tensor([int(rng.integers(n))])
-    idx = farthest_point_sample(torch.from_numpy(p)[None], P, start)[0].numpy()
-    return p[idx], mask
+    mask[:min(n, P)] = True
+    if n == P:  # nothing to resample (a full simlidar crop arrives so): kept as it is, no draw
+        return p, mask
+    from simlidar.crop import resample_indices
+    return p[resample_indices(n, P, p, method, rng)], mask
 
 
 def normalise(points: np.ndarray, mask: np.ndarray, trans: np.ndarray, mode: str = "centroid") -> np.ndarray:

@@ -49,6 +49,7 @@ from bmlicap.configs import to_dict
 from bmlicap.pointnet2 import PointNet2Config, PointNet2Encoder
 from bmlicap.cli import RunError, check_out_dir, non_negative, positive, run_command, sweep_temporaries
 from simlidar.atomic import atomic_path
+from simlidar.crop import resample_indices
 from simlidar.skeleton import NUM_JOINTS
 
 __all__ = ["PretrainConfig", "FrameSet", "PretrainNet", "pretrain_loss", "one_cycle", "main"]
@@ -107,8 +108,7 @@ class FrameSet:
     def sample(self, i: int, rng: np.random.Generator, augment: bool = True):
         pts, parts, joints = self.frames[i]
         n = len(pts)
-        idx = rng.choice(n, self.P, replace=False) if n >= self.P else \
-            np.concatenate([np.arange(n), rng.integers(0, n, self.P - n)])
+        idx = resample_indices(n, self.P, pts, "random", rng)
         p, lab = pts[idx], parts[idx]
         c = pts.mean(0)
         p, j = p - c, joints - c

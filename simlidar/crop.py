@@ -2,6 +2,19 @@
 
 The subject's returns plus whatever else falls inside its box (ground under the feet, a
 passer-by's arm, clutter), resampled to a fixed P points, as LiDARCap's data are.
+
+``resample_indices`` is the project's one resampler: the crop, bmlicap's windows
+(``bmlicap.data.fix_point_count``) and its pretraining all go through it. Its rule, which the
+dataset writer checks and the readers rely on: of the k rows it picks from n points, the first
+``min(n, k)`` are real points (all n in order when n <= k, else a k-subset), and any rows after
+them repeat those (LiDARCap's fix-up for short frames; never zeros).
+
+When n > P the crop keeps P of the n points and the others are gone from the stored file; the
+file records n per frame as ``crop_points_num`` (``points_num`` is LiDARCap's min(P, n)). The
+points a user needs back are recovered by generating again with ``--points`` of at least the
+largest ``crop_points_num``: the per-frame draws of the sweep come before the crop's, so the
+sweeps are the same and the crop then keeps every point (or by ``--full-scans``, which stores
+the whole sweep).
 """
 from __future__ import annotations
 
@@ -18,7 +31,9 @@ BODY_LABEL_DISTANCE = 0.1
 
 
 class Crop(NamedTuple):
-    """points (P, 3) float32; body_label (P,) uint8; body_part (P,) int8; points_num: real points."""
+    """points (P, 3) float32; body_label (P,) uint8; body_part (P,) int8; points_num: the real
+    points inside the box before resampling (may exceed P; the first min(points_num, P) rows
+    are real, the rest repeat them)."""
 
     points: np.ndarray
     body_label: np.ndarray
@@ -27,9 +42,10 @@ class Crop(NamedTuple):
 
 
 def farthest_point_indices(points: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
-    """(k,) indices of k points picked by farthest-point sampling from a random start.
+    """(k,) distinct indices of k points picked by farthest-point sampling from a random start.
 
-    points : (N, 3) with N >= k. Each pick is the point farthest from all picked so far.
+    points : (N, 3) with N >= k. Each pick is the point farthest from all picked so far (ties:
+    the lowest index; a picked point is never picked again, even among exact duplicates).
     """
     n = len(points)
     if k > n:
@@ -39,17 +55,23 @@ def farthest_point_indices(points: np.ndarray, k: int, rng: np.random.Generator)
     dist = np.full(n, np.inf)
     for i in range(1, k):
         dist = np.minimum(dist, np.sum((points - points[picked[i - 1]]) ** 2, axis=1))
+        dist[picked[i - 1]] = -np.inf
         picked[i] = int(np.argmax(dist))
     return picked
 
 
 def resample_indices(n: int, k: int, points: np.ndarray, method: str, rng: np.random.Generator) -> np.ndarray:
-    """(k,) indices into n points: a k-subset when n >= k, else every point and random repeats.
+    """(k,) int64 indices into n >= 1 points: a k-subset when n >= k, else every point and random repeats.
 
+    points : (n, 3), metres (read only by "fps"); method : "fps" (farthest point, from a random
+    start) or "random" (uniform without replacement, in index order) when n >= k.
+    The first min(n, k) indices are distinct: the real points come first (see the module doc).
     Repeating points (rather than padding with zeros) is LiDARCap's fix-up for short frames.
     """
     if method not in SAMPLING:
         raise ValueError(f"sampling is {method!r}, expected one of {', '.join(SAMPLING)}")
+    if n < 1 or k < 1:
+        raise ValueError(f"resampling {n} points to {k}: expected at least one of each")
     if n >= k:
         if method == "fps":
             return farthest_point_indices(points, k, rng)

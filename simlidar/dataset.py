@@ -16,8 +16,11 @@ key                            shape         dtype     meaning
 ``shape``                      (N, 10)       float32   SMPL betas
 ``trans``                      (N, 3)        float32   smplx translation, sensor frame, metres
 ``full_joints``                (N, 24, 3)    float32   sensor-frame joints minus ``trans``
-``point_clouds``               (N, P, 3)     float32   subject crop resampled to P points, metres
+``point_clouds``               (N, P, 3)     float32   subject crop resampled to P points, metres; the
+                                                       first ``points_num`` rows are real (below)
 ``points_num``                 (N,)          int32     min(P, real crop points), LiDARCap's; 0 = hidden
+``crop_points_num``            (N,)          int32     real crop points before resampling (>= points_num;
+                                                       more than P: the resampler kept P of them)
 ``body_label``                 (N, P)        uint8     1 where the crop point lies on the subject
 ``boundary_label``             (N, P)        uint8     a copy of ``body_label`` (LiDARCap's loader needs it)
 ``body_part``                  (N, P)        int8      SMPL part (0..23) of the point, -1 off the body
@@ -69,6 +72,16 @@ sequence's betas by default; ``DatasetWriter(full_joints_betas="zero")`` stores 
 joints instead (what LiDARCap's packer and loss assume), recorded in the root attribute
 ``full_joints_betas`` ("file" or "zero"; absent means "file"). Files written before padding
 (no ``pad_to``) read as ``pad_to`` 1.
+
+Real points. The first ``points_num`` rows of a frame's ``point_clouds`` (with their
+``body_label`` and ``body_part``) are real, distinct crop points; when ``points_num`` < P the
+rows after them are copies of those rows (LiDARCap's repeat fix-up, never zeros), so
+``point_clouds[i, :points_num[i]]`` is the frame's cloud. The writer refuses frames that break
+this (``simlidar.crop.resample_indices`` makes it). When the crop held more than P points
+(``crop_points_num`` > P) the resampler kept P and the file holds no more: generating again with
+``--points`` of at least ``crop_points_num`` gives the same sweeps and keeps them all (see
+``simlidar.crop``). ``crop_points_num`` is new in generator 0.2.0; files without it read it as
+``points_num`` (what they can tell), and readers that do not know the key ignore it.
 
 A wholly hidden frame (``points_num`` 0) is kept with the placeholder crop: ``point_clouds``
 all zeros, ``body_label`` 0, ``body_part`` -1 (the writer checks this; ``placeholder_crop``
@@ -146,6 +159,7 @@ FRAME_KEYS: dict[str, tuple[tuple, np.dtype]] = {
     "full_joints": ((NUM_JOINTS, 3), np.dtype(np.float32)),
     "point_clouds": (("P", 3), np.dtype(np.float32)),
     "points_num": ((), np.dtype(np.int32)),
+    "crop_points_num": ((), np.dtype(np.int32)),
     "body_label": (("P",), np.dtype(np.uint8)),
     "body_part": (("P",), np.dtype(np.int8)),
     "visible_share": ((), np.dtype(np.float32)),
@@ -156,6 +170,8 @@ FRAME_KEYS: dict[str, tuple[tuple, np.dtype]] = {
     "frame_index": ((), np.dtype(np.int32)),
     "sequence_index": ((), np.dtype(np.int32)),
 }
+# Keys older files may lack: name -> the key whose rows stand in for them when read.
+OPTIONAL_FRAME_KEYS = {"crop_points_num": "points_num"}
 # The keys LiDARCap's own loaders read.
 LIDARCAP_KEYS = ("pose", "shape", "trans", "full_joints", "point_clouds", "points_num", "boundary_label")
 # LiDARCap's window length: every sequence's rows are padded to a multiple of it.
@@ -657,9 +673,11 @@ class DatasetWriter:
                        scans: Sequence[Any] | None = None) -> Path:
         """Validate one sequence's T frames and write them atomically as a part; returns it.
 
-        frames : {name: (T, ...) array} for every ``FRAME_KEYS`` name (``frame_index`` and
-            ``sequence_index`` optional); values are cast to the stored dtypes, and
-            out-of-range integers, NaNs or wrong shapes raise DatasetError
+        frames : {name: (T, ...) array} for every ``FRAME_KEYS`` name (``frame_index``,
+            ``sequence_index`` and ``crop_points_num`` optional; the last defaults to the given
+            ``points_num``, which may exceed P); values are cast to the stored dtypes, and
+            out-of-range integers, NaNs, wrong shapes or crops whose rows after the first
+            ``points_num`` are not repeats of those (module doc, "Real points") raise DatasetError
         scans : with ``full_scans`` only, T sweeps (mappings or objects) with ``SCAN_KEYS``
             arrays of M_i rows each; other keys/attributes are ignored
         """
@@ -679,7 +697,7 @@ class DatasetWriter:
         if unknown:
             raise DatasetError(f"{where}: unknown frame keys {unknown}, expected among "
                                f"{list(FRAME_KEYS)}")
-        optional = {"frame_index", "sequence_index"}
+        optional = {"frame_index", "sequence_index", "crop_points_num"}
         missing = [key for key in FRAME_KEYS if key not in frames and key not in optional]
         if missing:
             raise DatasetError(f"{where}: frames lack {missing}")
@@ -692,6 +710,8 @@ class DatasetWriter:
                 value = np.arange(t)
             elif name == "sequence_index" and name not in frames:
                 value = np.full(t, info.index)
+            elif name == "crop_points_num" and name not in frames:
+                value = frames["points_num"]
             else:
                 value = frames[name]
             arrays[name] = _cast(name, value, _tail(spec, self.points), dtype, t, where)
@@ -744,11 +764,34 @@ class DatasetWriter:
                 raise DatasetError(f"{where}: {name} outside [0, 1]")
         if np.any(np.diff(a["timestamp"]) <= 0):
             raise DatasetError(f"{where}: timestamp is not strictly increasing")
+        num = np.minimum(a["points_num"], self.points)
+        if (a["crop_points_num"] < num).any() or ((num < self.points) & (a["crop_points_num"] != num)).any():
+            t = int(np.flatnonzero((a["crop_points_num"] < num) | ((num < self.points)
+                                                                  & (a["crop_points_num"] != num)))[0])
+            raise DatasetError(f"{where}: frame {t}: crop_points_num is {int(a['crop_points_num'][t])} with "
+                               f"points_num {int(a['points_num'][t])}, expected the crop's real points before "
+                               f"resampling: equal to points_num below P = {self.points}, at least P otherwise")
+        self._check_real_rows(a, num, where)
         hidden = a["points_num"] == 0
         if hidden.any() and (a["point_clouds"][hidden].any() or a["body_label"][hidden].any()
                              or (a["body_part"][hidden] != -1).any()):
             raise DatasetError(f"{where}: frames with points_num 0 must hold the placeholder crop "
                                "(point_clouds zeros, body_label 0, body_part -1; placeholder_crop)")
+
+    def _check_real_rows(self, a: dict, num: np.ndarray, where: str) -> None:
+        """Every row after a frame's first ``num`` (< P) is a copy of one of them (point and labels)."""
+        P = self.points
+        for t in np.flatnonzero((num > 0) & (num < P)):
+            n = int(num[t])
+            pc, bl, bp = a["point_clouds"][t], a["body_label"][t], a["body_part"][t]
+            same = ((pc[n:, None] == pc[None, :n]).all(-1) & (bl[n:, None] == bl[None, :n])
+                    & (bp[n:, None] == bp[None, :n]))  # (P - n, n)
+            bad = np.flatnonzero(~same.any(1))
+            if bad.size:
+                raise DatasetError(
+                    f"{where}: frame {int(t)}: crop row {n + int(bad[0])} is not a copy of one of the first "
+                    f"points_num = {n} rows, expected the real points first and repeats of them after "
+                    "(simlidar.crop.resample_indices makes such crops)")
 
     def _check_scans(self, scans, t: int, where: str):
         if not self.full_scans:
@@ -941,6 +984,8 @@ class Dataset:
         raise DatasetError(f"{self.path}: {what}")
 
     def _read(self, name: str, rows=slice(None)) -> np.ndarray:
+        if name in OPTIONAL_FRAME_KEYS and name not in self._f:
+            return self._read(OPTIONAL_FRAME_KEYS[name], rows)
         try:
             return self._f[name][rows]
         except (OSError, KeyError, ValueError) as e:
@@ -964,7 +1009,7 @@ class Dataset:
         except (TypeError, ValueError):
             self._fail("attribute 'config' is not valid JSON")
         p = int(a["points"])
-        missing = [k for k in FRAME_KEYS if k not in f]
+        missing = [k for k in FRAME_KEYS if k not in f and k not in OPTIONAL_FRAME_KEYS]
         missing += [f"sequences/{k}" for k in _TABLE_KEYS if f"sequences/{k}" not in f]
         if a["full_scans"]:
             missing += [f"scans/{k}" for k in ("offsets", *SCAN_KEYS) if f"scans/{k}" not in f]
@@ -973,7 +1018,7 @@ class Dataset:
         n = f["timestamp"].shape[0] if f["timestamp"].ndim else -1
         for name, (spec, _) in FRAME_KEYS.items():
             want = (n,) + _tail(spec, p)
-            if f[name].shape != want:
+            if name in f and f[name].shape != want:
                 self._fail(f"{name!r} has shape {f[name].shape}, expected {want} "
                            "(inconsistent lengths)")
         s = f["sequences/index"].shape
@@ -1095,11 +1140,15 @@ class Dataset:
         shard, seed, config: what ``info`` prints."""
         num = self.array("points_num")[self._real] if self._n else np.zeros(0)
         self._check_points_num(num)
+        crop = self.array("crop_points_num")[self._real] if self._n else np.zeros(0, np.int64)
         vis = self.array("visible_share")[self._real] if self._n else np.zeros(0)
         out = {"path": str(self.path), "sequences": len(self.sequences), "frames": int(len(num)),
                "points": self.points,
                "points_num_mean": float(num.mean()) if len(num) else 0.0,
                "hidden_frames": int((num == 0).sum()),
+               # frames whose crop held more than P points: the resampler dropped the rest
+               "resampled_frames": int((crop > self.points).sum()),
+               "crop_points_num_max": int(crop.max()) if len(crop) else 0,
                "visible_share_mean": float(vis.mean()) if len(num) else 0.0,
                "full_scans": self.has_full_scans, "shard": self.shard, "seed": self.seed,
                "generator_version": self.generator_version,
@@ -1190,6 +1239,9 @@ def _print_summary(s: dict) -> None:
           f"seed {s['seed']}, generator {s['generator_version']}")
     print(f"  crop points {s['points']}: real points per frame {s['points_num_mean']:.1f} on "
           f"average, {s['hidden_frames']} frames with the subject hidden")
+    if s.get("resampled_frames"):
+        print(f"  {s['resampled_frames']} frames held more than {s['points']} crop points (at most "
+              f"{s['crop_points_num_max']}): resampled to {s['points']}; --points {s['crop_points_num_max']} keeps all")
     print(f"  visible share of the body {s['visible_share_mean']:.3f} on average")
     if s["full_scans"]:
         print(f"  full sweeps: {s['sweep_points_mean']:.0f} points per frame on average")

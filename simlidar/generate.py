@@ -409,7 +409,8 @@ class Generator:
                                 cfg.sampling, frame_rngs[f], label_offset=scan.label_offset)
             rows.append(dict(pose=truth.pose.reshape(72), shape=truth.betas, trans=truth.trans,
                              full_joints=truth.joints - truth.trans, point_clouds=crop.points,
-                             points_num=crop.points_num, body_label=crop.body_label, body_part=crop.body_part,
+                             points_num=crop.points_num, crop_points_num=crop.points_num,
+                             body_label=crop.body_label, body_part=crop.body_part,
                              visible_share=truth.visible_share, joint_visibility=truth.part_visibility,
                              sensor_rotation=scan.sensor_rotation, sensor_origin=scan.sensor_origin,
                              timestamp=scan.timestamp - cap.start_time, frame_index=f, sequence_index=index))

@@ -6,8 +6,8 @@ sequences as one; this one cuts the flat arrays with the file's ``sequences`` ta
 window never straddles two sequences.
 
 Points. Each frame's crop holds P rows; the first ``min(points_num, P)`` are distinct measured
-points (the crop resampler lists every real point first, then repeats them when there are fewer
-than P), a hidden frame (``points_num`` 0) holds none. Those rows become ``Sequence.points[t]``:
+points (the dataset's "real points" rule, which its writer checks: every real point first, then
+repeats of them when there are fewer than P), a hidden frame (``points_num`` 0) holds none. Those rows become ``Sequence.points[t]``:
 what a segmentation would hand a model, the subject's returns plus whatever else fell inside its
 box. ``subject_only=True`` keeps only the rows with ``body_label`` 1 (an oracle segmentation,
 for ablations; it uses ground truth).
@@ -15,7 +15,9 @@ for ablations; it uses ground truth).
 Extras (per frame, N rows): ``body_label`` (N, P) uint8 and ``body_part`` (N, P) int8, aligned
 with the stored crop rows (so ``points[t]`` is row-aligned with their first entries unless
 ``subject_only``); ``visible_share`` (N,), ``joint_visibility`` (N, 24), ``timestamp`` (N,)
-seconds, ``frame_index`` (N,), ``sequence_index`` (N,).
+seconds, ``frame_index`` (N,), ``sequence_index`` (N,), ``crop_points_num`` (N,) the crop's real
+points before resampling (more than P: the generator kept P of them; files older than generator
+0.2.0 read it as ``points_num``).
 """
 from __future__ import annotations
 
@@ -30,7 +32,7 @@ __all__ = ["FORMAT", "is_simlidar_hdf5", "read_simlidar_hdf5"]
 
 FORMAT = "simlidar-dataset"
 _EXTRAS = ("body_label", "body_part", "visible_share", "joint_visibility", "timestamp", "frame_index",
-           "sequence_index")
+           "sequence_index", "crop_points_num")
 
 
 def is_simlidar_hdf5(attrs) -> bool:

@@ -24,8 +24,8 @@ def _frames(rng, T, seq_offset, points_num):
         real = (trans[t] + rng.normal(scale=0.3, size=(min(n, P), 3))).astype(np.float32)
         idx = np.concatenate([np.arange(len(real)), rng.integers(0, len(real), P - len(real))])
         lab = (rng.random(len(real)) < 0.8).astype(np.uint8)  # a share of clutter in the box
-        clouds.append(real[idx]), labels.append(lab[idx])
-        parts.append(np.where(lab[idx] > 0, rng.integers(0, 24, P), -1).astype(np.int8))
+        part = np.where(lab > 0, rng.integers(0, 24, len(real)), -1).astype(np.int8)
+        clouds.append(real[idx]), labels.append(lab[idx]), parts.append(part[idx])
     return {
         "pose": pose, "shape": rng.normal(size=(T, 10)).astype(np.float32), "trans": trans,
         "full_joints": rng.normal(scale=0.5, size=(T, 24, 3)).astype(np.float32),

@@ -28,6 +28,10 @@ def synthetic_sequence(seed: int, k: int, frames: int = 6, points: int = P, scan
     cloud = rng.normal(size=(t, points, 3)).astype(np.float32)
     label = rng.integers(0, 2, (t, points)).astype(bool)
     part = np.where(label, rng.integers(0, 24, (t, points)), -1)
+    repeats = np.random.default_rng([seed, k, 1])  # the rule: after the real rows, copies of them
+    for j in np.flatnonzero((pts_num > 0) & (pts_num < points)):
+        idx = np.r_[np.arange(pts_num[j]), repeats.integers(0, pts_num[j], points - pts_num[j])]
+        cloud[j], label[j], part[j] = cloud[j][idx], label[j][idx], part[j][idx]
     hidden = D.placeholder_crop(points)
     cloud[1], label[1], part[1] = hidden["point_clouds"], hidden["body_label"], hidden["body_part"]
     frames_ = {

@@ -41,6 +41,8 @@ def write_walkers(path, lengths=(20, 20, 33), P=512, rng=None, **kw):
         _, joints = body.forward(pose.reshape(T, 24, 3), betas, trans)
         n = rng.integers(30, 2 * P, T)  # real crop points, some above P
         clouds = (trans[:, None] + 0.3 * rng.normal(size=(T, P, 3))).astype(np.float32)
+        for t in np.flatnonzero(n < P):  # the real rows first, then copies of them
+            clouds[t, n[t]:] = clouds[t, np.arange(P - n[t]) % n[t]]
         sizes[k] = n
         w.write_sequence(SequenceInfo(k, "t", "os1", "walk", 10.0, k), {
             "pose": pose, "shape": betas, "trans": trans, "full_joints": np.asarray(joints) - trans[:, None],

@@ -71,6 +71,25 @@ def test_the_generator_places_its_subject_by_the_same_rule(body, monkeypatch):
                                _Plane().ground_height(pelvis[:, 0], pelvis[:, 1]), atol=1e-5)
 
 
+def test_the_env_places_its_subject_by_the_same_rule(body, monkeypatch):
+    from simlidar.envs import HumanTrackingEnv
+
+    env = HumanTrackingEnv(scene="street", motions=("walk",), max_steps=4)
+    betas = np.r_[0.5, 0.3, np.zeros(8)]
+    runs = {}
+    for name, ground in (("flat", lambda x, y: np.zeros(np.shape(x))), ("plane", _Plane().ground_height)):
+        monkeypatch.setattr(env.scene, "ground_height", ground)
+        runs[name] = env._subject_motion(np.random.default_rng(3), betas, 0.5)[0]
+    flat, plane = runs["flat"], runs["plane"]
+    np.testing.assert_array_equal(flat.pose, plane.pose)
+    _, joints = body.forward(flat.pose.astype(np.float32), np.tile(betas, (len(flat.pose), 1)).astype(np.float32),
+                             flat.trans.astype(np.float32))
+    pelvis = np.asarray(joints)[:, 0]
+    np.testing.assert_allclose(plane.trans[:, 2] - flat.trans[:, 2],
+                               _Plane().ground_height(pelvis[:, 0], pelvis[:, 1]), atol=1e-5)
+    env.close()
+
+
 def test_betas_draws_are_clipped_and_shrunk_as_documented():
     rng = np.random.default_rng(0)
     s = np.stack([sc.subject_betas(rng) for _ in range(2000)])

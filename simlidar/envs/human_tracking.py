@@ -498,12 +498,12 @@ class HumanTrackingEnv(gym.Env):
         """
         from simlidar import motions as motion_library
         from simlidar.motion import Motion
-        from simlidar.scenario import on_ground, pelvis_rest as rest_pelvis, transform_smpl
+        from simlidar import scenario
 
         name = self.motions[int(rng.integers(len(self.motions)))]
         m = motion_library.make(name, rng, fps=_MOTION_FPS, duration=duration, betas=betas,
                                 heading=0.0, start=(0.0, 0.0))
-        pelvis_rest = rest_pelvis(self.body, betas)
+        pelvis_rest = scenario.pelvis_rest(self.body, betas)
         centre = self.scene.sample_subject_position(rng)[:2]
         stride = max(1, int(round(_PATH_CHECK_STEP * m.fps)))
         path0 = (m.trans + pelvis_rest)[::stride, :2]  # (K, 2) pelvis xy from the origin
@@ -522,8 +522,8 @@ class HumanTrackingEnv(gym.Env):
                 break
         turn = rot.rot_z(best)
         shift = np.r_[centre, 0.0] - turn @ np.r_[path0[0], 0.0]
-        pose, trans = transform_smpl(m.pose, m.trans, pelvis_rest, turn, shift)
-        trans = on_ground(self.scene, trans, pelvis_rest)
+        pose, trans = scenario.transform_smpl(m.pose, m.trans, pelvis_rest, turn, shift)
+        trans = scenario.on_ground(self.scene, trans, pelvis_rest)
         return Motion(pose=pose, trans=trans, betas=np.asarray(betas, float), fps=m.fps, name=name), name
 
     def _place_base(self, rng: np.random.Generator, pelvis_T3) -> _Base:

@@ -47,7 +47,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable, Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -197,6 +197,29 @@ def mean_points(path: Path) -> float:
     from simlidar.dataset import open_dataset
     with open_dataset(path) as ds:
         return float(np.asarray(ds.array("points_num"), float).mean())
+
+
+# (The comment says distance_study.py, where it began: its text is part of the data cache key.)
+FIELD_XML = """<!-- field: an open ground plane with a sensor on a pole (written by studies/distance_study.py) -->
+<mujoco model="field">
+  <worldbody>
+    <geom name="ground_field" type="plane" size="120 120 0.1"/>
+    <site name="lidar_pole" pos="0 0 1.8"/>
+    <site name="subject_region" type="box" pos="20 0 0" size="2 2 0.01"/>
+  </worldbody>
+</mujoco>
+"""
+
+
+def field_scene(folder: Path) -> Path:
+    """The open field's MJCF file in ``folder`` (written when missing): nothing in the way, room
+    to run or to stand 40 m off. Mount ``lidar_pole``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "field.xml"
+    if not path.is_file() or path.read_text() != FIELD_XML:
+        with atomic_path(path) as tmp:
+            tmp.write_text(FIELD_XML)
+    return path
 
 
 def read_sequences(path: Path) -> list:

@@ -3,7 +3,7 @@
     python studies/distance_study.py --quick
     python studies/distance_study.py --distances 5,10,15,20,30,40 --sensors ouster-os1-128,velodyne-vlp16,livox-avia
 
-An open field (a ground plane, the sensor on a 1.8 m pole; written by the study) so nothing but
+An open field (``studies.common.FIELD_XML``: a ground plane, the sensor on a 1.8 m pole) so nothing but
 the distance and the sensor changes: the same test sequences (subjects, motions, headings, noise
 draws) with the middle frame of the subject's motion at each distance, from 5 to 40 m, for each
 sensor at 10 frames per second. The subject's bearing is drawn within +-40 degrees of the
@@ -31,25 +31,6 @@ QUICK_DISTANCES = (5.0, 10.0, 20.0, 40.0)
 SENSORS = ("ouster-os1-128", "velodyne-vlp16", "livox-avia")
 FPS = 10.0
 
-FIELD_XML = """<!-- field: an open ground plane with a sensor on a pole (written by studies/distance_study.py) -->
-<mujoco model="field">
-  <worldbody>
-    <geom name="ground_field" type="plane" size="120 120 0.1"/>
-    <site name="lidar_pole" pos="0 0 1.8"/>
-    <site name="subject_region" type="box" pos="20 0 0" size="2 2 0.01"/>
-  </worldbody>
-</mujoco>
-"""
-
-
-def field_scene(folder: Path) -> Path:
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / "field.xml"
-    if not path.is_file() or path.read_text() != FIELD_XML:
-        path.write_text(FIELD_XML)
-    return path
-
-
 def parse_sensors(text: str | None) -> tuple[str, ...]:
     from simlidar.sensors import SENSOR_NAMES
     if text is None:
@@ -67,7 +48,7 @@ def run(args) -> dict:
                                     "distances", 2.0, 100.0)
     sensors = parse_sensors(args.sensors)
     cells = common.Cells(ctx.cache, STUDY)
-    scene = str(field_scene(ctx.cache / "scenes"))
+    scene = str(common.field_scene(ctx.cache / "scenes"))
     ctx.log(f"{STUDY}: size {ctx.args['size']}, seeds {list(ctx.seeds)}, distances {list(distances)} m, "
             f"sensors {list(sensors)}")
     from simlidar.body import load_body
@@ -92,7 +73,7 @@ def run(args) -> dict:
                                         metric, col_fmt=lambda c: f"{c:g} m"))
     md = "".join(md)
     common.write_results(ctx, rows, {"distances_m": distances, "sensors": sensors, "fps": FPS,
-                                     "scene": FIELD_XML}, md)
+                                     "scene": common.FIELD_XML}, md)
     common.plot_panels(rows, ctx.out / "distance.png", "level", ("points",) + common.METRICS,
                        "subject distance (m)", panels=[(s, lambda r, s=s: r["mode"] == s) for s in sensors],
                        title="Distance study")

@@ -3,8 +3,9 @@
     python studies/speed_study.py --quick
     python studies/speed_study.py --speeds 0.8,2,3.5,5,6 --ckpt lidarcap=runs/a/best.pt
 
-Every level is the same test sequences (subjects, positions, headings, noise draws from the same
-run seeds) with the subject moving at one speed, from a walk (0.8 m/s) to a sprint (6 m/s); the
+The open field (``studies.common.FIELD_XML``; the lab is too small for a 6 m/s sprint), the
+subject's middle frame 8-12 m from the sensor. Every level is the same test sequences (subjects,
+positions, headings, noise draws from the same run seeds) with the subject moving at one speed, from a walk (0.8 m/s) to a sprint (6 m/s); the
 gait is the one that covers the speed (walk up to 2 m/s, jog to 3.2 m/s, run above). Each is made
 twice: with motion distortion (the realistic preset's 9 sectors per sweep: a body part is seen at
 the time the sweep passes it) and without (one sector: a frozen frame at the frame's time), so
@@ -29,6 +30,7 @@ STUDY = "speed_study"
 SPEEDS = (0.8, 1.5, 2.5, 3.5, 4.5, 6.0)
 QUICK_SPEEDS = (0.8, 2.5, 4.5, 6.0)
 DISTORTION = {"on": None, "off": 1}  # None: the preset's sectors; 1: a frozen frame
+DISTANCE = (8.0, 12.0)  # m, the middle frame's; a sprint covers 20 m in a sequence
 
 
 def gait_for(speed: float) -> str:
@@ -44,11 +46,13 @@ def run(args) -> dict:
     ctx.log(f"{STUDY}: size {ctx.args['size']}, seeds {list(ctx.seeds)}, speeds {list(speeds)} m/s")
     from simlidar.body import load_body
     body = load_body()
+    scene = str(common.field_scene(ctx.cache / "scenes"))
     rows: list = []
     for seed in ctx.seeds:
         for v in speeds:
             for mode, sectors in DISTORTION.items():
-                spec = ctx.test_spec(seed, motions=[[gait_for(v), 1.0]], speed=[v, v], distortion=sectors)
+                spec = ctx.test_spec(seed, scene=scene, mount="lidar_pole", distance=list(DISTANCE),
+                                     motions=[[gait_for(v), 1.0]], speed=[v, v], distortion=sectors)
                 rows += common.evaluate_level(ctx, cells, spec, seed, {"level": v, "mode": f"distortion {mode}",
                                                                        "gait": gait_for(v)}, body=body)
     common.stop_if_data_only(ctx)
@@ -72,6 +76,7 @@ def run(args) -> dict:
     md.append(common.markdown_table(diff, "model", "level", "gap", col_fmt=lambda c: f"{c:g} m/s"))
     md = "".join(md)
     common.write_results(ctx, rows, {"speeds_m_s": speeds, "distortion_sectors": DISTORTION,
+                                     "scene": common.FIELD_XML, "distance_m": DISTANCE,
                                      "gaits": {v: gait_for(v) for v in speeds}}, md)
     common.plot_panels(rows, ctx.out / "speed.png", "level", common.METRICS, "subject speed (m/s)",
                        panels=[(f"motion distortion {m}", lambda r, m=m: r["mode"] == f"distortion {m}")

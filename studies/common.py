@@ -35,6 +35,7 @@ Units: joints in metres, errors in mm (MPJPE, PA-MPJPE root-aligned), Accel in m
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import dataclasses
 import hashlib
@@ -165,17 +166,64 @@ def _generator(config, effects: dict):
     return StudyGenerator(config) if effects else Generator(config)
 
 
+@contextlib.contextmanager
+def folder_lock(folder: Path, ready: Callable[[], bool], log=print):
+    """Hold ``folder/.lock`` (made with O_EXCL, holding our pid) while the block runs, so two
+    studies sharing a cache never make the same data or run at once. Yields False when, after
+    waiting for another live holder, ``ready()`` says the work is done already (skip it). A lock
+    whose process is gone is taken over."""
+    folder.mkdir(parents=True, exist_ok=True)
+    lock = folder / ".lock"
+    said = False
+    while True:
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            try:
+                pid = int(lock.read_text() or "0")
+                os.kill(pid, 0)
+                alive = True
+            except (ValueError, ProcessLookupError, FileNotFoundError):
+                alive = False
+            except PermissionError:
+                alive = True
+            if not alive:
+                lock.unlink(missing_ok=True)
+                continue
+            if not said:
+                log(f"    waiting for process {pid}, which is making {folder}")
+                said = True
+            time.sleep(2.0)
+            if ready():
+                yield False
+                return
+            continue
+        os.write(fd, str(os.getpid()).encode())
+        os.close(fd)
+        break
+    try:
+        yield not ready()
+    finally:
+        lock.unlink(missing_ok=True)
+
+
 def make_dataset(spec: DataSpec, cache: Path, log=print) -> Path:
     """The dataset file of ``spec`` in ``cache``, generated (or finished) when missing."""
-    from simlidar.dataset import DatasetWriter
-    from simlidar.generate import GENERATOR_VERSION
-
     config = spec.config()
     folder = Path(cache) / "data" / spec.key()
     path = folder / "dataset.h5"
     if path.is_file():
         return path
-    folder.mkdir(parents=True, exist_ok=True)
+    with folder_lock(folder, path.is_file, log) as todo:
+        if todo:
+            _generate(spec, config, folder, path, log)
+    return path
+
+
+def _generate(spec: DataSpec, config, folder: Path, path: Path, log) -> None:
+    from simlidar.dataset import DatasetWriter
+    from simlidar.generate import GENERATOR_VERSION
+
     t0 = time.perf_counter()
     writer = DatasetWriter(path, config={**config.to_dict(), "effects_overrides": spec.effects}, seed=config.seed,
                            points=config.points, generator_version=GENERATOR_VERSION, resume=True)
@@ -188,7 +236,6 @@ def make_dataset(spec: DataSpec, cache: Path, log=print) -> Path:
     (folder / "spec.json").write_text(json.dumps(dataclasses.asdict(spec), indent=2, default=_json_default) + "\n")
     log(f"    data {spec.key()}: {config.sequences} x {config.frames} frames ({config.scene}, {config.sensor}) "
         f"in {time.perf_counter() - t0:.0f} s")
-    return path
 
 
 def mean_points(path: Path) -> float:
@@ -306,38 +353,45 @@ def train_model(spec: TrainSpec, data_paths: Sequence[Path], cache: Path, log=pr
     run = Path(cache) / "runs" / f"{ALIASES.get(spec.model, spec.model)}-{spec.key()}"
     done = run / "done.json"
     if not done.is_file():
-        model = ALIASES.get(spec.model, spec.model)
-        budget = ["--epochs", str(spec.epochs)] if spec.epochs else ["--epochs", "100000", "--max-minutes",
-                                                                     str(spec.minutes)]
-        cmd = [sys.executable, "-m", "bmlicap.train", "--model", model, "--out", str(run), "--quiet",
-               "--seed", str(spec.seed), *budget]
-        if (run / "last.pt").is_file():
-            cmd = [sys.executable, "-m", "bmlicap.train", "--out", str(run), "--resume", "--quiet"]
-            if not spec.epochs:
-                cmd += ["--max-minutes", str(spec.minutes)]
-        else:
-            for p in data_paths:
-                cmd += ["--data", str(p)]
-            for s in ("optim.schedule=none", f"samples_per_epoch={spec.samples_per_epoch}", "val_fraction=0.2",
-                      *spec.overrides):
-                cmd += ["--set", s]
-            if spec.init_encoder:
-                cmd += ["--init-encoder", spec.init_encoder]
-        log(f"    training {spec.model} (seed {spec.seed}, "
-            f"{f'{spec.epochs} epochs' if spec.epochs else f'{spec.minutes:g} min'}) -> {run}")
-        env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-        proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
-        if proc.returncode != 0:
-            tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or ["(no output)"]
-            raise RuntimeError(f"bmlicap.train failed for {spec.model}: {tail[0]}")
-        lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("epoch")]
-        if lines:
-            log(f"      {lines[-1]}")
-        done.write_text(json.dumps(dataclasses.asdict(spec), indent=2) + "\n")
+        with folder_lock(run, done.is_file, log) as todo:
+            if todo:
+                _train(spec, data_paths, run, done, log)
     for name in ("best.pt", "last.pt"):
         if (run / name).is_file():
             return run / name
     raise RuntimeError(f"{run}: training left no checkpoint")
+
+
+def _train(spec: TrainSpec, data_paths, run: Path, done: Path, log) -> None:
+    """Run (or resume) ``bmlicap.train`` for ``spec`` into ``run``; ``done`` marks it finished."""
+    model = ALIASES.get(spec.model, spec.model)
+    budget = ["--epochs", str(spec.epochs)] if spec.epochs else ["--epochs", "100000", "--max-minutes",
+                                                                 str(spec.minutes)]
+    cmd = [sys.executable, "-m", "bmlicap.train", "--model", model, "--out", str(run), "--quiet",
+           "--seed", str(spec.seed), *budget]
+    if (run / "last.pt").is_file():
+        cmd = [sys.executable, "-m", "bmlicap.train", "--out", str(run), "--resume", "--quiet"]
+        if not spec.epochs:
+            cmd += ["--max-minutes", str(spec.minutes)]
+    else:
+        for p in data_paths:
+            cmd += ["--data", str(p)]
+        for s in ("optim.schedule=none", f"samples_per_epoch={spec.samples_per_epoch}", "val_fraction=0.2",
+                  *spec.overrides):
+            cmd += ["--set", s]
+        if spec.init_encoder:
+            cmd += ["--init-encoder", spec.init_encoder]
+    log(f"    training {spec.model} (seed {spec.seed}, "
+        f"{f'{spec.epochs} epochs' if spec.epochs else f'{spec.minutes:g} min'}) -> {run}")
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    if proc.returncode != 0:
+        tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or ["(no output)"]
+        raise RuntimeError(f"bmlicap.train failed for {spec.model}: {tail[0]}")
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("epoch")]
+    if lines:
+        log(f"      {lines[-1]}")
+    done.write_text(json.dumps(dataclasses.asdict(spec), indent=2) + "\n")
 
 
 @dataclass

@@ -327,3 +327,15 @@ def test_pretraining_benefit_end_to_end(tmp_path, shared):
     rows = assert_outputs(tmp_path / "p", "pretraining_benefit", ["pretraining.png", "gain.png"])
     assert {x["model"] for x in rows} == {"pretrained", "scratch", "gain (scratch - pretrained)"}
     assert "no gain" in (tmp_path / "p" / "table.md").read_text()  # one seed: never a gain
+
+
+def test_folder_lock_takes_over_a_dead_holder_and_waits_for_a_live_one(tmp_path):
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    (tmp_path / ".lock").write_text(dead.stdout.strip())  # its process is gone
+    with common.folder_lock(tmp_path, lambda: False, log=lambda *a: None) as todo:
+        assert todo is True and (tmp_path / ".lock").read_text() == str(os.getpid())
+    assert not (tmp_path / ".lock").exists()
+    (tmp_path / ".lock").write_text(str(os.getppid()))  # a live holder that finishes the work
+    with common.folder_lock(tmp_path, lambda: True, log=lambda *a: None) as todo:
+        assert todo is False
+    assert (tmp_path / ".lock").exists()  # not ours to remove

@@ -812,6 +812,12 @@ def write_results(ctx: Context, rows: list[dict], config: dict, table: str) -> N
         tmp.write_text(json.dumps(full, indent=2, default=_json_default) + "\n")
 
 
+def data_rows(rows: list[dict]) -> list[dict]:
+    """The rows of one method only (the trivial baseline's, present once per data set), named
+    "data": for the metrics of the data (points, visible share) that every model shares."""
+    return [{**r, "model": "data"} for r in rows if r["model"] == TRIVIAL_NAME]
+
+
 def long_rows(base: dict, values: dict[str, float]) -> list[dict]:
     """One row per metric: ``{**base, "metric": k, "value": v}``."""
     return [{**base, "metric": k, "value": float(v)} for k, v in values.items()]

@@ -76,8 +76,8 @@ def run(args) -> dict:
         md.append(f"\n## {sweep}: against {xlabel} (heavy preset: {heavy:g})\n\n")
         for metric in ("mpjpe", "pa_mpjpe", "accel", "points"):
             md.append(f"{common.METRIC_LABELS[metric]}\n\n")
-            md.append(common.markdown_table(rows, "model", "level", metric, filt=lambda r, s=sweep: r["mode"] == s,
-                                            col_fmt=lambda c: f"{c:g}"))
+            md.append(common.markdown_table(common.data_rows(rows) if metric == "points" else rows, "model", "level",
+                                            metric, filt=lambda r, s=sweep: r["mode"] == s, col_fmt=lambda c: f"{c:g}"))
             md.append("\n")
     md = "".join(md)
     common.write_results(ctx, rows, {"levels": levels, "base_effects": "clean",

@@ -237,7 +237,8 @@ def table(rows: list, ctx: common.Context, ratios, heights) -> str:
     out.append("Wall heights: " + ", ".join(f"{v:g} % at {hs[v]:.2f} m" for v in sorted(hs, reverse=True)) + ".\n\n")
     for metric in ("mpjpe", "pa_mpjpe", "accel", "points"):
         out.append(f"\n### {common.METRIC_LABELS[metric]}\n\n")
-        out.append(common.markdown_table(ph, "model", "level", metric, col_fmt=lambda c: f"{c:g} %"))
+        out.append(common.markdown_table(common.data_rows(ph) if metric == "points" else ph, "model", "level", metric,
+                                         col_fmt=lambda c: f"{c:g} %"))
     out.append("\n### MPJPE (mm) per body part\n\n")
     part_rows = [{**r, "model": f"{r['model']} / {r['metric'][6:]}", "metric": "part"} for r in ph
                  if r["metric"].startswith("mpjpe_") and not r["metric"].startswith("mpjpe_vis")]
@@ -262,7 +263,8 @@ def table(rows: list, ctx: common.Context, ratios, heights) -> str:
                    + ", ".join(f"{v:g} % at {shares[v]:g}" for v in sorted(shares, reverse=True)) + ".\n")
         for metric in ("mpjpe", "pa_mpjpe", "accel", "points"):
             out.append(f"\n### {common.METRIC_LABELS[metric]}\n\n")
-            out.append(common.markdown_table(cr, "model", "level", metric, col_fmt=lambda c: f"{c:g} %"))
+            out.append(common.markdown_table(common.data_rows(cr) if metric == "points" else cr, "model", "level",
+                                             metric, col_fmt=lambda c: f"{c:g} %"))
     return "".join(out)
 
 

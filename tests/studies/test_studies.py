@@ -285,7 +285,8 @@ def test_occlusion_sweep_end_to_end_and_resume(tmp_path, shared):
     # 2 methods x (continuous 0, 50; random 0 (copied), 50)
     assert sorted({(x["model"], x["mode"], float(x["level"])) for x in fl}) == sorted(
         (m, mode, lv) for m in ("lidarcap", "trivial") for mode in ("continuous", "random") for lv in (0.0, 50.0))
-    ph = [x for x in rows if x["part"] == "physical" and x["metric"] == "visible_share" and x["model"] == "lidarcap"]
+    ph = [x for x in rows if x["part"] == "physical" and x["mode"] == "wall" and x["metric"] == "visible_share"
+          and x["model"] == "lidarcap"]
     share = {float(x["wall_height_m"]): float(x["value"]) for x in ph}
     assert share[1.27] < 0.8 * share[0.0]  # the wall hides a good part of the body
     levels = {float(x["wall_height_m"]): float(x["level"]) for x in ph}

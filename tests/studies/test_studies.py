@@ -285,7 +285,8 @@ def test_occlusion_sweep_end_to_end_and_resume(tmp_path, shared):
     # 2 methods x (continuous 0, 50; random 0 (copied), 50)
     assert sorted({(x["model"], x["mode"], float(x["level"])) for x in fl}) == sorted(
         (m, mode, lv) for m in ("lidarcap", "trivial") for mode in ("continuous", "random") for lv in (0.0, 50.0))
-    ph = [x for x in rows if x["part"] == "physical" and x["metric"] == "visible_share" and x["model"] == "lidarcap"]
+    ph = [x for x in rows if x["part"] == "physical" and x["mode"] == "wall" and x["metric"] == "visible_share"
+          and x["model"] == "lidarcap"]
     share = {float(x["wall_height_m"]): float(x["value"]) for x in ph}
     assert share[1.27] < 0.8 * share[0.0]  # the wall hides a good part of the body
     levels = {float(x["wall_height_m"]): float(x["level"]) for x in ph}
@@ -327,3 +328,15 @@ def test_pretraining_benefit_end_to_end(tmp_path, shared):
     rows = assert_outputs(tmp_path / "p", "pretraining_benefit", ["pretraining.png", "gain.png"])
     assert {x["model"] for x in rows} == {"pretrained", "scratch", "gain (scratch - pretrained)"}
     assert "no gain" in (tmp_path / "p" / "table.md").read_text()  # one seed: never a gain
+
+
+def test_folder_lock_takes_over_a_dead_holder_and_waits_for_a_live_one(tmp_path):
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    (tmp_path / ".lock").write_text(dead.stdout.strip())  # its process is gone
+    with common.folder_lock(tmp_path, lambda: False, log=lambda *a: None) as todo:
+        assert todo is True and (tmp_path / ".lock").read_text() == str(os.getpid())
+    assert not (tmp_path / ".lock").exists()
+    (tmp_path / ".lock").write_text(str(os.getppid()))  # a live holder that finishes the work
+    with common.folder_lock(tmp_path, lambda: True, log=lambda *a: None) as todo:
+        assert todo is False
+    assert (tmp_path / ".lock").exists()  # not ours to remove

@@ -132,20 +132,24 @@ class Setup:
 
 
 def _model_section(setups: dict, rounds: int, label: str, train: bool = True) -> dict:
-    """Every measurement of every setup, the setups alternating inside each round: {name: medians}."""
+    """Every measurement of every setup, the setups alternating inside each round: {name: medians}.
+    ``train=False`` (the paper size on the CPU): latency, streaming and re-encoding only, fewer repeats."""
     for s in setups.values():  # warm-up
-        (s.train_step() if train else None), s.infer_batch(), s.one_window(), s.fill_stream(), s.reencode_frame()
-    keys = (["train"] if train else []) + ["infer", "latency", "stream", "reencode"]
+        if train:
+            s.train_step(), s.infer_batch()
+        s.one_window(), s.fill_stream(), s.reencode_frame()
+    keys = (["train", "infer"] if train else []) + ["latency", "stream", "reencode"]
+    reps = (3, 2, 4) if train else (1, 0, 1)  # latency repeats, streamed frames per window frame, re-encodings
     res = {name: {k: [] for k in keys} for name in setups}
     for _ in range(rounds):
         for name, s in setups.items():
-            n_stream = 2 * s.T
+            n_stream = reps[1] * s.T or 4
             if train:
                 res[name]["train"].append(s.B / _time(s.train_step, 1, s.sync))
-            res[name]["infer"].append(s.B / _time(s.infer_batch, 1, s.sync))
-            res[name]["latency"].append(1e3 * _time(s.one_window, 3, s.sync))
+                res[name]["infer"].append(s.B / _time(s.infer_batch, 1, s.sync))
+            res[name]["latency"].append(1e3 * _time(s.one_window, reps[0], s.sync))
             res[name]["stream"].append(1.0 / _time(s.stream_frame, n_stream, s.sync))
-            res[name]["reencode"].append(1.0 / _time(s.reencode_frame, 4, s.sync))
+            res[name]["reencode"].append(1.0 / _time(s.reencode_frame, reps[2], s.sync))
     out = {}
     for name, s in setups.items():
         r = res[name]
@@ -156,7 +160,7 @@ def _model_section(setups: dict, rounds: int, label: str, train: bool = True) ->
               f"{s.cfg.net.encoder.out_features}-d, {sum(p.numel() for p in s.net.parameters()) / 1e6:.2f} M parameters")
         if train:
             print(f"  training      {med['train']:8.1f} samples/s (windows of {s.T} frames)")
-        print(f"  inference     {med['infer']:8.1f} windows/s  ({med['infer'] * s.T:.0f} frames/s, non-overlapping)")
+            print(f"  inference     {med['infer']:8.1f} windows/s  ({med['infer'] * s.T:.0f} frames/s, non-overlapping)")
         print(f"  latency       {med['latency']:8.1f} ms per {s.T}-frame window (batch 1, with FK)")
         print(f"  streaming     {med['stream']:8.1f} frames/s  (StreamingInference.push, window {s.T})")
         print(f"  re-encoding   {med['reencode']:8.1f} frames/s  (whole window per new frame, the yardstick)")

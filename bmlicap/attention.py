@@ -36,7 +36,8 @@ def draw_attention(maps_LHNN, T: int, schedule, path, title: str = "") -> None:
         raise ValueError(f"maps have shape {maps.shape}, expected (layers, H, {slices[-1][1]}, {slices[-1][1]})")
     layers = chosen_layers(len(maps))
     names = ["points"] + [f"L{l + 1} ({M})" for l, M in enumerate(schedule)]
-    fig, axes = plt.subplots(1, len(layers), figsize=(4.2 * len(layers) + 0.8, 4.6), squeeze=False)
+    fig, axes = plt.subplots(1, len(layers), figsize=(4.4 * len(layers) + 0.8, 4.6), squeeze=False,
+                             gridspec_kw={"wspace": 0.35})
     for ax, li in zip(axes[0], layers):
         A = maps[li].mean(0)  # mean over heads, (N, N)
         # a power scale shows the small weights the many keys share
@@ -48,7 +49,8 @@ def draw_attention(maps_LHNN, T: int, schedule, path, title: str = "") -> None:
         ax.set_xticks(mids, names, rotation=45, ha="right", fontsize=7)
         ax.set_yticks(mids, names, fontsize=7)
         ax.set_xlabel("key token")
-        ax.set_ylabel("query token")
+        if li == layers[0]:
+            ax.set_ylabel("query token")
         ax.set_title(f"layer {li + 1} of {len(maps)} (mean of {maps.shape[1]} heads)", fontsize=9)
     fig.colorbar(im, ax=axes[0].tolist(), shrink=0.8, label="sqrt(attention weight)")
     if title:

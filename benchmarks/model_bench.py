@@ -131,6 +131,10 @@ class Setup:
             self.stream.push_frame(f)
 
 
+def setups_small(setups: dict) -> bool:
+    return all(s.cfg.size == "small" for s in setups.values())
+
+
 def _model_section(setups: dict, rounds: int, label: str, train: bool = True) -> dict:
     """Every measurement of every setup, the setups alternating inside each round: {name: medians}.
     ``train=False`` (the paper size on the CPU): latency, streaming and re-encoding only, fewer repeats."""
@@ -139,7 +143,8 @@ def _model_section(setups: dict, rounds: int, label: str, train: bool = True) ->
             s.train_step(), s.infer_batch()
         s.one_window(), s.fill_stream(), s.reencode_frame()
     keys = (["train", "infer"] if train else []) + ["latency", "stream", "reencode"]
-    reps = (3, 2, 4) if train else (1, 0, 1)  # latency repeats, streamed frames per window frame, re-encodings
+    # latency repeats, streamed frames per window frame, re-encodings; the paper size on the CPU: fewer
+    reps = (3, 2, 4) if train or setups_small(setups) else (1, 0, 1)
     res = {name: {k: [] for k in keys} for name in setups}
     for _ in range(rounds):
         for name, s in setups.items():
@@ -204,6 +209,8 @@ def main(argv=None) -> int:
     ap.add_argument("--models", default="lidarcap,lidarcap-transformer,bmlicap",
                     help="comma-separated models of the CPU section (default all three)")
     ap.add_argument("--no-paper-cpu", action="store_true", help="skip BMLiCap's paper size on the CPU")
+    ap.add_argument("--no-train", action="store_true",
+                    help="CPU section without the training and batch-inference throughput (latency and streaming only)")
     args = ap.parse_args(argv)
     if args.rounds < 5:
         ap.error("--rounds must be at least 5")
@@ -220,7 +227,8 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} CPU threads, {args.rounds} rounds (contention from "
           "other processes is not controlled: compare the ratios)")
-    cpu = _model_section({m: Setup("small", "cpu", model=m) for m in models}, args.rounds, "small, CPU")
+    cpu = _model_section({m: Setup("small", "cpu", model=m) for m in models}, args.rounds, "small, CPU",
+                         train=not args.no_train)
     ops = _ops_section(args.rounds)
     paper = None
     if "bmlicap" in models and not args.no_paper_cpu:
@@ -246,7 +254,9 @@ def main(argv=None) -> int:
             if m != "bmlicap":
                 b, o = cpu["bmlicap"]["_rounds"], cpu[m]["_rounds"]
                 ratios.append(f"bmlicap / {m} latency {statistics.median(x / y for x, y in zip(b['latency'], o['latency'])):.2f}")
-                ratios.append(f"bmlicap / {m} training {statistics.median(x / y for x, y in zip(b['train'], o['train'])):.2f}")
+                if "train" in b:
+                    ratios.append(f"bmlicap / {m} training "
+                                  f"{statistics.median(x / y for x, y in zip(b['train'], o['train'])):.2f}")
     ratios += [f"FPS fast / naive {ops['fps']:.1f}", f"ball query fast / naive {ops['ball_query']:.1f}"]
     if gpu:
         ratios += [f"CUDA paper {m} streaming / re-encoding {r['stream_vs_reencode']:.2f}" for m, r in gpu.items()]

@@ -33,16 +33,21 @@ import time
 import numpy as np
 
 
+# time.perf_counter (wall clock), or time.process_time (--clock process: CPU seconds of this process,
+# all its threads summed; on a machine shared with other jobs it estimates the cost on free cores)
+_CLOCK = [time.perf_counter]
+
+
 def _time(fn, repeats: int = 1, sync=None) -> float:
     """Seconds per call of ``fn`` (mean over ``repeats``)."""
     if sync:
         sync()
-    t0 = time.perf_counter()
+    t0 = _CLOCK[0]()
     for _ in range(repeats):
         fn()
     if sync:
         sync()
-    return (time.perf_counter() - t0) / repeats
+    return (_CLOCK[0]() - t0) / repeats
 
 
 def _clouds(n: int, rng) -> list[np.ndarray]:
@@ -209,6 +214,8 @@ def main(argv=None) -> int:
     ap.add_argument("--models", default="lidarcap,lidarcap-transformer,bmlicap",
                     help="comma-separated models of the CPU section (default all three)")
     ap.add_argument("--no-paper-cpu", action="store_true", help="skip BMLiCap's paper size on the CPU")
+    ap.add_argument("--clock", choices=("wall", "process"), default="wall",
+                    help="wall clock (default) or this process's CPU time (threads summed), for a shared machine")
     ap.add_argument("--no-train", action="store_true",
                     help="CPU section without the training and batch-inference throughput (latency and streaming only)")
     args = ap.parse_args(argv)
@@ -225,8 +232,10 @@ def main(argv=None) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} CPU threads, {args.rounds} rounds (contention from "
-          "other processes is not controlled: compare the ratios)")
+    if args.clock == "process":
+        _CLOCK[0] = time.process_time
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} CPU threads, {args.rounds} rounds, {args.clock} clock "
+          "(contention from other processes is not controlled: compare the ratios)")
     cpu = _model_section({m: Setup("small", "cpu", model=m) for m in models}, args.rounds, "small, CPU",
                          train=not args.no_train)
     ops = _ops_section(args.rounds)

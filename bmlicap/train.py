@@ -56,6 +56,7 @@ from bmlicap.baselines import MODELS, SIZES, LiDARCap, LiDARCapConfig, make_conf
 from bmlicap.checkpoint import load_checkpoint, load_state_strict, save_checkpoint
 from bmlicap.configs import diff, from_dict, load_yaml, override, to_dict
 from bmlicap.losses import LossConfig, lidarcap_loss
+from bmlicap.norm import recalibrate_batchnorm
 from bmlicap.cli import run_command
 
 __all__ = ["OptimConfig", "TrainConfig", "preset", "parse_data_spec", "split_sequences", "keep_observed",
@@ -110,6 +111,10 @@ class TrainConfig:
         window the subject is hidden in throughout has nothing to learn from, and its centroid
         is undefined: its joints would sit metres from the origin); 0 keeps all. Validation and
         evaluation keep every window.
+    bn_recalibration : before each validation, BatchNorm running statistics are recomputed over
+        this many of the epoch's training batches (``bmlicap.norm.recalibrate_batchnorm``), so
+        ``best.pt`` is not picked on statistics that lag the weights; 0: off. No effect on a
+        network without BatchNorm (``net.encoder.norm`` / ``net.ik.norm`` group or layer).
     """
     model: str = "lidarcap"
     size: str = "small"
@@ -121,8 +126,11 @@ class TrainConfig:
     val_fraction: float = 0.15
     samples_per_epoch: int | None = None
     min_observed: float = 0.5
+    bn_recalibration: int = 8
 
     def __post_init__(self):
+        if self.bn_recalibration < 0:
+            raise ValueError(f"bn_recalibration is {self.bn_recalibration}, expected >= 0 batches")
         if self.model not in MODELS:
             raise ValueError(f"model is {self.model!r}, expected one of {MODELS}")
         if not 0 <= self.val_fraction < 1:
@@ -564,6 +572,9 @@ def run(args, log=print) -> dict:
             break
         batch0 = 0
         epoch += 1
+        if main_rank and cfg.bn_recalibration:
+            recalibrate_batchnorm(net, (bdata.collate([train_set.window(i) for i in bb])["points"].to(device)
+                                        for bb in batches[:cfg.bn_recalibration]))
         val = validate(net, val_set, B, device, body) if main_rank else float("nan")
         val = _broadcast_float(val, world, device)
         minutes = (time.monotonic() - t0) / 60.0

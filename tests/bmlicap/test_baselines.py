@@ -88,3 +88,13 @@ def test_gradients_reach_the_encoder_and_a_tiny_batch_overfits(model, body):
         opt.step()
         losses.append(loss.item())
     assert losses[-1] < 0.6 * losses[0], losses
+
+
+def test_joints_only_and_lidarcap_ik_configure():
+    small = make_config("lidarcap", "small")
+    net = LiDARCap(replace(small, ik=replace(small.ik, feature_dim=0))).eval()
+    with torch.no_grad():
+        assert net(_batch(B=1, T=3)["points"]).rot6d.shape == (1, 3, 24, 6)
+    parity = replace(small, ik=small.ik.lidarcap())
+    assert parity.ik.joint_input == "xyz" and parity.ik.channels == small.ik.channels
+    assert with_encoder(replace(small, ik=replace(small.ik, feature_dim=0)), PointNet2Config().scaled(0.125)).ik.feature_dim == 0

@@ -33,16 +33,21 @@ import time
 import numpy as np
 
 
+# time.perf_counter (wall clock), or time.process_time (--clock process: CPU seconds of this process,
+# all its threads summed; on a machine shared with other jobs it estimates the cost on free cores)
+_CLOCK = [time.perf_counter]
+
+
 def _time(fn, repeats: int = 1, sync=None) -> float:
     """Seconds per call of ``fn`` (mean over ``repeats``)."""
     if sync:
         sync()
-    t0 = time.perf_counter()
+    t0 = _CLOCK[0]()
     for _ in range(repeats):
         fn()
     if sync:
         sync()
-    return (time.perf_counter() - t0) / repeats
+    return (_CLOCK[0]() - t0) / repeats
 
 
 def _clouds(n: int, rng) -> list[np.ndarray]:
@@ -131,21 +136,30 @@ class Setup:
             self.stream.push_frame(f)
 
 
+def setups_small(setups: dict) -> bool:
+    return all(s.cfg.size == "small" for s in setups.values())
+
+
 def _model_section(setups: dict, rounds: int, label: str, train: bool = True) -> dict:
-    """Every measurement of every setup, the setups alternating inside each round: {name: medians}."""
+    """Every measurement of every setup, the setups alternating inside each round: {name: medians}.
+    ``train=False`` (the paper size on the CPU): latency, streaming and re-encoding only, fewer repeats."""
     for s in setups.values():  # warm-up
-        (s.train_step() if train else None), s.infer_batch(), s.one_window(), s.fill_stream(), s.reencode_frame()
-    keys = (["train"] if train else []) + ["infer", "latency", "stream", "reencode"]
+        if train:
+            s.train_step(), s.infer_batch()
+        s.one_window(), s.fill_stream(), s.reencode_frame()
+    keys = (["train", "infer"] if train else []) + ["latency", "stream", "reencode"]
+    # latency repeats, streamed frames per window frame, re-encodings; the paper size on the CPU: fewer
+    reps = (3, 2, 4) if train or setups_small(setups) else (1, 0, 1)
     res = {name: {k: [] for k in keys} for name in setups}
     for _ in range(rounds):
         for name, s in setups.items():
-            n_stream = 2 * s.T
+            n_stream = reps[1] * s.T or 4
             if train:
                 res[name]["train"].append(s.B / _time(s.train_step, 1, s.sync))
-            res[name]["infer"].append(s.B / _time(s.infer_batch, 1, s.sync))
-            res[name]["latency"].append(1e3 * _time(s.one_window, 3, s.sync))
+                res[name]["infer"].append(s.B / _time(s.infer_batch, 1, s.sync))
+            res[name]["latency"].append(1e3 * _time(s.one_window, reps[0], s.sync))
             res[name]["stream"].append(1.0 / _time(s.stream_frame, n_stream, s.sync))
-            res[name]["reencode"].append(1.0 / _time(s.reencode_frame, 4, s.sync))
+            res[name]["reencode"].append(1.0 / _time(s.reencode_frame, reps[2], s.sync))
     out = {}
     for name, s in setups.items():
         r = res[name]
@@ -156,7 +170,7 @@ def _model_section(setups: dict, rounds: int, label: str, train: bool = True) ->
               f"{s.cfg.net.encoder.out_features}-d, {sum(p.numel() for p in s.net.parameters()) / 1e6:.2f} M parameters")
         if train:
             print(f"  training      {med['train']:8.1f} samples/s (windows of {s.T} frames)")
-        print(f"  inference     {med['infer']:8.1f} windows/s  ({med['infer'] * s.T:.0f} frames/s, non-overlapping)")
+            print(f"  inference     {med['infer']:8.1f} windows/s  ({med['infer'] * s.T:.0f} frames/s, non-overlapping)")
         print(f"  latency       {med['latency']:8.1f} ms per {s.T}-frame window (batch 1, with FK)")
         print(f"  streaming     {med['stream']:8.1f} frames/s  (StreamingInference.push, window {s.T})")
         print(f"  re-encoding   {med['reencode']:8.1f} frames/s  (whole window per new frame, the yardstick)")
@@ -200,6 +214,10 @@ def main(argv=None) -> int:
     ap.add_argument("--models", default="lidarcap,lidarcap-transformer,bmlicap",
                     help="comma-separated models of the CPU section (default all three)")
     ap.add_argument("--no-paper-cpu", action="store_true", help="skip BMLiCap's paper size on the CPU")
+    ap.add_argument("--clock", choices=("wall", "process"), default="wall",
+                    help="wall clock (default) or this process's CPU time (threads summed), for a shared machine")
+    ap.add_argument("--no-train", action="store_true",
+                    help="CPU section without the training and batch-inference throughput (latency and streaming only)")
     args = ap.parse_args(argv)
     if args.rounds < 5:
         ap.error("--rounds must be at least 5")
@@ -214,9 +232,12 @@ def main(argv=None) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} CPU threads, {args.rounds} rounds (contention from "
-          "other processes is not controlled: compare the ratios)")
-    cpu = _model_section({m: Setup("small", "cpu", model=m) for m in models}, args.rounds, "small, CPU")
+    if args.clock == "process":
+        _CLOCK[0] = time.process_time
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} CPU threads, {args.rounds} rounds, {args.clock} clock "
+          "(contention from other processes is not controlled: compare the ratios)")
+    cpu = _model_section({m: Setup("small", "cpu", model=m) for m in models}, args.rounds, "small, CPU",
+                         train=not args.no_train)
     ops = _ops_section(args.rounds)
     paper = None
     if "bmlicap" in models and not args.no_paper_cpu:
@@ -242,7 +263,9 @@ def main(argv=None) -> int:
             if m != "bmlicap":
                 b, o = cpu["bmlicap"]["_rounds"], cpu[m]["_rounds"]
                 ratios.append(f"bmlicap / {m} latency {statistics.median(x / y for x, y in zip(b['latency'], o['latency'])):.2f}")
-                ratios.append(f"bmlicap / {m} training {statistics.median(x / y for x, y in zip(b['train'], o['train'])):.2f}")
+                if "train" in b:
+                    ratios.append(f"bmlicap / {m} training "
+                                  f"{statistics.median(x / y for x, y in zip(b['train'], o['train'])):.2f}")
     ratios += [f"FPS fast / naive {ops['fps']:.1f}", f"ball query fast / naive {ops['ball_query']:.1f}"]
     if gpu:
         ratios += [f"CUDA paper {m} streaming / re-encoding {r['stream_vs_reencode']:.2f}" for m, r in gpu.items()]

@@ -72,6 +72,7 @@ from bmlicap.checkpoint import load_checkpoint, load_state_strict, save_checkpoi
 from bmlicap.configs import diff, from_dict, load_yaml, override, to_dict
 from bmlicap.configs.presets import PROTOCOLS, protocol
 from bmlicap.losses import BMLiCapLossConfig, LossConfig, bmlicap_loss, lidarcap_loss
+from bmlicap.norm import recalibrate_batchnorm
 from simlidar.atomic import atomic_path
 from bmlicap.cli import RunError, check_out_dir, positive, run_command, sweep_temporaries
 
@@ -144,6 +145,10 @@ class TrainConfig:
         "train_loss" (lowest mean training loss, LiDARCap's ``best-train-loss.pth``)
     eval_views : the LiDAR views ``bmlicap.evaluate`` scores and averages on FreeMotion /
         NoiseMotion pickles (LiveHPS's test averages views 1, 2, 3)
+    bn_recalibration : before each validation, BatchNorm running statistics are recomputed over
+        this many of the epoch's training batches (``bmlicap.norm.recalibrate_batchnorm``), so
+        ``best.pt`` is not picked on statistics that lag the weights; 0: off. No effect on a
+        network without BatchNorm (``net.encoder.norm`` / ``net.ik.norm`` group or layer).
     """
     model: str = "lidarcap"
     size: str = "small"
@@ -157,12 +162,15 @@ class TrainConfig:
     min_observed: float = 0.5
     select: str = "val_mpjpe"
     eval_views: tuple[int, ...] = (1,)
+    bn_recalibration: int = 8
 
     def __post_init__(self):
         if self.select not in SELECTIONS:
             raise ValueError(f"select is {self.select!r}, expected one of {SELECTIONS}")
         if not self.eval_views or any(v not in (1, 2, 3) for v in self.eval_views):
             raise ValueError(f"eval_views is {self.eval_views!r}, expected views among 1, 2, 3")
+        if self.bn_recalibration < 0:
+            raise ValueError(f"bn_recalibration is {self.bn_recalibration}, expected >= 0 batches")
         if self.model not in MODELS:
             raise ValueError(f"model is {self.model!r}, expected one of {MODELS}")
         if not 0 <= self.val_fraction < 1:
@@ -696,6 +704,9 @@ def run(args, log=print, interrupt: _Interrupt | None = None) -> dict:
             break
         batch0 = 0
         epoch += 1
+        if main_rank and cfg.bn_recalibration:
+            recalibrate_batchnorm(net, (bdata.collate([train_set.window(i) for i in bb])["points"].to(device)
+                                        for bb in batches[:cfg.bn_recalibration]))
         val = validate(net, val_set, B, device, body) if main_rank else float("nan")
         val = _broadcast_float(val, world, device)
         if len(val_set) and not math.isfinite(val):

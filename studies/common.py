@@ -239,11 +239,13 @@ def _generate(spec: DataSpec, config, folder: Path, path: Path, log) -> None:
 
 
 def mean_points(path: Path) -> float:
-    """Mean measured points per frame in the subject's crop (the file's ``points_num``, not
-    capped at the crop size P)."""
+    """Mean measured points per frame in the subject's crop before resampling (the file's
+    ``crop_points_num``: ``points_num`` is capped at the crop size P), over the sequences' own
+    rows (not the LiDARCap padding between them)."""
     from simlidar.dataset import open_dataset
     with open_dataset(path) as ds:
-        return float(np.asarray(ds.array("points_num"), float).mean())
+        num = np.asarray(ds.array("crop_points_num"), float)
+        return float(np.concatenate([num[s.start:s.start + s.length] for s in ds.sequences]).mean())
 
 
 # (The comment says distance_study.py, where it began: its text is part of the data cache key.)

@@ -223,7 +223,7 @@ def physical_level_rows(rows: list, mode: str = "wall") -> list:
 def table(rows: list, ctx: common.Context, ratios, heights) -> str:
     fl = [r for r in rows if r.get("part") == "frame_loss"]
     ph = physical_level_rows(rows)
-    out = ["# Occlusion sweep\n",
+    out = ["# Occlusion sweep\n\n",
            f"Size **{ctx.args['size']}**, seeds {list(ctx.seeds)} (mean ± std over seeds), models: "
            + ", ".join(sorted({r['checkpoint'] for r in rows})) + f"; `{common.TRIVIAL_NAME}` is the mean training "
            "pose at the point centroid. Errors in mm (Accel mm/frame^2).\n"]

@@ -726,7 +726,8 @@ def markdown_table(rows: list[dict], row_key: str, col_key: str, metric: str, fm
 
 def plot_panels(rows: list[dict], path: Path, x: str, metrics: Sequence[str], xlabel: str,
                 panels: Sequence[tuple] = (("", lambda r: True),),
-                title: str = "", xscale: str = "linear", line_key: str = "model", invert_x: bool = False) -> None:
+                title: str = "", xscale: str = "linear", line_key: str = "model", invert_x: bool = False,
+                ylabel: str | None = None) -> None:
     """PNG: a row of panels per metric and a column per ``panels`` entry ``(title, filter)`` or
     ``(title, filter, xlabel)``; a line per ``line_key`` value (mean over seeds) with a band from
     the lowest to the highest seed."""
@@ -753,10 +754,14 @@ def plot_panels(rows: list[dict], path: Path, x: str, metrics: Sequence[str], xl
                         ls="--" if n == TRIVIAL_NAME else "-", ms=4)
                 ax.fill_between(xs, [q["min"] for q in s], [q["max"] for q in s], color=colors[n], alpha=0.2)
             ax.set_xscale(xscale)
+            if xscale == "log":  # ticks at the levels, written plainly (10, 30, 100 rather than 10^1)
+                xs_all = sorted({float(r[x]) for r in sub if r["metric"] == metric})
+                ax.minorticks_off()
+                ax.set_xticks(xs_all, [f"{v:g}" for v in xs_all])
             if invert_x:
                 ax.invert_xaxis()
             ax.set_xlabel(panel[2] if len(panel) > 2 else xlabel)
-            ax.set_ylabel(METRIC_LABELS.get(metric, metric))
+            ax.set_ylabel(ylabel or METRIC_LABELS.get(metric, metric))
             if ptitle:
                 ax.set_title(ptitle)
             ax.grid(alpha=0.3)
@@ -785,6 +790,15 @@ def versions() -> dict:
 
 class DataOnly(Exception):
     """Raised by a study after ``--data-only`` has made its data: nothing to score or write."""
+
+
+def seed_note(ctx: Context) -> str:
+    """What the spread over seeds covers, for a table's header."""
+    if ctx.ckpts:
+        return "the spread is over test-data seeds (the checkpoints given)"
+    if ctx.sizes.train_per_seed:
+        return "each seed trains its models and makes its test data anew"
+    return "the spread is over test-data seeds only (this size trains one set of models, seed 0)"
 
 
 def stop_if_data_only(ctx: Context) -> None:

@@ -61,7 +61,7 @@ def run(args) -> dict:
                 rows += common.evaluate_level(ctx, cells, spec, seed, {"mode": sensor, "level": d}, body=body)
     common.stop_if_data_only(ctx)
     md = ["# Distance study\n\n",
-          f"Size **{ctx.args['size']}**, seeds {list(ctx.seeds)} (mean ± std over seeds); an open field, "
+          f"Size **{ctx.args['size']}**, seeds {list(ctx.seeds)} (mean ± std over seeds; {common.seed_note(ctx)}); an open field, "
           f"{FPS:g} fps. Errors in mm (Accel mm/frame^2) against the subject's distance (m).\n"]
     md.append("\n## Measured points per frame in the subject's crop\n\n")
     pts = [r for r in rows if r["metric"] == "points" and r["model"] == common.TRIVIAL_NAME]

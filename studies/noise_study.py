@@ -70,7 +70,7 @@ def run(args) -> dict:
                                               body=body)
     common.stop_if_data_only(ctx)
     md = ["# Noise study\n\n",
-          f"Size **{ctx.args['size']}**, seeds {list(ctx.seeds)} (mean ± std over seeds). Each sweep starts from the "
+          f"Size **{ctx.args['size']}**, seeds {list(ctx.seeds)} (mean ± std over seeds; {common.seed_note(ctx)}). Each sweep starts from the "
           "clean sensor and turns one effect up; errors in mm (Accel mm/frame^2).\n"]
     for sweep, (_, _, _, xlabel, heavy) in SWEEPS.items():
         md.append(f"\n## {sweep}: against {xlabel} (heavy preset: {heavy:g})\n\n")

@@ -224,7 +224,7 @@ def table(rows: list, ctx: common.Context, ratios, heights) -> str:
     fl = [r for r in rows if r.get("part") == "frame_loss"]
     ph = physical_level_rows(rows)
     out = ["# Occlusion sweep\n\n",
-           f"Size **{ctx.args['size']}**, seeds {list(ctx.seeds)} (mean ± std over seeds), models: "
+           f"Size **{ctx.args['size']}**, seeds {list(ctx.seeds)} (mean ± std over seeds; {common.seed_note(ctx)}), models: "
            + ", ".join(sorted({r['checkpoint'] for r in rows})) + f"; `{common.TRIVIAL_NAME}` is the mean training "
            "pose at the point centroid. Errors in mm (Accel mm/frame^2).\n"]
     for mode in MODES:

@@ -206,7 +206,9 @@ def run(args) -> dict:
             gains.append({"model": "gain (scratch - pretrained)", "level": f, "seed": seed, "mode": "gain",
                           "metric": metric, "value": v - look[("pretrained", f, seed, metric)]})
     md = ["# Pretraining benefit\n\n",
-          f"Size **{ctx.args['size']}**, seeds {list(ctx.seeds)}, model {model}. "
+          f"Size **{ctx.args['size']}**, seeds {list(ctx.seeds)} (mean ± std over seeds; "
+          + ("an encoder given, " if args.encoder else "")
+          + f"{common.seed_note(ctx)}), model {model}. "
           + (f"Fine-tuned and tested on {args.real}." if real else
              f"Pretrained on {' + '.join(PRETRAIN_SCENES)}; fine-tuned ({ft_epochs} epochs x "
              f"{ft_samples} windows, both arms) and tested on {' + '.join(TARGET_SCENES)}.")
@@ -231,7 +233,8 @@ def run(args) -> dict:
     common.plot_panels(rows, ctx.out / "pretraining.png", "level", common.METRICS,
                        "fine-tuning data used (% of the set)", title="Pretrained encoder vs scratch", xscale="log")
     common.plot_panels(gains, ctx.out / "gain.png", "level", ("mpjpe",), "fine-tuning data used (% of the set)",
-                       title="MPJPE gain of pretraining (scratch - pretrained; > 0 helps)", xscale="log")
+                       title="MPJPE gain of pretraining (scratch - pretrained; > 0 helps)", xscale="log",
+                       ylabel="MPJPE gain (mm), scratch - pretrained")
     ctx.log(f"wrote {ctx.out}/{STUDY}.csv, table.md, config.json, pretraining.png, gain.png")
     print(md)
     from simlidar.atomic import atomic_path

@@ -57,7 +57,7 @@ def run(args) -> dict:
                                                                        "gait": gait_for(v)}, body=body)
     common.stop_if_data_only(ctx)
     md = ["# Speed study\n\n",
-          f"Size **{ctx.args['size']}**, seeds {list(ctx.seeds)} (mean ± std over seeds). Errors in mm (Accel "
+          f"Size **{ctx.args['size']}**, seeds {list(ctx.seeds)} (mean ± std over seeds; {common.seed_note(ctx)}). Errors in mm (Accel "
           "mm/frame^2), against the subject's speed (m/s). Gaits: "
           + ", ".join(f"{v:g} m/s {gait_for(v)}" for v in speeds) + ".\n"]
     for mode in DISTORTION:

@@ -3,7 +3,9 @@
 :func:`draw_attention` takes the weights of ``BMLiCap.attention_maps`` ``(layers, H, N, N)`` for
 one window and writes a PNG: one panel per chosen layer (first, middle, last), the mean over
 heads, queries down and keys across, with lines between the token blocks (T point tokens, then
-each level's motion tokens, coarse to fine) and the blocks named along the axes. Cells the
+each level's motion tokens, coarse to fine) and the blocks named along the axes. Each weight is
+shown against uniform attention over the keys its query may see (log2 of weight x allowed
+keys: 0 is uniform, +1 twice as much), so what the model singles out stands out. Cells the
 block-wise causal mask forbids are exactly 0 and show white.
 """
 from __future__ import annotations
@@ -40,8 +42,10 @@ def draw_attention(maps_LHNN, T: int, schedule, path, title: str = "") -> None:
                              gridspec_kw={"wspace": 0.35})
     for ax, li in zip(axes[0], layers):
         A = maps[li].mean(0)  # mean over heads, (N, N)
-        # a power scale shows the small weights the many keys share
-        im = ax.imshow(np.where(A > 0, A, np.nan) ** 0.5, cmap="viridis", vmin=0, vmax=1, interpolation="nearest")
+        allowed = (A > 0).sum(1, keepdims=True)  # keys each query may see
+        with np.errstate(divide="ignore"):
+            rel = np.where(A > 0, np.log2(A * allowed), np.nan)
+        im = ax.imshow(rel, cmap="coolwarm", vmin=-2, vmax=2, interpolation="nearest")
         for a, _ in slices[1:]:
             ax.axhline(a - 0.5, color="red", lw=0.8)
             ax.axvline(a - 0.5, color="red", lw=0.8)
@@ -52,7 +56,7 @@ def draw_attention(maps_LHNN, T: int, schedule, path, title: str = "") -> None:
         if li == layers[0]:
             ax.set_ylabel("query token")
         ax.set_title(f"layer {li + 1} of {len(maps)} (mean of {maps.shape[1]} heads)", fontsize=9)
-    fig.colorbar(im, ax=axes[0].tolist(), shrink=0.8, label="sqrt(attention weight)")
+    fig.colorbar(im, ax=axes[0].tolist(), shrink=0.8, label="log2(weight / uniform over allowed keys)")
     if title:
         fig.suptitle(title, fontsize=10)
     with atomic_path(path) as tmp:

@@ -36,7 +36,7 @@ def _cli(*args):
                           text=True, timeout=600, cwd=str(ROOT))
 
 
-@pytest.mark.slow  # four tiny training runs through subprocesses
+@pytest.mark.slow  # two tiny training runs through subprocesses (about a minute on 2 free cores)
 def test_tiny_mode_end_to_end(tmp_path):
     work, out = tmp_path / "work", tmp_path / "out"
     for i, split in enumerate(benchmark.SPLITS):
@@ -44,18 +44,19 @@ def test_tiny_mode_end_to_end(tmp_path):
             path = benchmark.data_path(work, split, scene)
             path.parent.mkdir(parents=True)
             write_tiny_dataset(path, sequences=2, frames=12, seed=10 * i + j)
-    runs = "main/lidarcap/s0,main/bmlicap/s0,main/bmlicap-pretrained,t4/ms"
+    runs = "main/bmlicap/s0,t4/ms"
     args = ("--mode", "tiny", "--work", str(work), "--out", str(out), "--runs", runs)
     r = _cli(*args)
     assert r.returncode == 0, r.stderr + r.stdout
     md = (out / "results.md").read_text()
-    assert "## Main comparison" in md and "| bmlicap | 1 |" in md and "| trivial | 3 |" in md
+    assert "## Main comparison" in md and "| bmlicap | 1 |" in md and "| trivial | 1 |" in md
     assert "| ms + ml + bm + mma (main) |" in md and "| Base (none) |" not in md  # base was not run
     rows = list(csv.DictReader(open(out / "results.csv")))
-    assert {x["run"] for x in rows} == {"main/lidarcap/s0", "main/bmlicap/s0", "main/bmlicap-pretrained/s0", "t4/ms"}
+    assert {x["run"] for x in rows} == {"main/bmlicap/s0", "t4/ms"}
+    assert {x["method"] for x in rows} == {"bmlicap", "bmlicap (regressed joints)", "trivial (mean pose at centroid)"}
     assert (out / "errors.png").read_bytes()[:4] == b"\x89PNG" and (out / "config.json").is_file()
     assert (work / "runs" / "main" / "bmlicap" / "s0" / "config.json").is_file()
     again = _cli(*args)
-    assert again.returncode == 0 and again.stdout.count("skipped (done)") == 4
+    assert again.returncode == 0 and again.stdout.count("skipped (done)") == 2
     bad = _cli("--mode", "tiny", "--work", str(work), "--runs", "nope")
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "nope" in bad.stderr

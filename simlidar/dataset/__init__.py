@@ -1292,9 +1292,3 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     return 0
 
-
-if __name__ == "__main__":
-    # Under ``python -m`` this file runs as ``__main__``, a second copy whose classes are not
-    # simlidar.dataset's (isinstance checks and pickling would fail): run the package module's main.
-    from simlidar.dataset import main as _main
-    raise SystemExit(_main())

@@ -1,4 +1,4 @@
 """``python -m simlidar.dataset info|merge|export``: see ``simlidar.dataset.cli``."""
-from simlidar.dataset import main
+from simlidar.dataset.cli import main
 
 raise SystemExit(main())

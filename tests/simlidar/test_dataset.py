@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from simlidar import dataset as D
+from simlidar.dataset import schema, writer
 from simlidar.dataset import DatasetError, DatasetWriter, SequenceInfo, open_dataset
 
 P = 32  # crop points: small so the tests stay fast
@@ -95,8 +96,8 @@ def test_layout_matches_the_documented_keys_shapes_and_dtypes(tmp_path):
             assert f[f"scans/{name}"].shape == (m,) + spec and f[f"scans/{name}"].dtype == dtype
         assert f.attrs["format"] == D.FORMAT and json.loads(f.attrs["config"])["scene"] == "street"
         assert f.attrs["seed"] == SEED and f.attrs["shard"] == "0/1"
-    # every key of the layout table in the module doc exists, and nothing undocumented
-    documented = {m.group(1) for m in re.finditer(r"^``([a-z_/]+)``\s+\([NSM]\b", D.__doc__, re.M)}
+    # every key of the layout table in the schema doc exists, and nothing undocumented
+    documented = {m.group(1) for m in re.finditer(r"^``([a-z_/]+)``\s+\([NSM]\b", schema.__doc__, re.M)}
     with h5py.File(out, "r") as f:
         stored = set()
         f.visititems(lambda name, obj: stored.add(name) if isinstance(obj, h5py.Dataset) else None)
@@ -122,7 +123,7 @@ def test_round_trip_of_every_array_and_metadata(tmp_path):
     with open_dataset(out) as ds:
         assert [s.index for s in ds.sequences] == list(range(5))
         assert len(ds) == sum(s.length for s in ds.sequences)
-        assert ds.config == json.loads(json.dumps(D._jsonable(CONFIG)))
+        assert ds.config == json.loads(json.dumps(schema._jsonable(CONFIG)))
         for pos, s in enumerate(ds.sequences):
             info, frames, sweeps = synthetic_sequence(SEED, s.index, scans=True)
             assert (s.scene, s.sensor, s.motion, s.fps, s.seed) == \
@@ -217,7 +218,7 @@ def test_temp_of_a_killed_finalize_is_removed_by_the_next_writer(tmp_path):
 
 def _child_main(path: str, block_at: int) -> None:
     """Run in a subprocess: write sequences 0..4 and block inside the commit of block_at."""
-    real_write = D._write_file
+    real_write = writer._write_file
 
     def write_file(tmp, *args, **kw):
         real_write(tmp, *args, **kw)
@@ -227,7 +228,7 @@ def _child_main(path: str, block_at: int) -> None:
             time.sleep(600)  # the parent SIGKILLs us here, the part still under its temp name
         print("wrote", tmp, flush=True)
 
-    D._write_file = write_file
+    writer._write_file = write_file
     write_run(path, scans=True)
 
 

@@ -191,8 +191,8 @@ TINY = ["--sequences", "3", "--frames", "2", "--points", "32", "--motions", "wal
 def _disk_full_at(monkeypatch, when):
     """Make the dataset writer's HDF5 writes fail as h5py does on a full disk, at the write
     ``when(tmp_path, count)`` picks."""
-    import simlidar.dataset as D
-    real, count = D._write_file, [0]
+    import simlidar.dataset.writer as W
+    real, count = W._write_file, [0]
 
     def write(tmp, *args, **kw):
         count[0] += 1
@@ -200,7 +200,7 @@ def _disk_full_at(monkeypatch, when):
             raise OSError("Can't write data (file write failed: time = now, filename = '%s', errno = 28, "
                           "error message = 'No space left on device')" % tmp)
         return real(tmp, *args, **kw)
-    monkeypatch.setattr(D, "_write_file", write)
+    monkeypatch.setattr(W, "_write_file", write)
 
 
 @pytest.mark.slow

@@ -1,0 +1,137 @@
+"""Point clouds to PLY and PCD files, labels as extra per-point fields (``simlidar.export``
+re-exports this module).
+
+For CloudCompare (scalar fields) and Open3D (``o3d.t.io.read_point_cloud`` keeps the extra
+fields as attributes; the legacy reader keeps x, y, z). Files are written atomically (temp file
+in the same folder, then ``os.replace``). ``plyfile`` writes the PLY files and ``pypcd4`` the
+PCD files; this module checks the arrays, picks the types and names the files.
+
+PLY: ``format binary_little_endian 1.0`` (or ``ascii 1.0``), one ``element vertex M`` with
+``property float x/y/z`` then one property per field, typed from the array's dtype
+(float32 -> float, float64 -> double, int8 -> char, uint8 -> uchar, int16 -> short,
+uint16 -> ushort, int32 -> int, uint32 -> uint; bool is written as uchar).
+
+PCD: version 0.7, ``FIELDS x y z <fields>``, ``SIZE``/``TYPE`` from the dtype (F, I, U),
+``COUNT 1``, ``WIDTH M``, ``HEIGHT 1``, ``VIEWPOINT 0 0 0 1 0 0 0``, ``POINTS M``,
+``DATA binary`` (little-endian, packed rows) or ``DATA ascii``.
+
+``export_sequence`` writes one file per frame of a dataset sequence: the crop
+(``point_clouds`` with ``body_label``, ``body_part``; a hidden frame gives an empty cloud) or the
+full sweep (``scans/*``: intensity, ring, time_offset, instance, semantic, part, range).
+Names: ``<out>/seq<index:06d>_frame<frame:06d>.<ply|pcd>``.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from simlidar.atomic import atomic_path
+from simlidar.dataset.reader import Dataset, open_dataset
+
+
+# dtype -> (PLY type, PCD TYPE letter); bool is stored as one unsigned byte
+_TYPES = {
+    np.dtype(np.float32): ("float", "F"), np.dtype(np.float64): ("double", "F"),
+    np.dtype(np.int8): ("char", "I"), np.dtype(np.uint8): ("uchar", "U"),
+    np.dtype(np.int16): ("short", "I"), np.dtype(np.uint16): ("ushort", "U"),
+    np.dtype(np.int32): ("int", "I"), np.dtype(np.uint32): ("uint", "U"),
+}
+
+
+def _columns(path, points, fields) -> list[tuple[str, np.ndarray]]:
+    """[(name, (M,) little-endian array)] for x, y, z and the fields, checked."""
+    pts = np.asarray(points)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"{path}: points have shape {pts.shape}, expected (M, 3)")
+    if pts.dtype not in (np.float32, np.float64):
+        pts = pts.astype(np.float32)
+    cols = [("x", pts[:, 0]), ("y", pts[:, 1]), ("z", pts[:, 2])]
+    for name, value in (fields or {}).items():
+        a = np.asarray(value)
+        if a.dtype == np.bool_:
+            a = a.astype(np.uint8)
+        if not name.isidentifier() or name in ("x", "y", "z"):
+            raise ValueError(f"{path}: field name {name!r}, expected an identifier other than x/y/z")
+        if a.shape != (len(pts),):
+            raise ValueError(f"{path}: field {name!r} has shape {a.shape}, expected ({len(pts)},)")
+        if a.dtype.newbyteorder("=") not in _TYPES:
+            raise ValueError(f"{path}: field {name!r} has dtype {a.dtype}, expected one of "
+                             f"{sorted(str(t) for t in _TYPES)}")
+        cols.append((name, a))
+    return [(n, np.ascontiguousarray(c, dtype=c.dtype.newbyteorder("<"))) for n, c in cols]
+
+
+def _records(cols) -> np.ndarray:
+    """The packed rows (M,) of a structured little-endian dtype."""
+    rec = np.empty(len(cols[0][1]), dtype=[(n, c.dtype) for n, c in cols])
+    for n, c in cols:
+        rec[n] = c
+    return rec
+
+
+def write_ply(path: str | os.PathLike, points: np.ndarray,
+              fields: Mapping[str, np.ndarray] | None = None, *, binary: bool = True) -> Path:
+    """Write points (M, 3) metres and per-point fields {name: (M,)} as PLY; returns the path."""
+    from plyfile import PlyData, PlyElement
+    path = Path(path)
+    rec = _records(_columns(path, points, fields))
+    ply = PlyData([PlyElement.describe(rec, "vertex")], text=not binary, byte_order="<",
+                  comments=["simlidar export"])
+    with atomic_path(path) as tmp:
+        ply.write(str(tmp))
+    return path
+
+
+def write_pcd(path: str | os.PathLike, points: np.ndarray,
+              fields: Mapping[str, np.ndarray] | None = None, *, binary: bool = True) -> Path:
+    """Write points (M, 3) metres and per-point fields {name: (M,)} as PCD v0.7; returns the path."""
+    from pypcd4 import Encoding, PointCloud
+    path = Path(path)
+    cols = _columns(path, points, fields)
+    cloud = PointCloud.from_points([c for _, c in cols], [n for n, _ in cols], [c.dtype for _, c in cols])
+    with atomic_path(path) as tmp:
+        cloud.save(tmp, encoding=Encoding.BINARY if binary else Encoding.ASCII)
+    return path
+
+
+def export_sequence(dataset, k: int, out_dir: str | os.PathLike, *, fmt: str = "ply",
+                    source: str = "crop", binary: bool = True) -> list[Path]:
+    """Write every frame of sequence k (file order, as ``Dataset.sequence``) of an open
+    ``simlidar.dataset.Dataset`` (or a path) to ``out_dir``; returns the files in frame order.
+
+    fmt : "ply" or "pcd"; source : "crop" or "scan" (needs full sweeps in the file).
+    Crop fields: body_label (uint8), body_part (int8); a hidden frame (points_num 0) gives an
+    empty cloud, not the placeholder. Sweep fields: intensity, range, time_offset (float32),
+    ring, semantic, part (int16), instance (int32).
+    """
+    if fmt not in ("ply", "pcd"):
+        raise ValueError(f"fmt: got {fmt!r}, expected 'ply' or 'pcd'")
+    if source not in ("crop", "scan"):
+        raise ValueError(f"source: got {source!r}, expected 'crop' or 'scan'")
+    if not isinstance(dataset, Dataset):
+        with open_dataset(dataset) as ds:
+            return export_sequence(ds, k, out_dir, fmt=fmt, source=source, binary=binary)
+    if not -len(dataset.sequences) <= int(k) < len(dataset.sequences):
+        raise IndexError(f"{dataset.path}: sequence {k} out of range for "
+                         f"{len(dataset.sequences)} sequences")
+    info = dataset.sequences[k]
+    writer = write_ply if fmt == "ply" else write_pcd
+    seq = dataset.sequence(k) if source == "crop" else None
+    out = []
+    for j in range(info.length):
+        i = info.start + j
+        name = Path(out_dir) / f"seq{info.index:06d}_frame{j:06d}.{fmt}"
+        if source == "crop":
+            keep = slice(None) if seq["points_num"][j] > 0 else slice(0, 0)
+            points = seq["point_clouds"][j][keep]
+            fields = {"body_label": seq["body_label"][j][keep], "body_part": seq["body_part"][j][keep]}
+        else:
+            sweep = dataset.full_scan(i)
+            points = sweep.pop("points")
+            fields = {key: sweep[key] for key in
+                      ("intensity", "ring", "instance", "semantic", "part", "range", "time_offset")}
+        out.append(writer(name, points, fields, binary=binary))
+    return out

@@ -325,7 +325,7 @@ class Generator:
     def _subject_motion(self, rng: np.random.Generator, betas, duration: float):
         """The subject's motion, placed in the scene, and its action name."""
         from simlidar import motions
-        from simlidar.motion import Motion
+        from simlidar.motions import Motion
         from simlidar.scenario import on_ground, pelvis_rest
 
         names = [n for n, _ in self.config.motions]

@@ -34,7 +34,7 @@ import numpy as np
 
 from simlidar import rotations as rot
 from simlidar.effects import EFFECTS_PRESETS
-from simlidar.motion import Motion
+from simlidar.motions.record import Motion
 
 if TYPE_CHECKING:
     from simlidar.body import Body

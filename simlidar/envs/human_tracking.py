@@ -497,7 +497,7 @@ class HumanTrackingEnv(gym.Env):
         ground under the pelvis (``simlidar.scenario.on_ground``), as the generator places them.
         """
         from simlidar import motions as motion_library
-        from simlidar.motion import Motion
+        from simlidar.motions import Motion
         from simlidar import scenario
 
         name = self.motions[int(rng.integers(len(self.motions)))]

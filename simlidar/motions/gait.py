@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from simlidar import rotations as rot
-from simlidar.motion import Motion
+from simlidar.motions.record import Motion
 from simlidar.motions import upper
 from simlidar.motions.rig import BALL_PT, LEFT, RIGHT, Rig
 from simlidar.motions.solver import Plan, facing, left_of, solve

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from simlidar import rotations as rot
-from simlidar.motion import Motion
+from simlidar.motions.record import Motion
 from simlidar.motions import upper
 from simlidar.motions.solver import left_of
 from simlidar.motions.standing import _finish, keyframes, stand

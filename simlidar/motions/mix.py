@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 
 from simlidar import rotations as rot
-from simlidar.motion import Motion
+from simlidar.motions.actions import DEFAULT_DURATION, LOCOMOTION, plan
+from simlidar.motions.record import Motion
 from simlidar.motions.rig import Rig
 from simlidar.motions.steps import smoothstep
 
@@ -28,9 +29,7 @@ def heading_of(pose0: np.ndarray) -> float:
 
 def mix(rig: Rig, rng: np.random.Generator, *, fps: float, duration: float, amplitude: float, handedness: str,
         heading: float, start: np.ndarray) -> Motion:
-    """A random sequence of actions lasting `duration` seconds (parameters as in `motions.make`)."""
-    from simlidar.motions import DEFAULT_DURATION, LOCOMOTION, make
-
+    """A random sequence of actions lasting `duration` seconds (parameters as in `motions.make`, checked there)."""
     names = list(_CHOICES)
     p = np.array([_CHOICES[n] for n in names])
     p /= p.sum()
@@ -43,13 +42,13 @@ def mix(rig: Rig, rng: np.random.Generator, *, fps: float, duration: float, ampl
             continue
         seg_dur = rng.uniform(2.5, 4.0) if name in LOCOMOTION or name == "idle" else DEFAULT_DURATION.get(name, 4.0)
         if pose is None:
-            seg = make(name, rng, fps=fps, duration=seg_dur, amplitude=amplitude, handedness=handedness,
-                       heading=heading, start=start, rig=rig)
+            seg = plan(name, rig, rng, fps=fps, duration=float(seg_dur), speed=None, amplitude=amplitude,
+                       handedness=handedness, heading=heading, start=start)
             pose, trans = seg.pose.copy(), seg.trans.copy()
         else:
             pelvis_end = trans[-1] + rig.rest_joints[0]     # smplx: pelvis = J0 + trans
-            seg = make(name, rng, fps=fps, duration=seg_dur, amplitude=amplitude, handedness=handedness,
-                       heading=heading_of(pose[-1, 0]), start=pelvis_end[:2], rig=rig)
+            seg = plan(name, rig, rng, fps=fps, duration=float(seg_dur), speed=None, amplitude=amplitude,
+                       handedness=handedness, heading=heading_of(pose[-1, 0]), start=pelvis_end[:2])
             nb = max(2, int(round(rng.uniform(0.3, 0.5) * fps)))
             w = smoothstep(np.arange(1, nb + 1) / nb)
             new_pose, new_trans = seg.pose[1:].copy(), seg.trans[1:].copy()

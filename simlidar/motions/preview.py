@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from simlidar.atomic import atomic_path
-from simlidar.motion import Motion
+from simlidar.motions.record import Motion
 from simlidar.skeleton import PARENTS
 
 _LIGHT = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])

@@ -22,7 +22,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 
 from simlidar import rotations as rot
-from simlidar.motion import Motion
+from simlidar.motions.record import Motion
 from simlidar.motions.rig import ANKLE, BALL_PT, HIP, KNEE, LEFT, RIGHT, TOE, Rig
 from simlidar.skeleton import NUM_JOINTS
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from simlidar import rotations as rot
-from simlidar.motion import Motion
+from simlidar.motions.record import Motion
 from simlidar.motions import upper
 from simlidar.motions.rig import ANKLE, BALL_PT, HIP, LEFT, RIGHT, Rig
 from simlidar.motions.solver import Plan, facing, left_of, solve

@@ -1,4 +1,4 @@
-"""simlidar.motion: the Motion record, resampling, files, AMASS import, the preview command."""
+"""simlidar.motion (now simlidar.motions.record, .amass, .cli): the Motion record, resampling, files, AMASS import, the preview command."""
 import subprocess
 import sys
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from simlidar import rotations as rot
-from simlidar.motion import Motion, load_amass, main
+from simlidar.motion import Motion, load_amass, main  # the kept import path (simlidar.motions.*)
 
 
 def _motion(T=31, fps=30.0, seed=0):
@@ -165,3 +165,16 @@ def test_cli_preview_png(tmp_path):
                         "--duration", "1", "--frames", "3", "--skeleton"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert out.stat().st_size > 1000 and str(out) in r.stdout
+
+
+def test_both_module_paths_run_the_same_command(tmp_path):
+    # the command's new home (simlidar/motions/__main__.py) and the kept one (simlidar/motion.py)
+    # answer bad input with the same single line, writing nothing
+    lines = []
+    for module in ("simlidar.motions", "simlidar.motion"):
+        r = subprocess.run([sys.executable, "-W", "error::RuntimeWarning", "-m", module, "preview", "dance",
+                            "--out", str(tmp_path / "x.png")], capture_output=True, text=True)
+        assert r.returncode == 2, r.stderr
+        lines.append(r.stderr.strip().splitlines())
+    assert lines[0] == lines[1] and len(lines[0]) == 1 and "dance" in lines[0][0]
+    assert list(tmp_path.iterdir()) == []

@@ -17,10 +17,7 @@ Two budgets: ``points`` gives every representation the same number ``M`` of cont
 Bezier chain's number of floats (``min(T, 3M)`` control points).
 
 Motions: the procedural library (``simlidar.motions``) through the body's forward
-kinematics, plus every AMASS ``.npz`` under ``--amass DIR``. When ``simlidar.motions`` or
-``simlidar.body`` cannot be imported, a fallback set of smooth synthetic joint trajectories
-stands in (sinusoidal limb swings about a skeleton walking in a straight line; see
-:func:`synthetic_joints`) and the results say so.
+kinematics, plus every AMASS ``.npz`` under ``--amass DIR``.
 
 Writes ``<out>/representation_error.csv``, ``table.md``, ``config.json``,
 ``example_trajectory.png`` (Fig. 2a) and ``boxplot.png`` (Fig. 2b)::
@@ -45,7 +42,10 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from bmlicap import bezier
+from simlidar import motions
 from simlidar.atomic import atomic_path
+from simlidar.body import load_body
+from simlidar.motions import load_amass
 from bmlicap.cli import check_out_dir, run_command
 from bmlicap.representations import REPRESENTATIONS
 
@@ -68,7 +68,6 @@ class Config:
     amass: str = ""  # folder of AMASS .npz files, searched recursively
     amass_limit: int = 0  # at most this many AMASS files (0: all)
     quick: bool = False
-    source: str = "auto"  # "auto" (procedural if importable, else synthetic), "procedural", "synthetic"
     out: str = "results/representation_error"
     representations: tuple[str, ...] = tuple(REPRESENTATIONS)
 
@@ -82,8 +81,6 @@ class Config:
         unknown = [r for r in self.representations if r not in REPRESENTATIONS]
         if unknown:
             raise ValueError(f"representations: {unknown} unknown, expected some of {sorted(REPRESENTATIONS)}")
-        if self.source not in ("auto", "procedural", "synthetic"):
-            raise ValueError(f"source: was {self.source!r}, expected 'auto', 'procedural' or 'synthetic'")
         if not self.amass_limit >= 0:
             raise ValueError(f"amass_limit (--amass-limit): was {self.amass_limit}, expected >= 0 (0: all files)")
         if self.amass and not Path(self.amass).is_dir():
@@ -93,45 +90,8 @@ class Config:
 
 # ----------------------------------------------------------------------------- motions
 
-def synthetic_joints(rng: np.random.Generator, fps: float, duration: float) -> np.ndarray:
-    """Fallback smooth joint trajectories ``(T, 24, 3)`` metres, z up (no body needed).
-
-    A fixed stick skeleton (standing, 1.7 m) walks along a random heading at 0.8-1.6 m/s
-    with a vertical bob at the step rate; every joint adds sinusoidal swings at the gait
-    frequency (1.6-2.2 Hz) and its second harmonic with amplitudes growing down the limbs.
-    Smooth and periodic-ish, like gait, but not a human motion: used only when
-    ``simlidar.motions`` is not importable.
-    """
-    from simlidar.skeleton import PARENTS
-
-    T = int(round(duration * fps)) + 1
-    t = np.arange(T) / fps
-    depth = np.zeros(24)
-    for j in range(1, 24):
-        depth[j] = depth[PARENTS[j]] + 1
-    rest = rng.normal(0, 0.12, size=(24, 3)) + np.array([0, 0, 1.0])
-    rest[:, 2] += np.where(np.isin(np.arange(24), [1, 2, 4, 5, 7, 8, 10, 11]), -0.5, 0.3) * depth / 4
-    speed = rng.uniform(0.8, 1.6)
-    heading = rng.uniform(0, 2 * np.pi)
-    f = rng.uniform(1.6, 2.2) / 2  # stride frequency (a step per foot)
-    root = np.zeros((T, 3))
-    root[:, 0] = speed * t * np.cos(heading)
-    root[:, 1] = speed * t * np.sin(heading)
-    root[:, 2] = 0.02 * np.sin(2 * np.pi * 2 * f * t)
-    amp = 0.03 * depth[:, None] * rng.uniform(0.5, 1.5, size=(24, 3))
-    phase = rng.uniform(0, 2 * np.pi, size=(24, 3))
-    swing = (amp * np.sin(2 * np.pi * f * t[:, None, None] + phase)
-             + 0.3 * amp * np.sin(4 * np.pi * f * t[:, None, None] + 2 * phase))
-    return rest[None] + root[:, None, :] + swing
-
-
 def _procedural_joints(cfg: Config, fps: float, rng: np.random.Generator) -> list[tuple[str, np.ndarray]]:
     """(name, joints (T, 24, 3)) for each procedural motion: the one door to the library."""
-    from simlidar import motions
-    from simlidar.body import load_body
-
-    if not (hasattr(motions, "ACTIONS") and hasattr(motions, "make")):
-        raise ImportError("simlidar.motions has no ACTIONS/make yet")
     body = load_body()
     names = cfg.actions or tuple(motions.ACTIONS)
     out = []
@@ -147,9 +107,6 @@ def _procedural_joints(cfg: Config, fps: float, rng: np.random.Generator) -> lis
 
 
 def _amass_joints(cfg: Config, fps: float) -> list[tuple[str, np.ndarray]]:
-    from simlidar.body import load_body
-    from simlidar.motion import load_amass
-
     files = sorted(Path(cfg.amass).rglob("*.npz"))
     if cfg.amass_limit:
         files = files[: cfg.amass_limit]
@@ -168,20 +125,9 @@ def _amass_joints(cfg: Config, fps: float) -> list[tuple[str, np.ndarray]]:
 
 
 def load_sequences(cfg: Config, fps: float) -> tuple[list[tuple[str, np.ndarray]], str]:
-    """All sequences at ``fps`` and the name of their source ("procedural", "synthetic")."""
+    """All sequences at ``fps`` and the name of their source ("procedural", "procedural+amass")."""
     rng = np.random.default_rng([cfg.seed, int(round(fps * 1000))])
-    try:
-        if cfg.source == "synthetic":
-            raise ImportError("--source synthetic")
-        seqs = _procedural_joints(cfg, fps, rng)
-        source = "procedural"
-    except ImportError as exc:
-        if cfg.source == "procedural":
-            raise ValueError(f"source: 'procedural' asked for, but {exc}") from None
-        print(f"  procedural motions not used ({exc}); using the synthetic fallback")
-        n = max(1, len(cfg.actions) or 8) * cfg.repeats
-        seqs = [(f"synthetic#{i}", synthetic_joints(rng, fps, cfg.duration)) for i in range(n)]
-        source = "synthetic"
+    seqs, source = _procedural_joints(cfg, fps, rng), "procedural"
     if cfg.amass:
         seqs += _amass_joints(cfg, fps)
         source += "+amass"
@@ -428,8 +374,6 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, help="seconds per procedural motion")
     p.add_argument("--repeats", type=int, default=None, help="procedural motions per action")
     p.add_argument("--actions", nargs="*", default=[], help="subset of simlidar.motions.ACTIONS")
-    p.add_argument("--source", default="auto", choices=("auto", "procedural", "synthetic"),
-                   help="motion source (auto: the procedural library when importable)")
     return p
 
 
@@ -441,7 +385,7 @@ def config_from_args(args: argparse.Namespace) -> Config:
         repeats=args.repeats if args.repeats is not None else (2 if quick else Config.repeats),
         actions=tuple(args.actions), amass=args.amass,
         amass_limit=args.amass_limit or (5 if quick and args.amass else 0),
-        quick=quick, source=args.source, out=args.out)
+        quick=quick, out=args.out)
 
 
 def main(argv: list[str] | None = None) -> int:

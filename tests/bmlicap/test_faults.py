@@ -309,7 +309,7 @@ def test_nonsense_options_are_one_line_and_create_nothing(tiny, tmp_path, capsys
                        (["--seed", "-1"], "--seed")):
         err = one_line(capsys, pretrain.main(["--data", str(tiny), "--out", str(out), "--quiet"] + argv))
         assert word in err
-    err = one_line(capsys, study.main(["--amass-limit", "-1", "--out", str(out), "--source", "synthetic"]))
+    err = one_line(capsys, study.main(["--amass-limit", "-1", "--out", str(out)]))
     assert "--amass-limit" in err
     err = one_line(capsys, infer.main(["--ckpt", "c.pt", "--input", str(tiny), "--out", str(out), "--seed", "-1"]))
     assert "--seed" in err
@@ -328,7 +328,7 @@ def test_unwritable_output_folders_are_one_line(straight, tiny, tmp_path, capsys
                         lambda: pretrain.main(["--data", str(tiny), "--out", str(o), "--quiet"]),
                         lambda: evaluate.main(["--ckpt", ckpt, "--data", str(tiny), "--out", str(o), "--quiet"]),
                         lambda: infer.main(["--ckpt", ckpt, "--input", str(tiny), "--out", str(o), "--quiet"]),
-                        lambda: study.main(["--out", str(o), "--source", "synthetic", "--quick"])):
+                        lambda: study.main(["--out", str(o), "--quick"])):
             assert "--out" in one_line(capsys, command())
     ro = tmp_path / "ro"
     ro.mkdir()

@@ -11,7 +11,7 @@ from studies import representation_error as study
 
 
 def small_config(tmp_path, **kw):
-    base = dict(fps=(10.0, 20.0), window=16, duration=3.2, repeats=1, source="synthetic",
+    base = dict(fps=(10.0, 20.0), window=16, duration=3.2, repeats=1, actions=("walk", "idle"),
                 out=str(tmp_path / "out"), quick=True)
     base.update(kw)
     return study.Config(**base)
@@ -43,15 +43,6 @@ def test_control_points():
     assert [study.control_points(r, 16) for r in study.RATIOS] == [16, 8, 4, 2, 2]
 
 
-def test_synthetic_fallback_is_smooth_and_seeded():
-    a = study.synthetic_joints(np.random.default_rng(1), 20.0, 2.0)
-    b = study.synthetic_joints(np.random.default_rng(1), 20.0, 2.0)
-    assert a.shape == (41, 24, 3)
-    np.testing.assert_array_equal(a, b)
-    # Smooth: second differences are far smaller than the motion itself.
-    assert np.abs(np.diff(a, 2, axis=0)).max() < 0.05 * np.ptp(a, axis=0).max()
-
-
 def test_study_end_to_end(tmp_path):
     res = study.run(small_config(tmp_path))
     out = tmp_path / "out"
@@ -63,8 +54,8 @@ def test_study_end_to_end(tmp_path):
     n_reps = len(study.REPRESENTATIONS)
     assert len(rows) == 2 * len(study.RATIOS) * 2 * n_reps
     cfg = json.loads((out / "config.json").read_text())
-    assert cfg["config"]["seed"] == 0 and cfg["source"] == "synthetic"
-    assert "synthetic" in (out / "table.md").read_text()
+    assert cfg["config"]["seed"] == 0 and cfg["source"] == "procedural"
+    assert cfg["config"]["actions"] == ["walk", "idle"] and "procedural" in (out / "table.md").read_text()
 
     def get(fps, ratio, budget, rep):
         (r,) = [r for r in rows if float(r["fps"]) == fps and r["ratio"] == ratio
@@ -80,24 +71,14 @@ def test_study_end_to_end(tmp_path):
         # Fewer control points, larger error (T=16: ratios 1/8 and 1/16 both give M=2).
         errs = [get(fps, r, "points", "bezier_tad") for r in study.RATIO_LABELS]
         assert all(a <= b + 1e-9 for a, b in zip(errs, errs[1:]))
-    assert res["counts"] == {10.0: 8 * 2, 20.0: 8 * 4}  # 8 synthetic motions of 3.2 s
-
-
-def test_study_on_procedural_motions(tmp_path):
-    motions = pytest.importorskip("simlidar.motions")
-    if not hasattr(motions, "ACTIONS"):
-        pytest.skip("simlidar.motions has no ACTIONS yet")
-    action = sorted(motions.ACTIONS)[0]
-    res = study.run(small_config(tmp_path, source="procedural", actions=(action,), fps=(10.0,)))
-    assert res["source"] == "procedural"
-    assert res["counts"][10.0] >= 2
+    assert res["counts"] == {10.0: 2 * 2, 20.0: 2 * 4}  # 2 procedural motions of 3.2 s
 
 
 def test_cli_bad_input_one_line_exit_2(tmp_path, capsys):
-    code = study.main(["--window", "8", "--source", "synthetic", "--out", str(tmp_path / "x")])
+    code = study.main(["--window", "8", "--out", str(tmp_path / "x")])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and err[0].startswith("error: window: was 8")
-    code = study.main(["--amass", str(tmp_path / "missing"), "--source", "synthetic"])
+    code = study.main(["--amass", str(tmp_path / "missing")])
     assert code == 2 and "amass" in capsys.readouterr().err
 
 
@@ -116,7 +97,7 @@ def test_study_reads_amass_folders_in_both_key_layouts(tmp_path):
     np.savez(folder / "b_split.npz", root_orient=pose[:, :3], pose_body=pose[:, 3:66],
              pose_hand=np.zeros((T, 90)), trans=trans, betas=np.zeros(16), mocap_frame_rate=fps)
     np.savez(folder / "shape.npz", betas=np.zeros(16))  # not a motion: skipped
-    res = study.run(small_config(tmp_path, fps=(10.0,), amass=str(tmp_path / "amass")))
-    assert res["source"] == "synthetic+amass"
-    # 8 synthetic motions of 3.2 s (2 windows each) plus 2 AMASS files of 4 s (2 windows each).
-    assert res["counts"][10.0] == 8 * 2 + 2 * 2
+    res = study.run(small_config(tmp_path, fps=(10.0,), actions=("walk",), amass=str(tmp_path / "amass")))
+    assert res["source"] == "procedural+amass"
+    # 1 procedural motion of 3.2 s (2 windows) plus 2 AMASS files of 4 s (2 windows each).
+    assert res["counts"][10.0] == 1 * 2 + 2 * 2

@@ -199,7 +199,7 @@ def test_parse_levels_and_models():
 # ----------------------------------------------------------------------------- command lines
 
 def test_representation_error_runs_as_a_script(tmp_path):
-    r = run_script("representation_error.py", "--window", "8", "--source", "synthetic", "--out", str(tmp_path / "o"))
+    r = run_script("representation_error.py", "--window", "8", "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [r.stderr.strip()]
     assert r.stderr.startswith("error: window: was 8") and not (tmp_path / "o").exists()
 

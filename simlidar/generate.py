@@ -1,7 +1,7 @@
 """Generate labelled LiDAR scan sequences of moving people: ``python -m simlidar.generate``.
 
     python -m simlidar.generate --scene street                 # the default job -> data/street/
-    python -m simlidar.generate --scene crowd --sequences 100 --frames 64 --noise heavy \
+    python -m simlidar.generate --scene crowd --sequences 100 --frames 64 --noise heavy \\
         --motions walk:2,run,mix --speed 1.0,4.0 --distance 6,25 --shard 3/8 --out data/crowd
 
 Each sequence k draws everything (subject shape, motion, speed, position, heading, which

@@ -184,8 +184,8 @@ class HumanTrackingEnv(gym.Env):
     On a shared 2-core machine (torch on one thread) a step of the defaults takes about 50 ms:
     posing and building the subject's mesh, casting its few thousand rays, its visible share
     (4096 probe rays) and the crop. Every other person is posed each sweep (``occluders=1`` on
-    the street: about 60 ms). ``effects="realistic"`` splits a sweep into 8 sectors; a Livox
-    pattern covers its whole window in every sector, so the subject is built 8 times (about
+    the street: about 60 ms). ``effects="realistic"`` splits a sweep into 9 sectors; a Livox
+    pattern covers its whole window in every sector, so the subject is built 9 times (about
     250 ms); ``distortion_sectors=1`` keeps the rest of the preset at about 50 ms.
 
     ## Rendering

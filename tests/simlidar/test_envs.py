@@ -230,3 +230,11 @@ def test_torch_threads_reach_the_capture():
     env._capture._capture = spy
     env.step([0.0, 0.0])
     assert seen == [2] and torch.get_num_threads() == before
+
+
+def test_the_docs_sector_count_is_the_realistic_presets():
+    import re
+
+    from simlidar.effects import effects_preset
+    said = {int(n) for n in re.findall(r"(\d+) sectors", HumanTrackingEnv.__doc__)}
+    assert said == {effects_preset("realistic").distortion.n_sectors}  # 9, once documented as 8

@@ -299,3 +299,11 @@ def test_a_worker_run_in_process_leaves_torch_threads_alone(tmp_path):
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
+
+
+def test_docstring_examples_are_shell_lines():
+    # a bare backslash at a line's end once joined two example lines into one in the rendered doc
+    import simlidar.generate as G
+    lines = G.__doc__.splitlines()
+    i = next(k for k, line in enumerate(lines) if "--noise heavy" in line)
+    assert lines[i].endswith(" \\") and lines[i + 1].strip().startswith("--motions")

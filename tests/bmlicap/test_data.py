@@ -289,7 +289,7 @@ def test_window_config_rejects_bad_values():
 def test_read_many_keeps_names_unique_across_generate_folders(tmp_path):
     # every simlidar.generate output is a dataset.h5: without this, two folders' sequence 0 shared a
     # name and evaluate stitched their windows into one sequence
-    from test_train import write_tiny_dataset
+    from tiny_data import write_tiny_dataset
     bdata = data
     paths = []
     for scene in ("street", "crowd"):

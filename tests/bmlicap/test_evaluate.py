@@ -7,7 +7,7 @@ import torch
 
 from bmlicap import evaluate, metrics, train
 from bmlicap.baselines import mean_pose, trivial_joints
-from test_train import TINY, write_tiny_dataset
+from tiny_data import TINY, write_tiny_dataset
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,7 @@ from bmlicap import evaluate, infer, pretrain, train
 from bmlicap.checkpoint import save_checkpoint
 from bmlicap.cli import check_out_dir, sweep_temporaries
 from studies import representation_error as study
-from test_train import TINY, write_tiny_dataset
+from tiny_data import TINY, write_tiny_dataset
 
 ENV = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONUNBUFFERED="1")
 

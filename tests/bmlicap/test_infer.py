@@ -7,7 +7,7 @@ from bmlicap import infer, train
 from bmlicap.baselines import LiDARCap, make_config
 from bmlicap.pointcloud_io import PointCloudFormatError, read_points
 from simlidar.export import write_pcd, write_ply
-from test_train import TINY, write_tiny_dataset
+from tiny_data import TINY, write_tiny_dataset
 
 
 # ----------------------------------------------------------------------------- reader

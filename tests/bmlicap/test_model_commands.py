@@ -11,7 +11,7 @@ import torch
 from bmlicap import evaluate, infer, train
 from bmlicap.configs import from_dict
 from bmlicap.model import BMLiCap, make_config
-from test_train import write_tiny_dataset
+from tiny_data import write_tiny_dataset
 
 # 8-frame windows, a two-level schedule spanning them, and a one-layer TMT: seconds, not minutes
 TINY = ["--model", "bmlicap", "--set", "window.frames=8", "--set", "net.frames=8", "--set", "net.schedule=[4,8]",

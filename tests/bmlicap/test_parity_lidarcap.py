@@ -214,7 +214,7 @@ def test_evaluate_command_on_a_lidarcap_file(tmp_path, rng, body):
     import sys
 
     from bmlicap import train
-    from test_train import TINY, write_tiny_dataset
+    from tiny_data import TINY, write_tiny_dataset
 
     tiny = write_tiny_dataset(tmp_path / "tiny.h5", sequences=2, frames=8)
     assert train.main(["--data", str(tiny), "--out", str(tmp_path / "run"), "--epochs", "1", "--quiet"] + TINY) == 0

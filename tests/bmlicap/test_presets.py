@@ -13,7 +13,7 @@ import yaml
 from bmlicap import data, train
 from bmlicap.baselines import make_config
 from bmlicap.configs import to_dict
-from test_train import write_tiny_dataset
+from tiny_data import write_tiny_dataset
 
 
 def test_lidarcap_preset_is_lidarcaps_protocol():

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from bmlicap import pretrain, train
-from test_train import TINY, write_tiny_dataset
+from tiny_data import TINY, write_tiny_dataset
 
 
 @pytest.fixture(scope="module")

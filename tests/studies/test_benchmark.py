@@ -8,10 +8,9 @@ import sys
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "tests" / "bmlicap"))  # the tiny-file writer of the training tests
-from test_train import write_tiny_dataset  # noqa: E402
+from tiny_data import write_tiny_dataset
 
-from studies import benchmark  # noqa: E402
+from studies import benchmark
 
 
 def test_plan_covers_the_tables_and_select_picks_subsets():

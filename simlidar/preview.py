@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from simlidar import rotations as rot
 from simlidar.atomic import atomic_path
 from simlidar.labels import Semantic
 from simlidar.skeleton import PARENTS
@@ -119,6 +120,57 @@ def draw_frame(fig, sweep: dict | None, crop: dict, title: str = ""):
     if title:
         fig.suptitle(title, fontsize=9)
     return fig
+
+
+def draw_tracking(scan, crop, *, obstacles: np.ndarray, base, trail: np.ndarray, title: str,
+                  frame_title: str) -> np.ndarray:
+    """The tracking env's picture, (H, W, 3) uint8: a 20 m bird's-eye view of the world around the
+    base (the obstacles, the sweep with the subject in red, its path so far and skeleton, the base
+    as a triangle along its heading), then ``draw_frame``'s views in the sensor frame.
+
+    scan : a ``simlidar.capture.Scan`` (people[0] is the subject); crop : its ``simlidar.crop`` crop
+    obstacles : (K, 3, 2) world xy triangles, metres; base : (x, y, yaw) metres, radians
+    trail : (L, 2) the subject's world xy so far; title, frame_title : the two panels' titles
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.collections import PolyCollection
+    from matplotlib.figure import Figure
+
+    truth = scan.people[0]
+    fig = Figure(figsize=(18.0, 4.4), dpi=80)
+    FigureCanvasAgg(fig)
+    left, right = fig.subfigures(1, 2, width_ratios=[1.05, 4.0])
+    ax = left.subplots()
+    r, o = scan.sensor_rotation, scan.sensor_origin
+    half = 10.0
+    c = np.array([base[0], base[1]])
+    near = np.all(np.abs(obstacles.mean(1) - c) < 3 * half, axis=1)
+    ax.add_collection(PolyCollection(obstacles[near], facecolors="#c9bfae", edgecolors="none"))
+    world = scan.points @ r.T + o  # sensor -> world
+    sub = scan.instance == 1
+    ax.scatter(world[~sub, 0], world[~sub, 1], s=2, c="#777777", linewidths=0)
+    ax.scatter(world[sub, 0], world[sub, 1], s=3, c=SUBJECT_COLOUR, linewidths=0)
+    ax.plot(trail[:, 0], trail[:, 1], "-", color=SUBJECT_COLOUR, lw=1, alpha=0.6)
+    joints_w = truth.joints @ r.T + o
+    for j, p in enumerate(PARENTS):
+        if p >= 0:
+            ax.plot(joints_w[[j, p], 0], joints_w[[j, p], 1], "k-", lw=1)
+    yaw = base[2]
+    shape = np.array([[0.45, 0.0], [-0.3, 0.25], [-0.3, -0.25]]) @ rot.rot_z(yaw)[:2, :2].T + c
+    ax.fill(shape[:, 0], shape[:, 1], color="#1f77b4")
+    ax.plot([c[0], c[0] + 2 * np.cos(yaw)], [c[1], c[1] + 2 * np.sin(yaw)], "-", color="#1f77b4", lw=1)
+    ax.set_xlim(c[0] - half, c[0] + half)
+    ax.set_ylim(c[1] - half, c[1] + half)
+    ax.set_aspect("equal")
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    sweep = {"points": scan.points, "semantic": scan.semantic, "instance": scan.instance}
+    crop_d = {"point_clouds": crop.points, "body_label": crop.body_label, "body_part": crop.body_part,
+              "points_num": crop.points_num, "joints": truth.joints}
+    draw_frame(right, sweep, crop_d, frame_title)
+    fig.canvas.draw()
+    return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
 
 
 def _frame_crop(ds, row: int) -> dict:

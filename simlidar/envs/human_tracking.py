@@ -14,7 +14,7 @@ from gymnasium import spaces
 from simlidar import rotations as rot
 from simlidar.labels import Semantic
 from simlidar.raycast import cast
-from simlidar.skeleton import NUM_JOINTS, PARENTS
+from simlidar.skeleton import NUM_JOINTS
 
 # Motions the subject may be given: the procedural library's locomotion that carries a
 # person through the scene (a standing gesture would make following trivial).
@@ -591,52 +591,14 @@ class HumanTrackingEnv(gym.Env):
         return None
 
     def _render_rgb(self) -> np.ndarray:
-        """(H, W, 3) uint8: a world bird's-eye view, then ``simlidar.preview.draw_frame``."""
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.collections import PolyCollection
-        from matplotlib.figure import Figure
+        """(H, W, 3) uint8: ``simlidar.preview.draw_tracking`` of the last sweep."""
+        from simlidar.preview import draw_tracking
 
-        from simlidar.preview import SUBJECT_COLOUR, draw_frame
-
-        scan, crop, truth = self._scan, self._crop, self._scan.people[0]
-        fig = Figure(figsize=(18.0, 4.4), dpi=80)
-        FigureCanvasAgg(fig)
-        left, right = fig.subfigures(1, 2, width_ratios=[1.05, 4.0])
-        ax = left.subplots()
-        r, o = scan.sensor_rotation, scan.sensor_origin
-        half = 10.0
-        c = np.array([self._base.x, self._base.y])
-        tri = self._obstacles_T32
-        near = np.all(np.abs(tri.mean(1) - c) < 3 * half, axis=1)
-        ax.add_collection(PolyCollection(tri[near], facecolors="#c9bfae", edgecolors="none"))
-        world = scan.points @ r.T + o  # sensor -> world
-        sub = scan.instance == 1
-        ax.scatter(world[~sub, 0], world[~sub, 1], s=2, c="#777777", linewidths=0)
-        ax.scatter(world[sub, 0], world[sub, 1], s=3, c=SUBJECT_COLOUR, linewidths=0)
-        trail = np.array(self._trail)
-        ax.plot(trail[:, 0], trail[:, 1], "-", color=SUBJECT_COLOUR, lw=1, alpha=0.6)
-        joints_w = truth.joints @ r.T + o
-        for j, p in enumerate(PARENTS):
-            if p >= 0:
-                ax.plot(joints_w[[j, p], 0], joints_w[[j, p], 1], "k-", lw=1)
-        # The base: a triangle pointing along its heading, and the sensor's forward axis.
-        yaw = self._base.yaw
-        shape = np.array([[0.45, 0.0], [-0.3, 0.25], [-0.3, -0.25]]) @ rot.rot_z(yaw)[:2, :2].T + c
-        ax.fill(shape[:, 0], shape[:, 1], color="#1f77b4")
-        ax.plot([c[0], c[0] + 2 * np.cos(yaw)], [c[1], c[1] + 2 * np.sin(yaw)], "-", color="#1f77b4", lw=1)
-        ax.set_xlim(c[0] - half, c[0] + half)
-        ax.set_ylim(c[1] - half, c[1] + half)
-        ax.set_aspect("equal")
-        ax.set_title(f"world from above, t = {self._time:.1f} s, step {self._steps}", fontsize=9)
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
-        sweep = {"points": scan.points, "semantic": scan.semantic, "instance": scan.instance}
-        crop_d = {"point_clouds": crop.points, "body_label": crop.body_label, "body_part": crop.body_part,
-                  "points_num": crop.points_num, "joints": truth.joints}
-        draw_frame(right, sweep, crop_d, f"{self.scene.name}, {self.sensor.name}, {self._motion_name}: "
-                                          f"sensor frame (rays cast at the subject only)")
-        fig.canvas.draw()
-        return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+        return draw_tracking(self._scan, self._crop, obstacles=self._obstacles_T32,
+                             base=(self._base.x, self._base.y, self._base.yaw), trail=np.array(self._trail),
+                             title=f"world from above, t = {self._time:.1f} s, step {self._steps}",
+                             frame_title=f"{self.scene.name}, {self.sensor.name}, {self._motion_name}: "
+                                         f"sensor frame (rays cast at the subject only)")
 
     def close(self):
         self._capture = None

@@ -12,13 +12,13 @@ import numpy as np
 from gymnasium import spaces
 
 from simlidar import rotations as rot
+from simlidar.envs.config import TrackingConfig
 from simlidar.labels import Semantic
 from simlidar.raycast import cast
 from simlidar.skeleton import NUM_JOINTS
 
 # Motions the subject may be given: the procedural library's locomotion that carries a
 # person through the scene (a standing gesture would make following trivial).
-DEFAULT_MOTIONS = ("walk", "jog", "walk_curve")
 # The subject is planned at this frame rate, whatever the sensor's: the gait solver's rate.
 _MOTION_FPS = 30.0
 # Extra motion planned past the episode's last sweep (s), so the subject never freezes.
@@ -154,6 +154,9 @@ class HumanTrackingEnv(gym.Env):
 
     ## Arguments
 
+    Keyword arguments only; all but ``render_mode`` are the fields of
+    ``simlidar.envs.config.TrackingConfig`` (``env.unwrapped.config``), checked before anything is loaded.
+
     | argument | default | meaning |
     |---|---|---|
     | ``scene`` | ``"street"`` | street, lab, crowd, slope (``simlidar.scene.load_scene``) |
@@ -211,57 +214,17 @@ class HumanTrackingEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array", "rerun"], "render_fps": 10}
 
-    def __init__(self, scene: str = "street", sensor: str = "livox-avia", effects: str = "clean",
-                 distortion_sectors: int | None = None, points: int = 256, sampling: str = "random",
-                 motions=DEFAULT_MOTIONS, occluders: float = 0.0, max_steps: int = 200, lost_steps: int = 10,
-                 v_max: float = 3.0, w_max: float = 2.0, effort_weight: float = 0.05,
-                 visibility_threshold: float = 0.1, min_part_returns: int = 1, mount_height: float = 1.2,
-                 start_distance=(3.0, 6.0), base_radius: float = 0.3, max_step_height: float = 0.2,
-                 smpl: str | None = None, threads: int = 1, torch_threads: int | None = 1,
-                 render_mode: str | None = None):
-        from simlidar import motions as motion_library
+    def __init__(self, render_mode: str | None = None, **options):
+        """``options``: the keyword arguments of the table above (``TrackingConfig``'s fields),
+        checked before anything is loaded; ``self.config`` keeps them."""
         from simlidar.body import load_body
-        from simlidar.crop import SAMPLING
-        from simlidar.scenario import EFFECTS_PRESETS, effects_config
+        from simlidar.scenario import effects_config
         from simlidar.scene import load_scene
         from simlidar.sensors import get_sensor
 
-        def bad(name, value, expected):
-            raise ValueError(f"{name} is {value!r}, expected {expected}")
-
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            bad("render_mode", render_mode, f"None or one of {self.metadata['render_modes']}")
-        if effects not in EFFECTS_PRESETS:
-            bad("effects", effects, f"one of {', '.join(map(repr, EFFECTS_PRESETS))}")
-        if sampling not in SAMPLING:
-            bad("sampling", sampling, f"one of {SAMPLING}")
-        motions = (motions,) if isinstance(motions, str) else tuple(motions)
-        if not motions or any(m not in motion_library.ACTIONS for m in motions):
-            bad("motions", motions, f"names from {', '.join(motion_library.ACTIONS)}")
-        for name, value in (("points", points), ("max_steps", max_steps), ("lost_steps", lost_steps),
-                            ("threads", threads)):
-            if int(value) != value or value < 1:
-                bad(name, value, "an integer >= 1")
-        if int(min_part_returns) != min_part_returns or min_part_returns < 0:
-            bad("min_part_returns", min_part_returns, "an integer >= 0")
-        if distortion_sectors is not None and (int(distortion_sectors) != distortion_sectors or distortion_sectors < 1):
-            bad("distortion_sectors", distortion_sectors, "None or an integer >= 1")
-        if torch_threads is not None and (int(torch_threads) != torch_threads or torch_threads < 1):
-            bad("torch_threads", torch_threads, "None or an integer >= 1")
-        for name, value in (("v_max", v_max), ("w_max", w_max), ("mount_height", mount_height)):
-            if not (np.isfinite(value) and value > 0):
-                bad(name, value, "a finite number > 0")
-        for name, value in (("effort_weight", effort_weight), ("base_radius", base_radius),
-                            ("max_step_height", max_step_height)):
-            if not (np.isfinite(value) and value >= 0):
-                bad(name, value, "a finite number >= 0")
-        if not 0.0 <= visibility_threshold < 1.0:
-            bad("visibility_threshold", visibility_threshold, "in [0, 1)")
-        if not 0.0 <= occluders <= 1.0:
-            bad("occluders", occluders, "a share in [0, 1]")
-        start_distance = tuple(float(d) for d in start_distance)
-        if len(start_distance) != 2 or not 0 < start_distance[0] <= start_distance[1]:
-            bad("start_distance", start_distance, "(min, max) metres with 0 < min <= max")
+            raise ValueError(f"render_mode is {render_mode!r}, expected None or one of {self.metadata['render_modes']}")
+        cfg = self.config = TrackingConfig.from_options(options)
 
         self.render_mode = render_mode
         self.rerun = None
@@ -269,27 +232,27 @@ class HumanTrackingEnv(gym.Env):
             from simlidar.view import require_rerun
             self.rerun = require_rerun().RecordingStream("simlidar-human-tracking")
         self._rendered = 0
-        self.scene = load_scene(scene)
-        self.sensor = get_sensor(sensor)
-        self.body = load_body(smpl)
-        self.effects = effects_config(effects, distortion_sectors)
-        self.effects_name = effects
-        self.size = int(points)
-        self.sampling = sampling
-        self.motions = motions
-        self.occluders = float(occluders)
-        self.max_steps = int(max_steps)
-        self.lost_limit = int(lost_steps)
-        self.action_max = np.array([v_max, w_max], np.float64)
-        self.effort_weight = float(effort_weight)
-        self.visibility_threshold = float(visibility_threshold)
-        self.min_part_returns = int(min_part_returns)
-        self.mount_height = float(mount_height)
-        self.start_distance = start_distance
-        self.base_radius = float(base_radius)
-        self.max_step_height = float(max_step_height)
-        self.threads = int(threads)
-        self.torch_threads = torch_threads
+        self.scene = load_scene(cfg.scene)
+        self.sensor = get_sensor(cfg.sensor)
+        self.body = load_body(cfg.smpl)
+        self.effects = effects_config(cfg.effects, cfg.distortion_sectors)
+        self.effects_name = cfg.effects
+        self.size = int(cfg.points)
+        self.sampling = cfg.sampling
+        self.motions = cfg.motions
+        self.occluders = float(cfg.occluders)
+        self.max_steps = int(cfg.max_steps)
+        self.lost_limit = int(cfg.lost_steps)
+        self.action_max = np.array([cfg.v_max, cfg.w_max], np.float64)
+        self.effort_weight = float(cfg.effort_weight)
+        self.visibility_threshold = float(cfg.visibility_threshold)
+        self.min_part_returns = int(cfg.min_part_returns)
+        self.mount_height = float(cfg.mount_height)
+        self.start_distance = cfg.start_distance
+        self.base_radius = float(cfg.base_radius)
+        self.max_step_height = float(cfg.max_step_height)
+        self.threads = int(cfg.threads)
+        self.torch_threads = cfg.torch_threads
         self.dt = 1.0 / self.sensor.frame_rate  # one step is one sweep
 
         # The scene's bounds: the box of its ground, where the base may drive.

@@ -238,3 +238,22 @@ def test_the_docs_sector_count_is_the_realistic_presets():
     from simlidar.effects import effects_preset
     said = {int(n) for n in re.findall(r"(\d+) sectors", HumanTrackingEnv.__doc__)}
     assert said == {effects_preset("realistic").distortion.n_sectors}  # 9, once documented as 8
+
+
+def test_options_are_one_config_checked_before_anything_loads():
+    import dataclasses
+    import re
+
+    from simlidar.envs.config import TrackingConfig
+    # the docstring's table lists exactly the config's fields (and render_mode)
+    arguments = HumanTrackingEnv.__doc__.split("## Arguments")[1].split("## ")[0]
+    table = set(re.findall(r"^\s*\| ``(\w+)``(?:, ``(\w+)``)? \|", arguments, re.M))
+    documented = {n for pair in table for n in pair if n} - {"render_mode"}
+    assert documented == {f.name for f in dataclasses.fields(TrackingConfig)}
+    # a bad value is refused before the (missing) scene is opened; an unknown option is named
+    with pytest.raises(ValueError, match=r"^points is 0, expected an integer >= 1$"):
+        HumanTrackingEnv(scene="no-such-scene", points=0)
+    with pytest.raises(ValueError, match="^pionts is not an option of the env, expected some of scene, "):
+        HumanTrackingEnv(pionts=64)
+    cfg = TrackingConfig(motions="walk", start_distance=[2, 4])
+    assert cfg.motions == ("walk",) and cfg.start_distance == (2.0, 4.0)

@@ -12,13 +12,13 @@ import numpy as np
 from gymnasium import spaces
 
 from simlidar import rotations as rot
+from simlidar.envs.config import TrackingConfig
 from simlidar.labels import Semantic
 from simlidar.raycast import cast
-from simlidar.skeleton import NUM_JOINTS, PARENTS
+from simlidar.skeleton import NUM_JOINTS
 
 # Motions the subject may be given: the procedural library's locomotion that carries a
 # person through the scene (a standing gesture would make following trivial).
-DEFAULT_MOTIONS = ("walk", "jog", "walk_curve")
 # The subject is planned at this frame rate, whatever the sensor's: the gait solver's rate.
 _MOTION_FPS = 30.0
 # Extra motion planned past the episode's last sweep (s), so the subject never freezes.
@@ -154,6 +154,9 @@ class HumanTrackingEnv(gym.Env):
 
     ## Arguments
 
+    Keyword arguments only; all but ``render_mode`` are the fields of
+    ``simlidar.envs.config.TrackingConfig`` (``env.unwrapped.config``), checked before anything is loaded.
+
     | argument | default | meaning |
     |---|---|---|
     | ``scene`` | ``"street"`` | street, lab, crowd, slope (``simlidar.scene.load_scene``) |
@@ -184,8 +187,8 @@ class HumanTrackingEnv(gym.Env):
     On a shared 2-core machine (torch on one thread) a step of the defaults takes about 50 ms:
     posing and building the subject's mesh, casting its few thousand rays, its visible share
     (4096 probe rays) and the crop. Every other person is posed each sweep (``occluders=1`` on
-    the street: about 60 ms). ``effects="realistic"`` splits a sweep into 8 sectors; a Livox
-    pattern covers its whole window in every sector, so the subject is built 8 times (about
+    the street: about 60 ms). ``effects="realistic"`` splits a sweep into 9 sectors; a Livox
+    pattern covers its whole window in every sector, so the subject is built 9 times (about
     250 ms); ``distortion_sectors=1`` keeps the rest of the preset at about 50 ms.
 
     ## Rendering
@@ -211,57 +214,17 @@ class HumanTrackingEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array", "rerun"], "render_fps": 10}
 
-    def __init__(self, scene: str = "street", sensor: str = "livox-avia", effects: str = "clean",
-                 distortion_sectors: int | None = None, points: int = 256, sampling: str = "random",
-                 motions=DEFAULT_MOTIONS, occluders: float = 0.0, max_steps: int = 200, lost_steps: int = 10,
-                 v_max: float = 3.0, w_max: float = 2.0, effort_weight: float = 0.05,
-                 visibility_threshold: float = 0.1, min_part_returns: int = 1, mount_height: float = 1.2,
-                 start_distance=(3.0, 6.0), base_radius: float = 0.3, max_step_height: float = 0.2,
-                 smpl: str | None = None, threads: int = 1, torch_threads: int | None = 1,
-                 render_mode: str | None = None):
-        from simlidar import motions as motion_library
+    def __init__(self, render_mode: str | None = None, **options):
+        """``options``: the keyword arguments of the table above (``TrackingConfig``'s fields),
+        checked before anything is loaded; ``self.config`` keeps them."""
         from simlidar.body import load_body
-        from simlidar.crop import SAMPLING
-        from simlidar.scenario import EFFECTS_PRESETS, effects_config
+        from simlidar.scenario import effects_config
         from simlidar.scene import load_scene
         from simlidar.sensors import get_sensor
 
-        def bad(name, value, expected):
-            raise ValueError(f"{name} is {value!r}, expected {expected}")
-
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            bad("render_mode", render_mode, f"None or one of {self.metadata['render_modes']}")
-        if effects not in EFFECTS_PRESETS:
-            bad("effects", effects, f"one of {', '.join(map(repr, EFFECTS_PRESETS))}")
-        if sampling not in SAMPLING:
-            bad("sampling", sampling, f"one of {SAMPLING}")
-        motions = (motions,) if isinstance(motions, str) else tuple(motions)
-        if not motions or any(m not in motion_library.ACTIONS for m in motions):
-            bad("motions", motions, f"names from {', '.join(motion_library.ACTIONS)}")
-        for name, value in (("points", points), ("max_steps", max_steps), ("lost_steps", lost_steps),
-                            ("threads", threads)):
-            if int(value) != value or value < 1:
-                bad(name, value, "an integer >= 1")
-        if int(min_part_returns) != min_part_returns or min_part_returns < 0:
-            bad("min_part_returns", min_part_returns, "an integer >= 0")
-        if distortion_sectors is not None and (int(distortion_sectors) != distortion_sectors or distortion_sectors < 1):
-            bad("distortion_sectors", distortion_sectors, "None or an integer >= 1")
-        if torch_threads is not None and (int(torch_threads) != torch_threads or torch_threads < 1):
-            bad("torch_threads", torch_threads, "None or an integer >= 1")
-        for name, value in (("v_max", v_max), ("w_max", w_max), ("mount_height", mount_height)):
-            if not (np.isfinite(value) and value > 0):
-                bad(name, value, "a finite number > 0")
-        for name, value in (("effort_weight", effort_weight), ("base_radius", base_radius),
-                            ("max_step_height", max_step_height)):
-            if not (np.isfinite(value) and value >= 0):
-                bad(name, value, "a finite number >= 0")
-        if not 0.0 <= visibility_threshold < 1.0:
-            bad("visibility_threshold", visibility_threshold, "in [0, 1)")
-        if not 0.0 <= occluders <= 1.0:
-            bad("occluders", occluders, "a share in [0, 1]")
-        start_distance = tuple(float(d) for d in start_distance)
-        if len(start_distance) != 2 or not 0 < start_distance[0] <= start_distance[1]:
-            bad("start_distance", start_distance, "(min, max) metres with 0 < min <= max")
+            raise ValueError(f"render_mode is {render_mode!r}, expected None or one of {self.metadata['render_modes']}")
+        cfg = self.config = TrackingConfig.from_options(options)
 
         self.render_mode = render_mode
         self.rerun = None
@@ -269,27 +232,27 @@ class HumanTrackingEnv(gym.Env):
             from simlidar.view import require_rerun
             self.rerun = require_rerun().RecordingStream("simlidar-human-tracking")
         self._rendered = 0
-        self.scene = load_scene(scene)
-        self.sensor = get_sensor(sensor)
-        self.body = load_body(smpl)
-        self.effects = effects_config(effects, distortion_sectors)
-        self.effects_name = effects
-        self.size = int(points)
-        self.sampling = sampling
-        self.motions = motions
-        self.occluders = float(occluders)
-        self.max_steps = int(max_steps)
-        self.lost_limit = int(lost_steps)
-        self.action_max = np.array([v_max, w_max], np.float64)
-        self.effort_weight = float(effort_weight)
-        self.visibility_threshold = float(visibility_threshold)
-        self.min_part_returns = int(min_part_returns)
-        self.mount_height = float(mount_height)
-        self.start_distance = start_distance
-        self.base_radius = float(base_radius)
-        self.max_step_height = float(max_step_height)
-        self.threads = int(threads)
-        self.torch_threads = torch_threads
+        self.scene = load_scene(cfg.scene)
+        self.sensor = get_sensor(cfg.sensor)
+        self.body = load_body(cfg.smpl)
+        self.effects = effects_config(cfg.effects, cfg.distortion_sectors)
+        self.effects_name = cfg.effects
+        self.size = int(cfg.points)
+        self.sampling = cfg.sampling
+        self.motions = cfg.motions
+        self.occluders = float(cfg.occluders)
+        self.max_steps = int(cfg.max_steps)
+        self.lost_limit = int(cfg.lost_steps)
+        self.action_max = np.array([cfg.v_max, cfg.w_max], np.float64)
+        self.effort_weight = float(cfg.effort_weight)
+        self.visibility_threshold = float(cfg.visibility_threshold)
+        self.min_part_returns = int(cfg.min_part_returns)
+        self.mount_height = float(cfg.mount_height)
+        self.start_distance = cfg.start_distance
+        self.base_radius = float(cfg.base_radius)
+        self.max_step_height = float(cfg.max_step_height)
+        self.threads = int(cfg.threads)
+        self.torch_threads = cfg.torch_threads
         self.dt = 1.0 / self.sensor.frame_rate  # one step is one sweep
 
         # The scene's bounds: the box of its ground, where the base may drive.
@@ -497,7 +460,7 @@ class HumanTrackingEnv(gym.Env):
         ground under the pelvis (``simlidar.scenario.on_ground``), as the generator places them.
         """
         from simlidar import motions as motion_library
-        from simlidar.motion import Motion
+        from simlidar.motions import Motion
         from simlidar import scenario
 
         name = self.motions[int(rng.integers(len(self.motions)))]
@@ -591,52 +554,14 @@ class HumanTrackingEnv(gym.Env):
         return None
 
     def _render_rgb(self) -> np.ndarray:
-        """(H, W, 3) uint8: a world bird's-eye view, then ``simlidar.preview.draw_frame``."""
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.collections import PolyCollection
-        from matplotlib.figure import Figure
+        """(H, W, 3) uint8: ``simlidar.preview.draw_tracking`` of the last sweep."""
+        from simlidar.preview import draw_tracking
 
-        from simlidar.preview import SUBJECT_COLOUR, draw_frame
-
-        scan, crop, truth = self._scan, self._crop, self._scan.people[0]
-        fig = Figure(figsize=(18.0, 4.4), dpi=80)
-        FigureCanvasAgg(fig)
-        left, right = fig.subfigures(1, 2, width_ratios=[1.05, 4.0])
-        ax = left.subplots()
-        r, o = scan.sensor_rotation, scan.sensor_origin
-        half = 10.0
-        c = np.array([self._base.x, self._base.y])
-        tri = self._obstacles_T32
-        near = np.all(np.abs(tri.mean(1) - c) < 3 * half, axis=1)
-        ax.add_collection(PolyCollection(tri[near], facecolors="#c9bfae", edgecolors="none"))
-        world = scan.points @ r.T + o  # sensor -> world
-        sub = scan.instance == 1
-        ax.scatter(world[~sub, 0], world[~sub, 1], s=2, c="#777777", linewidths=0)
-        ax.scatter(world[sub, 0], world[sub, 1], s=3, c=SUBJECT_COLOUR, linewidths=0)
-        trail = np.array(self._trail)
-        ax.plot(trail[:, 0], trail[:, 1], "-", color=SUBJECT_COLOUR, lw=1, alpha=0.6)
-        joints_w = truth.joints @ r.T + o
-        for j, p in enumerate(PARENTS):
-            if p >= 0:
-                ax.plot(joints_w[[j, p], 0], joints_w[[j, p], 1], "k-", lw=1)
-        # The base: a triangle pointing along its heading, and the sensor's forward axis.
-        yaw = self._base.yaw
-        shape = np.array([[0.45, 0.0], [-0.3, 0.25], [-0.3, -0.25]]) @ rot.rot_z(yaw)[:2, :2].T + c
-        ax.fill(shape[:, 0], shape[:, 1], color="#1f77b4")
-        ax.plot([c[0], c[0] + 2 * np.cos(yaw)], [c[1], c[1] + 2 * np.sin(yaw)], "-", color="#1f77b4", lw=1)
-        ax.set_xlim(c[0] - half, c[0] + half)
-        ax.set_ylim(c[1] - half, c[1] + half)
-        ax.set_aspect("equal")
-        ax.set_title(f"world from above, t = {self._time:.1f} s, step {self._steps}", fontsize=9)
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
-        sweep = {"points": scan.points, "semantic": scan.semantic, "instance": scan.instance}
-        crop_d = {"point_clouds": crop.points, "body_label": crop.body_label, "body_part": crop.body_part,
-                  "points_num": crop.points_num, "joints": truth.joints}
-        draw_frame(right, sweep, crop_d, f"{self.scene.name}, {self.sensor.name}, {self._motion_name}: "
-                                          f"sensor frame (rays cast at the subject only)")
-        fig.canvas.draw()
-        return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+        return draw_tracking(self._scan, self._crop, obstacles=self._obstacles_T32,
+                             base=(self._base.x, self._base.y, self._base.yaw), trail=np.array(self._trail),
+                             title=f"world from above, t = {self._time:.1f} s, step {self._steps}",
+                             frame_title=f"{self.scene.name}, {self.sensor.name}, {self._motion_name}: "
+                                         f"sensor frame (rays cast at the subject only)")
 
     def close(self):
         self._capture = None

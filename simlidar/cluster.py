@@ -68,13 +68,13 @@ class Cluster:
             raise ValueError(f"--cluster {spec}: cannot reach the scheduler ({' '.join(str(exc).split())})") from None
         self.address = address
 
-    def map_sequences(self, config, indices) -> Iterator[tuple]:
-        """Yield (index, frames, info, scans, timing) for each sequence index, as tasks finish."""
+    def map_sequences(self, task, config, indices) -> Iterator[tuple]:
+        """Yield ``task((config, index, 1))`` for each sequence index, as tasks finish: the generator's
+        per-sequence worker, passed in so that this module needs nothing of the generator's."""
         from distributed import as_completed
 
-        from simlidar.generate import _worker
         tag = abs(hash(repr(config.to_dict()))) % 10**8
-        futures = [self.client.submit(_worker, (config, k, 1), key=f"simlidar-sequence-{tag}-{k}", pure=False,
+        futures = [self.client.submit(task, (config, k, 1), key=f"simlidar-sequence-{tag}-{k}", pure=False,
                                       retries=TASK_RETRIES) for k in indices]
         for fut in as_completed(futures):
             yield fut.result()

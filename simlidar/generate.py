@@ -20,6 +20,7 @@ configuration; see that module for the layout.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -629,33 +630,31 @@ def _run_locked(gen: "Generator", path: Path, shard, workers, overwrite, resume,
                file=sys.stderr, dynamic_ncols=True)
     timing = {"planning": 0.0, "posing": 0.0, "building": 0.0, "casting": 0.0, "effects": 0.0, "crop": 0.0,
               "writing": 0.0}
-    if cluster is not None:
-        for index, frames, info, scans, t in cluster.map_sequences(config, todo):
-            t0 = time.perf_counter()
-            writer.write_sequence(info, frames, scans)
-            timing["writing"] += time.perf_counter() - t0
-            for k_, v in t.items():
-                timing[k_] += v
-            bar.update(config.frames)
-    elif workers > 1 and len(todo) > 1:
-        import multiprocessing as mp
-        ctx = mp.get_context("spawn")  # torch and embree threads do not survive fork well
-        with ctx.Pool(workers, initializer=_init_worker) as pool:
-            for index, frames, info, scans, t in pool.imap(_worker, [(config, k, 1) for k in todo]):
+    with contextlib.ExitStack() as stack:
+        made = None  # (index, frames, info, scans, timing) of sequences made elsewhere
+        if cluster is not None:
+            made = cluster.map_sequences(_worker, config, todo)
+        elif workers > 1 and len(todo) > 1:
+            import multiprocessing as mp
+            ctx = mp.get_context("spawn")  # torch and embree threads do not survive fork well
+            pool = stack.enter_context(ctx.Pool(workers, initializer=_init_worker))
+            made = pool.imap(_worker, [(config, k, 1) for k in todo])
+        if made is not None:
+            for index, frames, info, scans, t in made:
                 t0 = time.perf_counter()
                 writer.write_sequence(info, frames, scans)
                 timing["writing"] += time.perf_counter() - t0
                 for k_, v in t.items():
                     timing[k_] += v
                 bar.update(config.frames)
-    else:
-        for k in todo:
-            frames, info, scans = gen.sequence(k, progress=bar.update)
-            t0 = time.perf_counter()
-            writer.write_sequence(info, frames, scans)
-            timing["writing"] += time.perf_counter() - t0
-        for k_, v in gen.timing.items():
-            timing[k_] += v
+        else:
+            for k in todo:
+                frames, info, scans = gen.sequence(k, progress=bar.update)
+                t0 = time.perf_counter()
+                writer.write_sequence(info, frames, scans)
+                timing["writing"] += time.perf_counter() - t0
+            for k_, v in gen.timing.items():
+                timing[k_] += v
     bar.close()
     t0 = time.perf_counter()
     final = writer.finalize(expected=shard_indices(config.sequences, shard))

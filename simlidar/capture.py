@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from simlidar.threads import torch_threads
 from simlidar import effects as fx
 from simlidar import return_signal
 from simlidar import rotations as rot
@@ -278,18 +279,11 @@ class Capture:
             -> world, origin (3,) metres)`` giving the sensor's pose at scene time t, for a sensor
             carried by something outside the scene (a robot's base driven by a controller)
         """
-        import torch
-
         # A frame poses a handful of bodies: torch's own threads would only spin against the
         # ray caster's (posing took 90 ms a frame with two torch threads, 11 ms with one).
-        before = torch.get_num_threads()
-        if self.torch_threads:
-            torch.set_num_threads(self.torch_threads)
-        try:
+        with torch_threads(self.torch_threads or None):
             return self._capture(frame_index, rng, roi_only, roi_actors, visibility_actors, start,
                                  sensor_pose, truth_actors)
-        finally:
-            torch.set_num_threads(before)
 
     def _capture(self, frame_index: int, rng: np.random.Generator, roi_only: bool = False,
                  roi_actors=None, visibility_actors=(0,), start: float | None = None,

@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from simlidar.threads import torch_threads
 from simlidar.scenario import EFFECTS_PRESETS
 
 # 0.2.0: the subject stands on the ground under its pelvis (simlidar.scenario.on_ground), not
@@ -395,7 +396,14 @@ class Generator:
         return cap.capture(frame, frame_rngs[frame], roi_only=False, start=cap.start_time + frame / self.fps)
 
     def sequence(self, index: int, progress=None):
-        """Frames (dict of (T, ...) arrays), the SequenceInfo and (optionally) the scans."""
+        """Frames (dict of (T, ...) arrays), the SequenceInfo and (optionally) the scans.
+
+        Made with one torch thread, as a worker process makes it, so that the output does not
+        depend on where the sequence was made (torch's reductions round by thread count)."""
+        with torch_threads(1):
+            return self._sequence(index, progress)
+
+    def _sequence(self, index: int, progress):
         from simlidar.crop import subject_crop
 
         cfg = self.config

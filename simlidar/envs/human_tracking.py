@@ -11,6 +11,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from simlidar.threads import torch_threads
 from simlidar import rotations as rot
 from simlidar.envs.config import TrackingConfig
 from simlidar.labels import Semantic
@@ -372,7 +373,7 @@ class HumanTrackingEnv(gym.Env):
         capture_rng = np.random.default_rng(int(rng.integers(2**63)))
         crop_rng = np.random.default_rng(int(rng.integers(2**63)))
         tic = _time.perf_counter()
-        with _torch_threads(self.torch_threads):
+        with torch_threads(self.torch_threads):
             scan = self._capture.capture(frame, capture_rng, roi_only=True, roi_actors=[0],
                                          visibility_actors=(0,), start=t0, sensor_pose=sensor_pose)
         truth = scan.people[0]
@@ -565,24 +566,3 @@ class HumanTrackingEnv(gym.Env):
 
     def close(self):
         self._capture = None
-
-
-class _torch_threads:
-    """Run a block with torch limited to n intra-op threads, then restore (None: leave it)."""
-
-    def __init__(self, n: int | None):
-        self.n, self.before = n, None
-
-    def __enter__(self):
-        if self.n is not None:
-            import torch
-            self.before = torch.get_num_threads()
-            if self.before != self.n:
-                torch.set_num_threads(self.n)
-        return self
-
-    def __exit__(self, *exc):
-        if self.n is not None and self.before != self.n:
-            import torch
-            torch.set_num_threads(self.before)
-        return False

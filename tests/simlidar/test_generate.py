@@ -307,3 +307,24 @@ def test_docstring_examples_are_shell_lines():
     lines = G.__doc__.splitlines()
     i = next(k for k, line in enumerate(lines) if "--noise heavy" in line)
     assert lines[i].endswith(" \\") and lines[i + 1].strip().startswith("--motions")
+
+
+def test_a_sequence_does_not_depend_on_the_callers_torch_threads():
+    # torch's reductions round by thread count: a cluster worker (one thread) and a local run (the
+    # machine's threads) once made sequences differing in the last bit of the pose
+    import torch
+
+    from simlidar.generate import GenerateConfig, Generator
+    gen = Generator(GenerateConfig(sequences=1, frames=3, points=32, motions=(("walk", 1.0),), noise="realistic"))
+    before = torch.get_num_threads()
+    made = []
+    try:
+        for n in (1, 2):
+            torch.set_num_threads(n)
+            frames, _, _ = gen.sequence(0)
+            made.append(frames)
+            assert torch.get_num_threads() == n
+    finally:
+        torch.set_num_threads(before)
+    for key in made[0]:
+        np.testing.assert_array_equal(made[0][key], made[1][key], err_msg=key)

@@ -35,8 +35,11 @@ def test_bad_cluster_is_one_line_and_writes_nothing(tmp_path):
 def test_cluster_run_equals_a_local_run_and_survives_a_killed_worker(tmp_path):
     distributed = pytest.importorskip("distributed", reason="Dask distributed is the optional 'cluster' extra")
     from simlidar.dataset import open_dataset
-    from simlidar.generate import main as generate
-    assert generate([*OPTIONS, "--out", str(tmp_path / "local")]) == 0
+    # The local reference runs as a user runs it, in a fresh process: made inside the pytest process
+    # after the rest of the suite, its pose once differed from a fresh process's in the last bit.
+    local = subprocess.run([sys.executable, "-m", "simlidar.generate", *OPTIONS, "--out", str(tmp_path / "local")],
+                           env=ENV, capture_output=True, text=True, timeout=400)
+    assert local.returncode == 0, local.stderr
 
     import logging
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,

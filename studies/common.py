@@ -345,6 +345,19 @@ def code_hash() -> str:
     return h.hexdigest()[:16]
 
 
+def run_command(cmd: list[str], failure: str, progress: str, log=print) -> None:
+    """Run a bmlicap command line on one thread; log its last line starting with ``progress``, or
+    raise RuntimeError("<failure>: <its last line>") when it fails."""
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    if proc.returncode != 0:
+        tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or ["(no output)"]
+        raise RuntimeError(f"{failure}: {tail[0]}")
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith(progress)]
+    if lines:
+        log(f"      {lines[-1]}")
+
+
 def train_model(spec: TrainSpec, data_paths: Sequence[Path], cache: Path, log=print) -> Path:
     """The checkpoint of ``spec`` (``best.pt``, else ``last.pt``), training it when missing.
 
@@ -385,14 +398,7 @@ def _train(spec: TrainSpec, data_paths, run: Path, done: Path, log) -> None:
             cmd += ["--init-encoder", spec.init_encoder]
     log(f"    training {spec.model} (seed {spec.seed}, "
         f"{f'{spec.epochs} epochs' if spec.epochs else f'{spec.minutes:g} min'}) -> {run}")
-    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
-    if proc.returncode != 0:
-        tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or ["(no output)"]
-        raise RuntimeError(f"bmlicap.train failed for {spec.model}: {tail[0]}")
-    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("epoch")]
-    if lines:
-        log(f"      {lines[-1]}")
+    run_command(cmd, f"bmlicap.train failed for {spec.model}", "epoch", log)
     done.write_text(json.dumps(dataclasses.asdict(spec), indent=2) + "\n")
 
 

@@ -32,9 +32,7 @@ if __package__ in (None, ""):  # run as a script: put the repository root first 
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import os  # noqa: E402
 import pickle  # noqa: E402
-import subprocess  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -64,14 +62,7 @@ def pretrain(ctx: common.Context, paths: list[Path], seed: int, epochs: int, poi
                str(points), "--epochs", str(epochs), "--seed", str(seed), "--quiet"]
         for p in paths:
             cmd += ["--data", str(p)]
-        env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-        proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
-        if proc.returncode != 0:
-            tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or ["(no output)"]
-            raise RuntimeError(f"bmlicap.pretrain failed: {tail[0]}")
-        lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("pretrain epoch")]
-        if lines:
-            ctx.log(f"      {lines[-1]}")
+        common.run_command(cmd, "bmlicap.pretrain failed", "pretrain epoch", ctx.log)
     return enc
 
 

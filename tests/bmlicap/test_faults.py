@@ -24,19 +24,6 @@ from tiny_data import TINY, write_tiny_dataset
 ENV = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONUNBUFFERED="1")
 
 
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    return write_tiny_dataset(tmp_path_factory.mktemp("faults") / "tiny.h5")
-
-
-@pytest.fixture(scope="module")
-def straight(tiny, tmp_path_factory):
-    """The uninterrupted reference run (the same as test_train's)."""
-    out = tmp_path_factory.mktemp("faults-runs") / "straight"
-    assert train.main(["--data", str(tiny), "--out", str(out), "--epochs", "2", "--quiet", "--seed", "3"] + TINY) == 0
-    return out
-
-
 def damaged(src, dst, key, rows, value):
     """A copy of the simlidar file ``src`` with ``key[rows] = value``."""
     shutil.copy(src, dst)

@@ -8,18 +8,7 @@ import torch
 
 from bmlicap import train
 from bmlicap.configs import from_dict, override, to_dict
-from tiny_data import TINY, write_tiny_dataset
-
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    return write_tiny_dataset(tmp_path_factory.mktemp("data") / "tiny.h5")
-
-
-@pytest.fixture(scope="module")
-def straight(tiny, tmp_path_factory):
-    out = tmp_path_factory.mktemp("runs") / "straight"
-    assert train.main(["--data", str(tiny), "--out", str(out), "--epochs", "2", "--quiet", "--seed", "3"] + TINY) == 0
-    return out
+from tiny_data import TINY
 
 
 def _weights(path):

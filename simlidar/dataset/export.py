@@ -3,8 +3,13 @@ re-exports this module).
 
 For CloudCompare (scalar fields) and Open3D (``o3d.t.io.read_point_cloud`` keeps the extra
 fields as attributes; the legacy reader keeps x, y, z). Files are written atomically (temp file
-in the same folder, then ``os.replace``). ``plyfile`` writes the PLY files and ``pypcd4`` the
-PCD files; this module checks the arrays, picks the types and names the files.
+in the same folder, then ``os.replace``). ``plyfile`` composes the PLY header and ``pypcd4`` the
+PCD header, once per field layout (cached; the point count is put in per file); the body is the
+packed rows (binary: the bytes both libraries write) or one line per point (ASCII: floats in the
+shortest form that reads back exactly, ``%.9g`` for float32, where the libraries' own text
+writers format row by row, ~4-40x slower, and pypcd4's ``%.10f`` drops digits below 1e-10).
+``tests/simlidar/test_export.py`` checks the files against both libraries' own output and
+readers. This module checks the arrays, picks the types and names the files.
 
 PLY: ``format binary_little_endian 1.0`` (or ``ascii 1.0``), one ``element vertex M`` with
 ``property float x/y/z`` then one property per field, typed from the array's dtype
@@ -22,6 +27,7 @@ Names: ``<out>/seq<index:06d>_frame<frame:06d>.<ply|pcd>``.
 """
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 from typing import Mapping
@@ -72,29 +78,69 @@ def _records(cols) -> np.ndarray:
     return rec
 
 
+def _ascii_rows(rec: np.ndarray) -> bytes:
+    """One line per row, values separated by one space: floats in their shortest exact form
+    (%.9g float32, %.17g float64), integers as integers."""
+    if len(rec) == 0:
+        return b""
+    fmt = " ".join("%.9g" if rec.dtype[n] == np.float32 else "%.17g" if rec.dtype[n].kind == "f" else "%d"
+                   for n in rec.dtype.names) + "\n"
+    # one C-level % per row over python scalars: ~5x faster than numpy's char.mod column by column
+    return "".join(map(fmt.__mod__, zip(*(rec[n].tolist() for n in rec.dtype.names)))).encode("ascii")
+
+
+def _split_at(header: str, line: str) -> tuple[str, str]:
+    """(before, after) of the one header line ``line`` (written with count 0), around its 0."""
+    before, sep, after = header.partition(f"\n{line} 0\n")
+    if not sep or f"\n{line} 0\n" in after:
+        raise RuntimeError(f"the library's header has no single {line!r} line: {header!r}")
+    return f"{before}\n{line} ", f"\n{after}"
+
+
+@functools.lru_cache(maxsize=64)
+def _ply_header(dtype: np.dtype, text: bool) -> tuple[str, str]:
+    """plyfile's header for one ``vertex`` element of this layout, split around its count."""
+    from plyfile import PlyData, PlyElement
+    ply = PlyData([PlyElement.describe(np.empty(0, dtype), "vertex")], text=text, byte_order="<",
+                  comments=["simlidar export"])
+    return _split_at(ply.header + "\n", "element vertex")
+
+
+@functools.lru_cache(maxsize=64)
+def _pcd_header(dtype: np.dtype, binary: bool) -> tuple[str, str, str]:
+    """pypcd4's header for this layout, split around WIDTH's and POINTS's counts."""
+    from pypcd4 import Encoding, PointCloud
+    names = list(dtype.names)
+    cloud = PointCloud.from_points([np.empty(0, dtype[n]) for n in names], names, [dtype[n] for n in names])
+    header = cloud.metadata.compose_header(data=Encoding.BINARY if binary else Encoding.ASCII)
+    a, rest = _split_at("\n" + header, "WIDTH")
+    b, c = _split_at(rest, "POINTS")
+    return a[1:], b, c
+
+
+def _write(path: Path, header: str, rec: np.ndarray, binary: bool) -> Path:
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        fh.write(header.encode("ascii"))
+        fh.write(rec.data if binary else _ascii_rows(rec))
+    return path
+
+
 def write_ply(path: str | os.PathLike, points: np.ndarray,
               fields: Mapping[str, np.ndarray] | None = None, *, binary: bool = True) -> Path:
     """Write points (M, 3) metres and per-point fields {name: (M,)} as PLY; returns the path."""
-    from plyfile import PlyData, PlyElement
     path = Path(path)
     rec = _records(_columns(path, points, fields))
-    ply = PlyData([PlyElement.describe(rec, "vertex")], text=not binary, byte_order="<",
-                  comments=["simlidar export"])
-    with atomic_path(path) as tmp:
-        ply.write(str(tmp))
-    return path
+    before, after = _ply_header(rec.dtype, not binary)
+    return _write(path, f"{before}{len(rec)}{after}", rec, binary)
 
 
 def write_pcd(path: str | os.PathLike, points: np.ndarray,
               fields: Mapping[str, np.ndarray] | None = None, *, binary: bool = True) -> Path:
     """Write points (M, 3) metres and per-point fields {name: (M,)} as PCD v0.7; returns the path."""
-    from pypcd4 import Encoding, PointCloud
     path = Path(path)
-    cols = _columns(path, points, fields)
-    cloud = PointCloud.from_points([c for _, c in cols], [n for n, _ in cols], [c.dtype for _, c in cols])
-    with atomic_path(path) as tmp:
-        cloud.save(tmp, encoding=Encoding.BINARY if binary else Encoding.ASCII)
-    return path
+    rec = _records(_columns(path, points, fields))
+    a, b, c = _pcd_header(rec.dtype, binary)
+    return _write(path, f"{a}{len(rec)}{b}{len(rec)}{c}", rec, binary)
 
 
 def export_sequence(dataset, k: int, out_dir: str | os.PathLike, *, fmt: str = "ply",

@@ -109,6 +109,54 @@ def test_round_trip_through_an_independent_reader(tmp_path, rng, fmt, binary):
     assert [p.name for p in tmp_path.iterdir()] == [f"c.{fmt}"]  # no temp file left
 
 
+def _twin_records(pts, fields):
+    """The rows the libraries are given: x, y, z then the fields, bool as uint8."""
+    cols = {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2],
+            **{n: v.astype(np.uint8) if v.dtype == bool else v for n, v in fields.items()}}
+    rec = np.empty(len(pts), [(n, v.dtype.newbyteorder("<")) for n, v in cols.items()])
+    for n, v in cols.items():
+        rec[n] = v
+    return rec
+
+
+@pytest.mark.parametrize("m", [40, 0])
+@pytest.mark.parametrize("binary", [True, False])
+@pytest.mark.parametrize("fmt", ["ply", "pcd"])
+def test_files_are_the_libraries_own(tmp_path, rng, fmt, binary, m):
+    """Binary: byte for byte what plyfile / pypcd4 write. ASCII: the libraries' header byte for
+    byte, and rows their readers read back exactly (their text writers are slow and, pypcd4's,
+    inexact; ours are %.9g / %.17g / %d)."""
+    from plyfile import PlyData, PlyElement
+    from pypcd4 import Encoding, PointCloud
+    pts, fields = cloud(rng, m)
+    fields["range"] = rng.uniform(0.5, 120, m)  # float64
+    fields["column"] = rng.integers(0, 2048, m).astype(np.uint16)
+    fields["tiny"] = (rng.normal(size=m) * 1e-12).astype(np.float32)  # below %.10f's digits
+    rec = _twin_records(pts, fields)
+    ours = (E.write_ply if fmt == "ply" else E.write_pcd)(tmp_path / f"ours.{fmt}", pts, fields, binary=binary)
+    lib = tmp_path / f"lib.{fmt}"
+    if fmt == "ply":
+        PlyData([PlyElement.describe(rec, "vertex")], text=not binary, byte_order="<",
+                comments=["simlidar export"]).write(str(lib))
+        back = PlyData.read(str(ours))["vertex"].data
+        end = b"end_header\n"
+    else:
+        names = list(rec.dtype.names)
+        PointCloud.from_points([rec[n] for n in names], names, [rec.dtype[n] for n in names]).save(
+            lib, Encoding.BINARY if binary else Encoding.ASCII)
+        back = PointCloud.from_path(ours).pc_data
+        end = b"DATA binary\n" if binary else b"DATA ascii\n"
+    a, b = ours.read_bytes(), lib.read_bytes()
+    if binary:
+        assert a == b
+    else:
+        assert a[:a.index(end) + len(end)] == b[:b.index(end) + len(end)]
+    assert back.dtype.names == rec.dtype.names and len(back) == m
+    for name in rec.dtype.names:
+        assert back[name].dtype == rec[name].dtype, name
+        np.testing.assert_array_equal(back[name], rec[name], err_msg=name)
+
+
 def test_empty_cloud_and_bad_fields(tmp_path):
     _, rec = read_ply(E.write_ply(tmp_path / "e.ply", np.zeros((0, 3)), {"ring": np.zeros(0, np.int16)}))
     assert len(rec) == 0

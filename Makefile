@@ -41,6 +41,8 @@ bench: setup
 	$(PY) benchmarks/generate_bench.py
 	$(PY) benchmarks/bezier_bench.py
 	$(PY) benchmarks/model_bench.py
+	$(PY) benchmarks/rotations_bench.py
+	$(PY) benchmarks/pointcloud_io_bench.py
 
 # The paper's Fig. 2 on the procedural motions (add ARGS="--amass DIR" for AMASS files).
 study-repr: setup

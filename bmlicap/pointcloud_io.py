@@ -10,10 +10,12 @@ naming the file and the library's reason. :func:`read_points` picks the reader b
 The libraries parse each header layout once (cached, with the point counts set to 0) and give
 the rows' structured dtype; numpy then reads the rows of the common layouts (binary: one
 ``frombuffer``; ASCII: ``loadtxt`` with that dtype). A frame is a few hundred points, and the
-libraries' own full reads cost ~0.2-1 ms per file in header parsing (plyfile reads the header
-one character at a time) where the rows take microseconds. Layouts numpy cannot read in one go
-(list properties in or before the vertices, compressed PCD) go through the libraries' own
-readers. ``tests/bmlicap/test_pointcloud_io.py`` checks both paths give the same arrays.
+libraries' own full reads cost 0.2-0.9 ms more per file in header parsing (plyfile reads the
+header one character at a time) where the rows take microseconds; plyfile's text reader goes
+row by row in Python (measured once: 13 ms against 0.8 for a 256-point crop, 11 s against 0.6
+for a 131k sweep). Layouts numpy cannot read in one go (list
+properties in or before the vertices, compressed PCD) go through the libraries' own readers.
+``tests/bmlicap/test_pointcloud_io.py`` checks both paths give the same arrays.
 """
 from __future__ import annotations
 
@@ -49,8 +51,7 @@ def _loadtxt(text: bytes, dtype: np.dtype, skip: int, count: int) -> np.ndarray:
     """``count`` rows of whitespace-separated values after ``skip`` lines, as (count,) dtype."""
     if count == 0:
         return np.empty(0, dtype)
-    return np.loadtxt(io.StringIO(text.decode("ascii")), dtype, comments=None, skiprows=skip,
-                      max_rows=count, ndmin=1)
+    return np.loadtxt(io.BytesIO(text), dtype, comments=None, skiprows=skip, max_rows=count, ndmin=1)
 
 
 # --------------------------------------------------------------------------------------- PLY

@@ -7,7 +7,8 @@ in the same folder, then ``os.replace``). ``plyfile`` composes the PLY header an
 PCD header, once per field layout (cached; the point count is put in per file); the body is the
 packed rows (binary: the bytes both libraries write) or one line per point (ASCII: floats in the
 shortest form that reads back exactly, ``%.9g`` for float32, where the libraries' own text
-writers format row by row, ~4-40x slower, and pypcd4's ``%.10f`` drops digits below 1e-10).
+writers format row by row, measured once 5-35x slower, and pypcd4's ``%.10f`` drops digits
+below 1e-10).
 ``tests/simlidar/test_export.py`` checks the files against both libraries' own output and
 readers. This module checks the arrays, picks the types and names the files.
 
@@ -17,7 +18,7 @@ PLY: ``format binary_little_endian 1.0`` (or ``ascii 1.0``), one ``element verte
 uint16 -> ushort, int32 -> int, uint32 -> uint; bool is written as uchar).
 
 PCD: version 0.7, ``FIELDS x y z <fields>``, ``SIZE``/``TYPE`` from the dtype (F, I, U),
-``COUNT 1``, ``WIDTH M``, ``HEIGHT 1``, ``VIEWPOINT 0 0 0 1 0 0 0``, ``POINTS M``,
+``COUNT 1``, ``WIDTH M``, ``HEIGHT 1``, ``VIEWPOINT 0.0 0.0 0.0 1.0 0.0 0.0 0.0``, ``POINTS M``,
 ``DATA binary`` (little-endian, packed rows) or ``DATA ascii``.
 
 ``export_sequence`` writes one file per frame of a dataset sequence: the crop
@@ -38,17 +39,14 @@ from simlidar.atomic import atomic_path
 from simlidar.dataset.reader import Dataset, open_dataset
 
 
-# dtype -> (PLY type, PCD TYPE letter); bool is stored as one unsigned byte
-_TYPES = {
-    np.dtype(np.float32): ("float", "F"), np.dtype(np.float64): ("double", "F"),
-    np.dtype(np.int8): ("char", "I"), np.dtype(np.uint8): ("uchar", "U"),
-    np.dtype(np.int16): ("short", "I"), np.dtype(np.uint16): ("ushort", "U"),
-    np.dtype(np.int32): ("int", "I"), np.dtype(np.uint32): ("uint", "U"),
-}
+# the field types both formats hold (the libraries name them: float/F 4, char/I 1, ...);
+# bool is stored as one unsigned byte
+_DTYPES = frozenset(np.dtype(t) for t in (np.float32, np.float64, np.int8, np.uint8, np.int16,
+                                            np.uint16, np.int32, np.uint32))
 
 
-def _columns(path, points, fields) -> list[tuple[str, np.ndarray]]:
-    """[(name, (M,) little-endian array)] for x, y, z and the fields, checked."""
+def _records(path, points, fields) -> np.ndarray:
+    """The rows (M,) of a packed little-endian structured dtype: x, y, z then the fields, checked."""
     pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise ValueError(f"{path}: points have shape {pts.shape}, expected (M, 3)")
@@ -63,16 +61,12 @@ def _columns(path, points, fields) -> list[tuple[str, np.ndarray]]:
             raise ValueError(f"{path}: field name {name!r}, expected an identifier other than x/y/z")
         if a.shape != (len(pts),):
             raise ValueError(f"{path}: field {name!r} has shape {a.shape}, expected ({len(pts)},)")
-        if a.dtype.newbyteorder("=") not in _TYPES:
+        if a.dtype.newbyteorder("=") not in _DTYPES:
             raise ValueError(f"{path}: field {name!r} has dtype {a.dtype}, expected one of "
-                             f"{sorted(str(t) for t in _TYPES)}")
+                             f"{sorted(str(t) for t in _DTYPES)}")
         cols.append((name, a))
-    return [(n, np.ascontiguousarray(c, dtype=c.dtype.newbyteorder("<"))) for n, c in cols]
-
-
-def _records(cols) -> np.ndarray:
-    """The packed rows (M,) of a structured little-endian dtype."""
-    rec = np.empty(len(cols[0][1]), dtype=[(n, c.dtype) for n, c in cols])
+    # one copy per column, straight into the rows (the assignment swaps any big-endian input)
+    rec = np.empty(len(pts), dtype=[(n, c.dtype.newbyteorder("<")) for n, c in cols])
     for n, c in cols:
         rec[n] = c
     return rec
@@ -129,7 +123,7 @@ def write_ply(path: str | os.PathLike, points: np.ndarray,
               fields: Mapping[str, np.ndarray] | None = None, *, binary: bool = True) -> Path:
     """Write points (M, 3) metres and per-point fields {name: (M,)} as PLY; returns the path."""
     path = Path(path)
-    rec = _records(_columns(path, points, fields))
+    rec = _records(path, points, fields)
     before, after = _ply_header(rec.dtype, not binary)
     return _write(path, f"{before}{len(rec)}{after}", rec, binary)
 
@@ -138,7 +132,7 @@ def write_pcd(path: str | os.PathLike, points: np.ndarray,
               fields: Mapping[str, np.ndarray] | None = None, *, binary: bool = True) -> Path:
     """Write points (M, 3) metres and per-point fields {name: (M,)} as PCD v0.7; returns the path."""
     path = Path(path)
-    rec = _records(_columns(path, points, fields))
+    rec = _records(path, points, fields)
     a, b, c = _pcd_header(rec.dtype, binary)
     return _write(path, f"{a}{len(rec)}{b}{len(rec)}{c}", rec, binary)
 

@@ -157,6 +157,17 @@ def test_files_are_the_libraries_own(tmp_path, rng, fmt, binary, m):
         np.testing.assert_array_equal(back[name], rec[name], err_msg=name)
 
 
+@pytest.mark.parametrize("binary", [True, False])
+@pytest.mark.parametrize("fmt", ["ply", "pcd"])
+def test_big_endian_and_strided_input_writes_the_same_file(tmp_path, rng, fmt, binary):
+    pts, fields = cloud(rng)
+    write = E.write_ply if fmt == "ply" else E.write_pcd
+    native = write(tmp_path / f"n.{fmt}", pts, fields, binary=binary).read_bytes()
+    swapped = {n: v.astype(v.dtype.newbyteorder(">")) for n, v in fields.items()}
+    strided = np.repeat(pts.astype(">f4"), 2, axis=0)[::2]
+    assert write(tmp_path / f"b.{fmt}", strided, swapped, binary=binary).read_bytes() == native
+
+
 def test_empty_cloud_and_bad_fields(tmp_path):
     _, rec = read_ply(E.write_ply(tmp_path / "e.ply", np.zeros((0, 3)), {"ring": np.zeros(0, np.int16)}))
     assert len(rec) == 0

@@ -8,8 +8,8 @@ Files: one crop (256 points, body_label uint8 + body_part int8, what ``export_se
 per frame and ``bmlicap.infer`` reads per frame) and one full sweep (128 x 1024 = 131072 points,
 seven fields), binary and ASCII, PLY and PCD; both readers read the file the package wrote.
 Writes go through ``atomic_path`` on both sides (file and folder fsynced), in ``--dir``.
-Sides alternate A B A B; the median of the per-round B/A ratios comes last: above 1.05 is a
-slowdown beyond the 5 % the issue allows.
+Sides alternate (A B, B A, A B, ...); the median of the per-round B/A ratios comes last: above
+1.05 is a slowdown beyond the 5 % the issue allows.
 
     python benchmarks/pointcloud_io_bench.py [--rounds 7] [--dir DIR] [--only ply-read]
 """
@@ -339,8 +339,9 @@ def main(argv=None) -> int:
         for name, (a, b, n) in todo.items():
             a(), b()  # warm: imports, caches, page cache
             ta, tb, ratios = [], [], []
-            for _ in range(args.rounds):
-                for side, f in (("a", a), ("b", b)):
+            for r in range(args.rounds):
+                # A B, then B A: neither side always runs right after the other's file I/O
+                for side, f in (("a", a), ("b", b))[::1 if r % 2 == 0 else -1]:
                     t = time.perf_counter()
                     for _ in range(n):
                         f()
@@ -349,7 +350,7 @@ def main(argv=None) -> int:
             results.append((name, np.median(ta), np.median(tb), np.median(ratios)))
             print(f"{name:34s} {1e3 * results[-1][1]:10.3f} {1e3 * results[-1][2]:10.3f} "
                   f"{results[-1][3]:13.2f}", flush=True)
-        print(f"\nmedian after/before over rounds, {args.rounds} rounds A B A B, in {tmp} "
+        print(f"\nmedian after/before over {args.rounds} alternating rounds, in {tmp} "
               f"(load {os.getloadavg()[0]:.2f}):")
         for name, _, _, r in results:
             print(f"  {name:34s} {r:6.2f}{'  SLOWER than 1.05' if r > 1.05 else ''}")

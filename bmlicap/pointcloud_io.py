@@ -47,6 +47,18 @@ def _xyz(path, names, column) -> np.ndarray:
     return np.stack([np.asarray(column(c), np.float32).reshape(-1) for c in "xyz"], -1).reshape(-1, 3)
 
 
+def _rows_xyz(path, rows: np.ndarray) -> np.ndarray:
+    """(M, 3) float32 from structured rows: one strided copy where x, y, z are adjacent native
+    float32 fields (what every writer here and most tools make; 2x faster than stacking three
+    columns on a 131k sweep), else column by column."""
+    d = rows.dtype
+    if len(rows) and all(c in d.names for c in "xyz") and rows.flags.c_contiguous:
+        (tx, ox), (ty, oy), (tz, oz) = (d.fields[c][:2] for c in "xyz")
+        if tx == ty == tz == np.dtype(np.float32) and oy == ox + 4 and oz == ox + 8:
+            return np.ndarray((len(rows), 3), np.float32, rows, ox, (d.itemsize, 4)).copy()
+    return _xyz(path, d.names, lambda c: rows[c])
+
+
 def _loadtxt(text: bytes, dtype: np.dtype, skip: int, count: int) -> np.ndarray:
     """``count`` rows of whitespace-separated values after ``skip`` lines, as (count,) dtype."""
     if count == 0:
@@ -61,13 +73,13 @@ _PLY_ELEMENT = re.compile(rb"^(element[ \t]+\S+[ \t]+)(\d+)", re.M)
 
 
 @functools.lru_cache(maxsize=64)
-def _ply_layout(header: bytes) -> tuple[bool, list[tuple[str, np.dtype | None]]]:
-    """(ascii?, [(element, rows dtype, or None when it has a list property)]) as plyfile reads a
-    header whose element counts are all 0; plyfile's errors pass through."""
+def _ply_layout(header: bytes) -> tuple[bool, tuple[tuple[str, np.dtype | None], ...]]:
+    """(ascii?, ((element, rows dtype, or None when it has a list property), ...)) as plyfile
+    reads a header whose element counts are all 0; plyfile's errors pass through."""
     from plyfile import PlyData, PlyListProperty
     ply = PlyData.read(io.BytesIO(header))
-    return ply.text, [(e.name, None if any(isinstance(p, PlyListProperty) for p in e.properties)
-                       else np.dtype(e.dtype(ply.byte_order))) for e in ply.elements]
+    return ply.text, tuple((e.name, None if any(isinstance(p, PlyListProperty) for p in e.properties)
+                            else np.dtype(e.dtype(ply.byte_order))) for e in ply.elements)
 
 
 def _read_ply_library(path: pathlib.Path) -> np.ndarray:
@@ -121,7 +133,7 @@ def read_ply(path: str | os.PathLike) -> np.ndarray:
             raise PointCloudFormatError(f"{path}: truncated ({max(len(data) - start, 0)} bytes of vertices, "
                                         f"expected {count * dtype.itemsize})")
         rows = np.frombuffer(data, dtype, count, start)
-    return _xyz(path, dtype.names, lambda c: rows[c])
+    return _rows_xyz(path, rows)
 
 
 # --------------------------------------------------------------------------------------- PCD
@@ -193,7 +205,7 @@ def read_pcd(path: str | os.PathLike) -> np.ndarray:
             raise PointCloudFormatError(f"{path}: truncated ({len(rows)} rows, POINTS says {count})")
     else:
         return _read_pcd_library(path)
-    return _xyz(path, dtype.names, lambda c: rows[c])
+    return _rows_xyz(path, rows)
 
 
 def read_points(path: str | os.PathLike) -> np.ndarray:

@@ -79,6 +79,39 @@ def test_ply_equals_plyfile_on_plyfiles_own_files(tmp_path, rng, monkeypatch, la
     np.testing.assert_array_equal(got, xyz(rec))  # plyfile's text is %.18g: exact too
 
 
+FIELD_ORDERS = {
+    "x y z first": [("x", "f4"), ("y", "f4"), ("z", "f4"), ("range", "f8")],
+    "after a field": [("intensity", "f4"), ("x", "f4"), ("y", "f4"), ("z", "f4")],
+    "shuffled": [("z", "f4"), ("x", "f4"), ("y", "f4")],
+    "not adjacent": [("x", "f4"), ("y", "f4"), ("range", "f8"), ("z", "f4")],
+    "float64 z": [("x", "f4"), ("y", "f4"), ("z", "f8")],
+}
+
+
+@pytest.mark.parametrize("order", list(FIELD_ORDERS))
+@pytest.mark.parametrize("fmt", ["ply", "pcd"])
+def test_any_field_order_and_types(tmp_path, rng, monkeypatch, fmt, order):
+    """x, y, z anywhere, adjacent or not, float32 or float64: the libraries' points, in an
+    array of the caller's own."""
+    src = labelled(rng)
+    rec = np.empty(len(src), FIELD_ORDERS[order])
+    for n in rec.dtype.names:
+        rec[n] = src[n]
+    path = tmp_path / f"o.{fmt}"
+    if fmt == "ply":
+        PlyData([PlyElement.describe(rec, "vertex")]).write(str(path))
+        want = plyfile_read(path)
+    else:
+        names = list(rec.dtype.names)
+        PointCloud.from_points([rec[n] for n in names], names, [rec.dtype[n] for n in names]).save(path)
+        want = pypcd4_read(path)
+    monkeypatch.setattr(pio, f"_read_{fmt}_library", _boom)
+    got = pio.read_points(path)
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(got, xyz(rec))
+    assert got.flags.writeable and got.flags.c_contiguous
+
+
 @pytest.mark.parametrize("text", [False, True])
 def test_ply_crlf_header_and_empty_vertices(tmp_path, rng, monkeypatch, text):
     rec = labelled(rng, 5)

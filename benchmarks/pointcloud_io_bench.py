@@ -16,6 +16,7 @@ Sides alternate (A B, B A, A B, ...); the median of the per-round B/A ratios com
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import pathlib
 import tempfile
@@ -338,6 +339,7 @@ def main(argv=None) -> int:
         print(f"{'case':34s} {'before ms':>10s} {'after ms':>10s} {'after/before':>13s}")
         for name, (a, b, n) in todo.items():
             a(), b()  # warm: imports, caches, page cache
+            gc.collect()  # not the garbage of making the files, or of the case before
             ta, tb, ratios = [], [], []
             for r in range(args.rounds):
                 # A B, then B A: neither side always runs right after the other's file I/O

@@ -105,6 +105,9 @@ def test_round_trip_through_an_independent_reader(tmp_path, rng, fmt, binary):
         assert "property uchar body_label" in header and "property int instance" in header
     else:
         assert header["VERSION"] == ["0.7"] and list(map(float, header["VIEWPOINT"])) == [0, 0, 0, 1, 0, 0, 0]
+        # the PCD v0.7 order of the header entries, as PCL writes them
+        assert list(header) == ["VERSION", "FIELDS", "SIZE", "TYPE", "COUNT", "WIDTH", "HEIGHT", "VIEWPOINT",
+                                "POINTS", "DATA"]
         assert header["TYPE"][:4] == ["F", "F", "F", "F"] and header["SIZE"][4] == "2"
     assert [p.name for p in tmp_path.iterdir()] == [f"c.{fmt}"]  # no temp file left
 

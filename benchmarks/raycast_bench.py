@@ -15,7 +15,7 @@ import numpy as np
 import trimesh
 
 from simlidar.labels import SUBJECT
-from simlidar.raycast import EmbreeMesh, Mesh, RoiSelector, _build_embree, cast, cast_roi
+from simlidar.raycast import EmbreeMesh, Mesh, RoiSelector, _build_embree, cast
 from simlidar.scene import load_scene
 
 REPEATS = 7
@@ -105,13 +105,18 @@ def main(argv=None):
           f"{t_full_mesh * 1e3:.1f} ms, Embree directly (shared buffers, low-quality BVH) "
           f"{t_direct * 1e3:.1f} ms, rigid move of a built mesh {t_moved * 1e6:.0f} us")
 
-    # 4. Region of interest: the subject 10 m away, against the full sweep.
+    # 4. Region of interest: the subject 10 m away, against the full sweep. As the capture
+    # does it: a selector of the sensor-frame directions (made once per pattern) picks the
+    # rays into the subject's box, and only those are cast.
     selector = RoiSelector(dirs_s)
     targets = dyn + [built]
     box = built.world_bounds()
     full = lambda: cast(origin, dirs, MAX_RANGE, static, targets)  # noqa: E731
-    roi = lambda: cast_roi(origin, dirs, box[None], MAX_RANGE, static, targets,  # noqa: E731
-                           selector=selector, rotation=rot)
+
+    def roi():
+        index = selector.select(origin, box, np.radians(1.0), rotation=rot)
+        return index, cast(origin, dirs[index], MAX_RANGE, static, targets)
+
     t_roi, t_full, r_roi = alternate(roi, full)
     idx, _ = roi()
     print(f"full sweep with body {t_full * 1e3:.1f} ms, ROI ({len(idx)} rays) {t_roi * 1e3:.2f} ms")

@@ -1,6 +1,6 @@
 """One LiDAR frame, and a sequence of them, end to end.
 
-A frame is a sweep. Its rays are cut into sectors by firing time (``effects.sector_of``); each
+A frame is a sweep. Its rays are cut into sectors by firing time (:func:`sector_of`); each
 sector sees the scene's movers at the sector's own time. A moving sensor casts each ray from
 its pose at the ray's own firing time (interpolated between the sectors' poses), and people
 are posed in time slices of at most ``2 * person_tolerance / speed`` (one grid from the
@@ -36,6 +36,7 @@ from simlidar import effects as fx
 from simlidar import return_signal
 from simlidar import rotations as rot
 from simlidar.body import Body
+from simlidar.effects.config import check_number
 from simlidar.labels import Semantic
 from simlidar.raycast import EmbreeMesh, Mesh, RoiSelector, angular_box, cast
 # Placement lives with scenario sampling; re-exported here, where callers first found it.
@@ -56,6 +57,36 @@ _VISIBILITY_MIN_PER_PART = 48
 # Angular margin (radians) when picking the rays that point at a person's box: half a column
 # of a 2048-column sensor, so a ray grazing the box edge is never left out.
 _ANGLE_MARGIN = np.radians(0.1)
+
+
+# --------------------------------------------------------------------------------------------
+# Sector timing: the sweep cut by firing time, each sector posed at its own time
+
+_BOUNDARY_SLACK = 1e-5  # of a sector's width: float32 rounding of time offsets is ~1e-7
+
+
+def sector_of(time_offset: np.ndarray, frame_period: float, n_sectors: int) -> np.ndarray:
+    """(R,) seconds in [0, frame_period) -> (R,) int64 sector in [0, n_sectors).
+
+    Sector s holds the rays fired in [s, s + 1) * frame_period / n_sectors (a ray within
+    1e-5 of a sector's width below a boundary counts as fired on it: float32 rounding).
+    """
+    check_number("sector_of", "frame_period", frame_period, 0.0, lo_open=True)
+    check_number("sector_of", "n_sectors", n_sectors, 1, integer=True)
+    t = np.asarray(time_offset, dtype=np.float64)
+    # Float32 offsets of rays fired exactly on a boundary may round just below it.
+    s = np.floor(t * (n_sectors / frame_period) + _BOUNDARY_SLACK).astype(np.int64)
+    return np.clip(s, 0, n_sectors - 1)
+
+
+def sector_times(frame_start_time: float, frame_period: float, n_sectors: int) -> np.ndarray:
+    """(S,) float64 seconds: the time at which each sector's scene is evaluated, its mid time.
+
+    With n_sectors = 1 every ray sees the scene at frame_start_time + frame_period / 2.
+    """
+    check_number("sector_times", "frame_period", frame_period, 0.0, lo_open=True)
+    check_number("sector_times", "n_sectors", n_sectors, 1, integer=True)
+    return frame_start_time + (np.arange(n_sectors) + 0.5) * (frame_period / n_sectors)
 
 
 class PerRayDraws:
@@ -294,8 +325,8 @@ class Capture:
         t0 = self.frame_time(frame_index) if start is None else float(start)
         pattern = sensor.pattern(frame_index)
         n_sec = cfg.distortion.sectors
-        sector = fx.sector_of(pattern.time_offset, period, n_sec)
-        times = fx.sector_times(t0, period, n_sec)
+        sector = sector_of(pattern.time_offset, period, n_sec)
+        times = sector_times(t0, period, n_sec)
         stamp = t0 + period / 2
         # Sectors and the ground-truth stamp, posed in one batch and visited in time order,
         # since the scene steps forward cheaply but replays from the start to go back.
@@ -456,7 +487,7 @@ class Capture:
                 self._tick("casting", tic)
                 rays_cast += len(d_cast)
                 shape = (len(rays_g), n_sub)
-                table = _reflectivity(hits.material_names)
+                table = fx.reflectivity_table(hits.material_names)
                 refl = np.where(hits.material >= 0, table[np.maximum(hits.material, 0)], 0.0).astype(np.float32)
                 pieces.append((rays_g, hits.range.astype(np.float64).reshape(shape), hits.incidence.reshape(shape),
                                refl.reshape(shape), [getattr(hits, k).reshape(shape) for k in id_keys]))
@@ -557,7 +588,7 @@ class Capture:
         near = near[np.isin(near, rays, assume_unique=True)]
         groups = []
         # (a ray a hair below a slice's edge from float32 rounding counts as on it, as in
-        # effects.sector_of)
+        # sector_of)
         slot = np.floor(time_offset[near].astype(np.float64) / slice_s + 1e-5).astype(np.int64)
         for q in np.unique(slot):
             rays_g = near[slot == q]
@@ -691,12 +722,6 @@ def _overlap(a, b) -> bool:
     """Whether two angular boxes (az_centre, az_half, el_lo, el_hi) overlap."""
     gap = abs((a[0] - b[0] + np.pi) % (2 * np.pi) - np.pi)
     return gap <= a[1] + b[1] and a[2] <= b[3] and b[2] <= a[3]
-
-
-def _reflectivity(material_names) -> np.ndarray:
-    """(M,) float32 reflectivity of each material name; names we do not know take concrete's."""
-    default = fx.material_reflectivity("concrete")
-    return np.array([fx.MATERIALS.get(str(n), default) for n in material_names], np.float32)
 
 
 def _add_clutter(scan: Scan, config: fx.ClutterConfig, rng: np.random.Generator) -> Scan:

@@ -48,7 +48,7 @@ import trimesh
 
 from simlidar.labels import Semantic, geom_instance, semantic_from_name, NO_PART
 from simlidar.primitives import Primitive, proxy_mesh
-from simlidar.raycast import DEFAULT_MATERIAL, EmbreeMesh, Mesh, StaticScene, cast
+from simlidar.raycast import DEFAULT_MATERIAL, EmbreeMesh, Mesh, cast
 
 SCENES_DIR = _FsPath(os.environ.get("SIMLIDAR_SCENES_DIR",
                                     _FsPath(__file__).resolve().parent.parent / "scenes"))
@@ -363,10 +363,10 @@ class Scene:
         """Names of the bodies whose geoms move (mocap and jointed bodies with geoms)."""
         return tuple(self.body_meshes)
 
-    def static_scene(self) -> StaticScene:
-        """The Embree scene of the static geometry (built on first use, then cached)."""
+    def static_scene(self) -> EmbreeMesh:
+        """The Embree scene of the static geometry, identity pose (built on first use, then cached)."""
         if self._static_scene is None:
-            self._static_scene = StaticScene(self.static_mesh)
+            self._static_scene = EmbreeMesh(self.static_mesh)
         return self._static_scene
 
     def body_pose(self, body: str):

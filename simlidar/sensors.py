@@ -189,15 +189,6 @@ class Sensor:
             return self.columns * len(self.elevations)
         return int(round(self.points_per_second / self.frame_rate))
 
-    @property
-    def repeats(self) -> bool:
-        """True if every frame has the same rays (so patterns are cached)."""
-        return self.scan == "spinning"
-
-    def range_sigma_at(self, ranges: np.ndarray) -> np.ndarray:
-        """(N,) metres -> (N,) metres: the 1-sigma range noise at those ranges."""
-        return self.range_sigma + self.range_sigma_per_m * np.asarray(ranges)
-
     def pattern(self, frame_index: int = 0) -> RayPattern:
         """The rays of frame ``frame_index`` (see the module docstring for the layout)."""
         if isinstance(frame_index, bool) or not isinstance(frame_index, (int, np.integer)):

@@ -4,7 +4,7 @@ import pytest
 import trimesh
 
 from simlidar import effects as fx
-from simlidar.capture import Actor, Capture, transform_smpl
+from simlidar.capture import Actor, Capture, sector_of, sector_times, transform_smpl
 from simlidar.labels import Semantic
 from simlidar.motion import Motion
 from simlidar.rotations import rot_z
@@ -239,3 +239,34 @@ def test_a_moving_sensor_casts_each_ray_from_its_pose_when_fired(body, street):
     twin = points(sensor.columns, True)
     assert np.quantile(error(twin, points(9, True)), 0.99) < 1e-3
     assert np.quantile(error(twin, points(9, False)), 0.99) > 0.02
+
+
+OS1 = get_sensor("ouster-os1-128")
+
+
+# Sector timing (moved here from test_effects with the functions)
+
+
+@pytest.mark.parametrize("n_sectors", [1, 4, 16])
+def test_sectors_partition_the_sweep(n_sectors):
+    p = OS1.pattern()
+    period = OS1.frame_period
+    sec = sector_of(p.time_offset, period, n_sectors)
+    assert sec.shape == p.time_offset.shape and sec.min() == 0 and sec.max() == n_sectors - 1
+    assert np.all(np.diff(sec) >= 0)  # rays are in time order, so sectors are too
+    counts = np.bincount(sec, minlength=n_sectors)
+    # 1024 columns split evenly: every sector holds the same whole columns
+    np.testing.assert_array_equal(counts, p.n_rays // n_sectors)
+    times = sector_times(2.0, period, n_sectors)
+    assert times.shape == (n_sectors,)
+    width = period / n_sectors
+    # each sector's time is its mid time and lies inside the span of its rays' times
+    np.testing.assert_allclose(times, 2.0 + (np.arange(n_sectors) + 0.5) * width)
+    t = 2.0 + p.time_offset.astype(np.float64)
+    for s in range(n_sectors):
+        ts = t[sec == s]
+        assert ts.min() >= 2.0 + s * width - 1e-6 and ts.max() < 2.0 + (s + 1) * width + 1e-6
+        assert ts.min() - 1e-6 <= times[s] <= ts.max() + width / 2
+    if n_sectors == 1:
+        assert not sec.any() and times[0] == pytest.approx(2.0 + period / 2)
+    assert fx.sector_of is sector_of and fx.sector_times is sector_times  # the old path

@@ -11,7 +11,7 @@ from simlidar.effects import (ClutterConfig, DivergenceConfig, DropoutConfig, Ef
                               IntensityConfig, NoiseConfig, apply_point_effects, clutter_points,
                               combine_returns, compute_intensity, detection_probability,
                               effects_from_dict, effects_preset, effects_to_dict, keep_probability,
-                              sector_of, sector_times, subray_directions)
+                              subray_directions)
 from simlidar.labels import Semantic
 from simlidar.sensors import channel_offsets, get_sensor
 
@@ -256,6 +256,11 @@ def test_materials():
         assert 0.0 < fx.material_reflectivity(name) <= 1.0
     assert fx.material_reflectivity("glass") < fx.material_reflectivity("concrete")
     np.testing.assert_allclose(fx.reflectivity_table(["skin", "asphalt"]), [0.5, 0.1])
+    # One rule for names the table does not know (a scene's own material): concrete's
+    table = fx.reflectivity_table(["skin", "unobtainium", "default"])
+    assert table.dtype == np.float32
+    np.testing.assert_array_equal(table[1:], np.float32(fx.material_reflectivity(fx.UNKNOWN_MATERIAL)))
+    assert fx.UNKNOWN_MATERIAL == "concrete"
     with pytest.raises(ValueError) as err:
         fx.material_reflectivity("unobtainium")
     assert "unobtainium" in str(err.value) and "skin" in str(err.value)
@@ -462,33 +467,6 @@ def test_combine_returns_carries_ids_and_fills_misses():
         combine_returns(r, i, np.zeros((3, 2)))
     with pytest.raises(ValueError, match="mode"):
         combine_returns(r, i, mode="median")
-
-
-# ---------------------------------------------------------------------------- distortion
-
-
-@pytest.mark.parametrize("n_sectors", [1, 4, 16])
-def test_sectors_partition_the_sweep(n_sectors):
-    p = SENSOR.pattern()
-    period = SENSOR.frame_period
-    sec = sector_of(p.time_offset, period, n_sectors)
-    assert sec.shape == p.time_offset.shape and sec.min() == 0 and sec.max() == n_sectors - 1
-    assert np.all(np.diff(sec) >= 0)  # rays are in time order, so sectors are too
-    counts = np.bincount(sec, minlength=n_sectors)
-    # 1024 columns split evenly: every sector holds the same whole columns
-    np.testing.assert_array_equal(counts, p.n_rays // n_sectors)
-    times = sector_times(2.0, period, n_sectors)
-    assert times.shape == (n_sectors,)
-    width = period / n_sectors
-    # each sector's time is its mid time and lies inside the span of its rays' times
-    np.testing.assert_allclose(times, 2.0 + (np.arange(n_sectors) + 0.5) * width)
-    t = 2.0 + p.time_offset.astype(np.float64)
-    for s in range(n_sectors):
-        ts = t[sec == s]
-        assert ts.min() >= 2.0 + s * width - 1e-6 and ts.max() < 2.0 + (s + 1) * width + 1e-6
-        assert ts.min() - 1e-6 <= times[s] <= ts.max() + width / 2
-    if n_sectors == 1:
-        assert not sec.any() and times[0] == pytest.approx(2.0 + period / 2)
 
 
 # ---------------------------------------------------------------------------- clutter

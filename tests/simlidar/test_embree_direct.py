@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from simlidar import embree_direct as ed
+from simlidar.raycast import embree_direct as ed
 from simlidar.raycast import _build_embree
 
 pytestmark = pytest.mark.skipif(not ed.available(), reason="Embree's library is not reachable through embreex")
@@ -47,3 +47,9 @@ def test_empty_ray_set():
     v = np.array([[0, 0, 1], [1, 0, 1], [0, 1, 1]], np.float32)
     out = ed.DirectScene(v, [[0, 1, 2]]).run(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32))
     assert out["tfar"].shape == (0,) and out["primID"].shape == (0,)
+
+
+def test_the_old_import_path_still_works():
+    import simlidar.embree_direct as old
+
+    assert old.DirectScene is ed.DirectScene and old.available is ed.available

@@ -5,8 +5,7 @@ import pytest
 import trimesh
 
 from simlidar.labels import GEOM_INSTANCE_OFFSET, NO_HIT, SUBJECT, Semantic
-from simlidar.raycast import (EmbreeMesh, Mesh, RoiSelector, StaticScene, _build_embree,
-                              angular_box, cast, cast_roi)
+from simlidar.raycast import EmbreeMesh, Mesh, RoiSelector, _build_embree, angular_box, cast
 from simlidar.scene import Scene, geom_triangles, load_scene
 
 PRIMITIVES = """
@@ -189,7 +188,7 @@ def test_hit_geometry_is_consistent(street):
 def test_nearer_source_wins_and_rigid_pose_equals_rebuilt_mesh():
     box = trimesh.creation.box(extents=[1, 1, 1])
     wall = Mesh(box.vertices * [0.2, 10, 10] + [10, 0, 0], box.faces, 1000, 2, -1, 0, 0)
-    static = StaticScene(wall)
+    static = EmbreeMesh(wall)
     local = Mesh(box.vertices, box.faces, 2, int(Semantic.PERSON), 3, -1, 0)
     rot = trimesh.transformations.rotation_matrix(0.7, [0.3, 0.2, 1.0])[:3, :3]
     moved = EmbreeMesh(local).moved(rot, [5.0, 0.2, 0.1])
@@ -227,6 +226,8 @@ def test_fast_mesh_construction_matches_plain_construction():
 
 
 def test_roi_cast_equals_full_sweep_and_misses_nothing(street):
+    """The capture's region of interest: a RoiSelector made from the sensor-frame directions
+    picks the rays into the people's boxes, and casting only those gives the full sweep's hits."""
     r, o = street.sensor_pose("lidar_tripod")
     dirs_sensor = sweep()
     dirs = dirs_sensor @ r.T
@@ -236,10 +237,11 @@ def test_roi_cast_equals_full_sweep_and_misses_nothing(street):
     dyn = street.dynamic_targets() + targets
     full = cast(o, dirs, 120.0, street.static_scene(), dyn)
     boxes = np.stack([t.world_bounds() for t in targets])
-    for selector, rotation in ((None, None), (RoiSelector(dirs_sensor), r)):
-        index, roi = cast_roi(o, dirs, boxes, 120.0, street.static_scene(), dyn,
-                              margin=np.radians(0.5), selector=selector, rotation=rotation)
-        assert 0 < len(index) < 0.05 * len(dirs)
+    for selector, directions, rotation in ((RoiSelector(dirs), dirs, None),
+                                           (RoiSelector(dirs_sensor), dirs_sensor, r)):
+        index = selector.select(o, boxes, margin=np.radians(0.5), rotation=rotation)
+        assert 0 < len(index) < 0.05 * len(dirs) and np.all(np.diff(index) > 0)
+        roi = cast(o, dirs[index], 120.0, street.static_scene(), dyn)
         sub = full.take(index)
         for key in ("range", "instance", "semantic", "part", "geom", "material", "triangle"):
             assert np.array_equal(getattr(roi, key), getattr(sub, key)), key
@@ -248,10 +250,6 @@ def test_roi_cast_equals_full_sweep_and_misses_nothing(street):
         outside[index] = False
         assert not np.isin(full.instance[outside], [1, 2]).any()
         assert np.isin(full.instance[index], [1, 2]).sum() > 100
-    # The same culling inside cast: a selector changes nothing.
-    culled = cast(o, dirs, 120.0, street.static_scene(), dyn, roi=RoiSelector(dirs_sensor),
-                  roi_rotation=r)
-    assert np.array_equal(culled.range, full.range) and np.array_equal(culled.instance, full.instance)
 
 
 def test_angular_box_wraps_behind_the_sensor_and_overhead():
@@ -283,8 +281,10 @@ def test_bad_input():
         cast(np.zeros(3), np.zeros((4, 3)), 1.0, None, [mesh])
     with pytest.raises(ValueError, match="faces"):
         Mesh(np.zeros((3, 3)), [[0, 1, 5]], 1, 1, 1, 1, 0)
-    with pytest.raises(ValueError, match="roi"):
-        cast(np.zeros(3), np.ones((4, 3)), 1.0, None, [mesh], roi=RoiSelector(np.ones((5, 3))))
+    with pytest.raises(ValueError, match="directions"):
+        RoiSelector(np.ones((5, 2)))
+    with pytest.raises(ValueError, match="margin"):
+        RoiSelector(np.ones((5, 3))).select(np.zeros(3), np.ones((2, 3)), margin=-1.0)
 
 
 def test_moving_primitives_are_exact_too():

@@ -325,7 +325,6 @@ def test_yaml_structure_errors(tmp_path):
         load_sensor(path)
 
 
-def test_range_sigma_grows_with_range():
-    s = get_sensor("ouster-os1-128")
-    np.testing.assert_allclose(s.range_sigma_at(np.array([0.0, 120.0])), [0.015, 0.03])
+def test_default_sensor_is_in_the_catalog():
     assert sensors.DEFAULT_SENSOR == "ouster-os1-128"
+    assert get_sensor(sensors.DEFAULT_SENSOR).name == sensors.DEFAULT_SENSOR

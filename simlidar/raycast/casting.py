@@ -1,0 +1,367 @@
+"""Nearest hits of rays against a static scene and any number of dynamic meshes.
+
+:func:`cast` splits the rays over threads (embreex releases the GIL in ``run()``); each dynamic
+mesh is cast only with the rays that enter its bounding box, and only up to the nearest hit
+found so far. Proxies of exact curved primitives are replaced by the primitives' analytic hits
+(simlidar.primitives).
+"""
+from __future__ import annotations
+
+import os
+import weakref
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from simlidar import primitives as _primitives
+from simlidar.labels import NO_HIT, NO_PART, Semantic
+from simlidar.raycast.mesh import DEFAULT_MATERIAL, EmbreeMesh, Mesh
+
+# Below this many rays a thread's start-up costs more than its share of the work.
+_MIN_RAYS_PER_THREAD = 2048
+# Chunks per thread: a few, so a thread that drew the rays of a dense region does not
+# leave the others idle.
+_CHUNKS_PER_THREAD = 2
+# Directions already unit to this (squared-norm) tolerance are not renormalised: float32 unit
+# vectors from the sensor catalog pass.
+_UNIT_TOLERANCE = 1e-6
+# Stand-in for a zero direction component in the slab test (1 / 0 would give 0 * inf).
+_TINY = 1e-30
+
+
+@dataclass
+class Hits:
+    """Nearest hits of R rays.
+
+    Attributes
+    ----------
+    range : (R,) float32, metres along the unit direction; inf where nothing was hit
+    point : (R, 3) float64, metres, world; nan where nothing was hit (computed on first use
+        from ``origins`` and ``directions``: a capture never asks, and for 655k sub-rays a
+        frame it cost tens of milliseconds)
+    normal : (R, 3) float32, unit, world, facing the ray (dot(normal, direction) <= 0); nan
+        where nothing was hit
+    incidence : (R,) float32, radians in [0, pi/2]: angle between the ray and the normal; nan
+        where nothing was hit
+    instance : (R,) int32, instance id (simlidar.labels), NO_HIT where nothing was hit
+    semantic : (R,) int16, Semantic class, UNLABELLED where nothing was hit
+    part : (R,) int16, body part, NO_PART where not a person
+    geom : (R,) int32, MuJoCo geom id, -1 where not a geom
+    material : (R,) int16, index into ``material_names``, -1 where nothing was hit
+    material_names : tuple of str
+    source : (R,) int16, -1 no hit, 0 the static scene, k >= 1 the k-th dynamic mesh
+    triangle : (R,) int32, triangle index inside its source mesh, -1 where nothing was hit
+    """
+
+    range: np.ndarray
+    normal: np.ndarray
+    incidence: np.ndarray
+    instance: np.ndarray
+    semantic: np.ndarray
+    part: np.ndarray
+    geom: np.ndarray
+    material: np.ndarray
+    material_names: tuple[str, ...]
+    source: np.ndarray
+    triangle: np.ndarray
+    origins: np.ndarray | None = field(default=None, repr=False)  # (3,) or (R, 3) metres
+    directions: np.ndarray | None = field(default=None, repr=False)  # (R, 3) unit
+    _point: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def point(self) -> np.ndarray:
+        """(R, 3) float64 metres, world; nan where nothing was hit."""
+        if self._point is None:
+            self._point = self.origins + np.where(self.hit, self.range, np.float32(np.nan))[:, None].astype(
+                np.float64) * self.directions
+        return self._point
+
+    @property
+    def hit(self) -> np.ndarray:
+        """(R,) bool, True where something was hit within range."""
+        return self.source >= 0
+
+    def __len__(self) -> int:
+        return len(self.range)
+
+    def take(self, index) -> "Hits":
+        """The hits of a subset of rays (index: (K,) int or (R,) bool)."""
+        keys = ("range", "normal", "incidence", "instance", "semantic", "part",
+                "geom", "material", "source", "triangle")
+        return Hits(**{k: getattr(self, k)[index] for k in keys},
+                    material_names=self.material_names, _point=self.point[index])
+
+
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+
+
+def _pool(threads: int) -> ThreadPoolExecutor:
+    if threads not in _POOLS:
+        _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="simlidar-ray")
+    return _POOLS[threads]
+
+
+def _run(scene, origins32, directions32, tfar32, threads: int):
+    """embreex run() over chunks in threads; returns (tfar (R,) float32, prim (R,) int32).
+
+    origins32 may be (3,) (one origin for all rays) or (R, 3); tfar32 (R,) is overwritten.
+    """
+    n = len(directions32)
+    if origins32.ndim == 1:
+        origins32 = np.broadcast_to(origins32, directions32.shape)
+    chunks = max(1, min(threads * _CHUNKS_PER_THREAD, n // _MIN_RAYS_PER_THREAD))
+    if threads <= 1 or chunks <= 1:
+        out = scene.run(origins32, directions32, dists=tfar32, output=1)
+        return out["tfar"], out["primID"]
+    bounds = np.linspace(0, n, chunks + 1).astype(int)
+    prim = np.empty(n, np.int32)
+
+    def work(k):
+        a, b = bounds[k], bounds[k + 1]
+        out = scene.run(origins32[a:b], directions32[a:b], dists=tfar32[a:b], output=1)
+        tfar32[a:b] = out["tfar"]
+        prim[a:b] = out["primID"]
+
+    list(_pool(threads).map(work, range(chunks)))
+    return tfar32, prim
+
+
+def _slab_enter(origins, directions, lo, hi):
+    """Entry distance (R,) of rays into the box [lo, hi] (inf where they miss it).
+
+    origins : (3,) or (R, 3); directions : (R, 3) unit
+    """
+    o = np.broadcast_to(origins, directions.shape)
+    tmin = np.zeros(len(directions), np.float64)
+    tmax = np.full(len(directions), np.inf)
+    for k in range(3):
+        dk = directions[:, k].astype(np.float64)
+        # A zero component would give 0 * inf; a tiny one keeps the slab test's answer.
+        dk = np.where(dk == 0.0, _TINY, dk)
+        t0 = (lo[k] - o[:, k]) / dk
+        t1 = (hi[k] - o[:, k]) / dk
+        np.maximum(tmin, np.minimum(t0, t1), out=tmin)
+        np.minimum(tmax, np.maximum(t0, t1), out=tmax)
+    return np.where(tmax >= tmin, tmin, np.inf)
+
+
+def _check_rays(origins, directions):
+    d = np.asarray(directions)
+    if d.ndim != 2 or d.shape[1] != 3:
+        raise ValueError(f"directions must be (R, 3), got {d.shape}")
+    o = np.asarray(origins, dtype=np.float64)
+    if o.shape != (3,) and o.shape != d.shape:
+        raise ValueError(f"origins must be (3,) or (R, 3) with R = {len(d)}, got {o.shape}")
+    n2 = np.einsum("ij,ij->i", d, d)
+    if not (np.all(n2 > 0) and np.all(np.isfinite(n2)) and np.all(np.isfinite(o))):
+        raise ValueError("directions must be finite and non-zero, origins finite")
+    # A unit direction makes Embree's t a distance in metres.
+    if len(d) and np.abs(n2 - 1.0).max() > _UNIT_TOLERANCE:
+        d = d / np.sqrt(n2)[:, None]
+    return o, np.ascontiguousarray(d, dtype=np.float32), d
+
+
+def cast(origins, directions, max_range: float, static: EmbreeMesh | None = None,
+         dynamic=(), threads: int | None = None) -> Hits:
+    """Nearest hits of rays against a static scene and dynamic meshes.
+
+    Parameters
+    ----------
+    origins : (3,) or (R, 3) float, metres, world
+    directions : (R, 3) float, world; normalised here when not unit already
+    max_range : float, metres; hits at or beyond it are misses
+    static : EmbreeMesh or None, the world's fixed geometry (cast first, all rays)
+    dynamic : sequence of EmbreeMesh or Mesh (a Mesh is built for this call only)
+    threads : int or None, threads splitting the rays; default os.cpu_count()
+
+    Returns
+    -------
+    Hits, one entry per ray; the nearest of all sources wins (the static scene on a tie).
+    """
+    if not max_range > 0:
+        raise ValueError(f"max_range must be > 0, got {max_range}")
+    threads = int(os.cpu_count() or 1) if threads is None else int(threads)
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
+    o, d32, d_in = _check_rays(origins, directions)
+    dynamic = list(dynamic or ())
+    targets = ([static] if static is not None else []) + [
+        t if isinstance(t, EmbreeMesh) else EmbreeMesh(t, deforming=True) for t in dynamic]
+    sources = ([0] if static is not None else []) + list(range(1, len(dynamic) + 1))
+    best = np.full(len(d32), np.float32(max_range), np.float32)
+    best, src, prim = _nearest(o, d32, best, targets, sources, threads)
+    override = None
+    if any(t.mesh.primitives for t in targets):
+        best, src, prim, override = _exact_primitives(o, d32, best, src, prim, targets, sources,
+                                                      max_range, threads, d_in)
+    return _gather(o, d32, best, src, prim, targets, sources, threads, override)
+
+
+def _nearest(o, d32, best, targets, sources, threads):
+    """The nearest triangle hit of each ray over all targets, within best (R,) float32.
+
+    returns best (R,) float32 metres, src (R,) int16 (-1: none), prim (R,) int32 triangle
+    """
+    n = len(d32)
+    src = np.full(n, -1, np.int16)
+    prim = np.full(n, -1, np.int32)
+    o32 = o.astype(np.float32)
+    for k, target in zip(sources, targets):
+        if n == 0:
+            break
+        if target.scene is None:  # no triangles
+            continue
+        if k == 0 and target.identity:
+            # The first source: its answer is the answer so far, no merging needed.
+            best, prim = _run(target.scene, o32, d32, best, threads)
+            src = np.where(prim >= 0, np.int16(0), np.int16(-1))
+            continue
+        # Only rays entering the mesh's box before the nearest hit so far can change.
+        lo_o, lo_d = target.to_local(o, d32)
+        enter = _slab_enter(lo_o, lo_d, target.lo, target.hi)
+        sel = np.flatnonzero(enter < best)
+        if len(sel) == 0:
+            continue
+        lo_o = lo_o if lo_o.ndim == 1 else lo_o[sel]
+        tfar, p = _run(target.scene, np.ascontiguousarray(lo_o, np.float32),
+                       np.ascontiguousarray(lo_d[sel], np.float32), best[sel], threads)
+        won = (p >= 0) & (tfar < best[sel])
+        idx = sel[won]
+        best[idx], src[idx], prim[idx] = tfar[won], k, p[won]
+    return best, src, prim
+
+
+# Re-casts of rays that entered a primitive's proxy but miss the primitive: each one passes
+# a proxy's front or back face, so a handful suffice even behind a row of primitives.
+_MAX_PROXY_PASSES = 8
+
+
+_PRIMITIVE_TABLES: dict[int, tuple] = {}
+
+
+def _primitive_table(mesh: Mesh) -> dict:
+    """The mesh's primitives as arrays (kind index, size, rotation, translation), made once."""
+    hit = _PRIMITIVE_TABLES.get(id(mesh))
+    if hit is not None and hit[0]() is mesh:
+        return hit[1]
+    p = mesh.primitives
+    table = {"kind": np.array([_primitives.KINDS.index(x.kind) for x in p], np.int64),
+             "size": np.array([np.asarray(x.size, float)[:3] for x in p]).reshape(-1, 3),
+             "rotation": np.array([x.rotation for x in p], float).reshape(-1, 3, 3),
+             "translation": np.array([x.translation for x in p], float).reshape(-1, 3)}
+    _PRIMITIVE_TABLES[id(mesh)] = (weakref.ref(mesh, lambda _r, k=id(mesh): _PRIMITIVE_TABLES.pop(k, None)),
+                                   table)
+    return table
+
+
+def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, threads, d_in=None):
+    """Replace proxy hits by the exact hits of their primitives (simlidar.primitives).
+
+    A ray that met a proxy but misses its primitive (the thin shell between them) is cast
+    again from just beyond the proxy's surface, as often as it takes. d_in : (R, 3) the
+    caller's directions (unit), whose float64 precision the analytic hits use where given:
+    near a silhouette the hit moves by sqrt(r * offset), so float32 rounding would show.
+    returns best, src, prim and the override (rays (K,), world normals (K, 3) float32) of
+    the normals of the rays that hit a primitive
+    """
+    single = o.ndim == 1
+    start = {}  # ray -> metres along it where its current cast began (re-cast rays only)
+    pending = None  # None: every ray (the first pass)
+    over_rays, over_normals = [], []
+    for _ in range(_MAX_PROXY_PASSES):
+        recast = []
+        for k, t in zip(sources, targets):
+            m = t.mesh
+            if not m.primitives:
+                continue
+            rays = np.flatnonzero(src == k) if pending is None else pending[src[pending] == k]
+            pid = m.primitive.take(prim.take(rays))
+            on_proxy = pid >= 0
+            rays, pid = rays[on_proxy], pid[on_proxy]
+            if len(rays) == 0:
+                continue
+            s0 = (np.array([start.get(int(r), 0.0) for r in rays]) if start
+                  else np.zeros(len(rays)))
+            d = (d_in if d_in is not None and d_in.dtype == np.float64 else d32)[rays].astype(np.float64)
+            lo_o, lo_d = t.to_local((o if single else o[rays]) + s0[:, None] * d, d)
+            # One batch per kind: every ray taken into its own primitive's frame at once.
+            table = _primitive_table(m)
+            kinds = table["kind"].take(pid)
+            for kind_id in np.unique(kinds):
+                grp = np.flatnonzero(kinds == kind_id)
+                q = pid[grp]
+                rot_q = table["rotation"][q]  # (G, 3, 3) primitive -> mesh
+                po = np.einsum("gij,gi->gj", rot_q, lo_o[grp] - table["translation"][q])
+                pd = np.einsum("gij,gi->gj", rot_q, lo_d[grp])
+                th, nrm = _primitives.intersect(_primitives.KINDS[kind_id], table["size"][q], po, pd)
+                total = s0[grp] + th
+                hit = total < max_range
+                r = rays[grp]
+                best[r[hit]] = total[hit]
+                world_n = np.einsum("gij,gj->gi", rot_q[hit], nrm[hit])
+                over_rays.append(r[hit])
+                over_normals.append(world_n if t.identity else world_n @ t.rotation.T)
+                recast.append(r[~hit])
+        recast = np.concatenate(recast) if recast else np.zeros(0, np.intp)
+        if len(recast) == 0:
+            break
+        # Beyond the proxy face just hit: float32 hits are good to ~1e-7 of the range.
+        b = best[recast].astype(np.float64)
+        s_new = b + 1e-4 + 1e-6 * b
+        start.update(zip(recast.tolist(), s_new.tolist()))
+        d = d32[recast]
+        o2 = (o if single else o[recast]) + s_new[:, None] * d
+        b2 = np.maximum(max_range - s_new, 1e-6).astype(np.float32)
+        b2, s2, p2 = _nearest(o2, np.ascontiguousarray(d), b2, targets, sources, threads)
+        best[recast] = np.where(s2 >= 0, s_new + b2, max_range)
+        src[recast], prim[recast] = s2, p2
+        pending = recast
+    # (Rays still on a proxy after every pass, never seen, keep that proxy hit.)
+    override = None
+    if over_rays:
+        override = (np.concatenate(over_rays), np.concatenate(over_normals).astype(np.float32))
+    return best, src, prim, override
+
+
+def _gather(origins, d32, best, src, prim, targets, sources, threads=1, override=None) -> Hits:
+    """Labels, points, facing normals and incidence of the nearest hits.
+
+    override : None or (rays (K,), normals (K, 3) world) taking the place of those rays'
+        triangle normals (exact primitives)
+
+    Each source's labels are taken for the rays it won only: no table of every triangle of
+    every source (the static scene alone has tens of thousands) is assembled per call.
+    """
+    n = len(best)
+    names: list[str] = []
+    for t in targets:
+        names += [m for m in t.mesh.material_names if m not in names]
+    normal = np.full((n, 3), np.nan, np.float32)
+    labels = {"instance": np.full(n, NO_HIT, np.int32), "semantic": np.full(n, int(Semantic.UNLABELLED), np.int16),
+              "part": np.full(n, NO_PART, np.int16), "geom": np.full(n, -1, np.int32),
+              "material": np.full(n, -1, np.int16)}
+    for k, t in zip(sources, targets):
+        rays = np.flatnonzero(src == k)
+        if len(rays) == 0:
+            continue
+        tri = prim[rays]
+        m = t.mesh
+        nrm = t.normals_of(tri)
+        normal[rays] = nrm if t.identity else nrm @ t.rotation.T.astype(np.float32)
+        for key in ("instance", "semantic", "part", "geom"):
+            labels[key][rays] = getattr(m, key)[tri]
+        remap = np.array([names.index(x) for x in m.material_names], np.int16)
+        labels["material"][rays] = remap[m.material[tri]]
+    if override is not None:
+        normal[override[0]] = override[1]
+    hit = src >= 0
+    rng = np.where(hit, best, np.float32(np.inf)).astype(np.float32)
+    cos = np.einsum("ij,ij->i", normal, d32)
+    # Face the ray: Embree hits both sides, the label of a surface does not depend on it.
+    np.negative(normal, out=normal, where=(cos > 0)[:, None])
+    incidence = np.arccos(np.minimum(np.abs(cos), np.float32(1.0))).astype(np.float32)
+    return Hits(rng, normal, incidence, labels["instance"], labels["semantic"], labels["part"],
+                labels["geom"], labels["material"], tuple(names or [DEFAULT_MATERIAL]), src, prim,
+                origins=origins, directions=d32)
+

@@ -1,0 +1,118 @@
+"""Region of interest: the rays of a sensor's fixed direction set that point into boxes.
+
+:func:`angular_box` gives the azimuth/elevation interval of a box seen from an origin;
+:class:`RoiSelector` picks the rays inside such intervals (people's boxes plus a margin), which
+is how a capture casts only the rays that can reach a person.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def _azimuth_elevation(directions):
+    d = np.asarray(directions, dtype=np.float64)
+    return (np.arctan2(d[:, 1], d[:, 0]),
+            np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1])))
+
+
+def _wrap(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def angular_box(origin, box, margin: float = 0.0):
+    """The azimuth/elevation interval that holds every direction from origin into box.
+
+    Parameters
+    ----------
+    origin : (3,) float, metres, world
+    box : (2, 3) float, metres, world AABB (min corner, max corner)
+    margin : float, radians, added on every side
+
+    Returns
+    -------
+    (az_centre, az_half, el_lo, el_hi) : floats, radians; az_half >= pi means every azimuth
+    (the origin is above or below the box, or inside it).
+    """
+    o = np.asarray(origin, dtype=np.float64)
+    lo, hi = np.asarray(box, dtype=np.float64) - o
+    # Horizontal distances from the origin to the box's footprint: nearest and farthest.
+    near = np.hypot(np.clip(0.0, lo[0], hi[0]), np.clip(0.0, lo[1], hi[1]))
+    far = np.hypot(max(abs(lo[0]), abs(hi[0])), max(abs(lo[1]), abs(hi[1])))
+    el_hi = np.arctan2(hi[2], near if hi[2] > 0 else far)
+    el_lo = np.arctan2(lo[2], near if lo[2] < 0 else far)
+    if near == 0.0:
+        return 0.0, np.pi, el_lo - margin, el_hi + margin
+    # The footprint is a rectangle off the origin: its azimuths span those of its corners.
+    cx = np.array([lo[0], hi[0], lo[0], hi[0]])
+    cy = np.array([lo[1], lo[1], hi[1], hi[1]])
+    centre = np.arctan2(0.5 * (lo[1] + hi[1]), 0.5 * (lo[0] + hi[0]))
+    rel = _wrap(np.arctan2(cy, cx) - centre)
+    az_lo, az_hi = rel.min(), rel.max()
+    mid = centre + 0.5 * (az_lo + az_hi)
+    return float(_wrap(mid)), float(0.5 * (az_hi - az_lo) + margin), float(el_lo - margin), \
+        float(el_hi + margin)
+
+
+class RoiSelector:
+    """Picks the rays of a fixed direction set that point into target boxes.
+
+    The directions' azimuths are sorted once, so a selection is two binary searches and an
+    elevation test on the few rays in the azimuth interval.
+
+    Parameters
+    ----------
+    directions : (R, 3) float, world (the sensor's rotation applied), any length
+    """
+
+    def __init__(self, directions):
+        d = np.asarray(directions, dtype=np.float64)
+        if d.ndim != 2 or d.shape[1] != 3:
+            raise ValueError(f"directions must be (R, 3), got {d.shape}")
+        az, el = _azimuth_elevation(d)
+        self.order = np.argsort(az, kind="stable")
+        self.az_sorted = az[self.order]
+        self.el = el
+        self.count = len(d)
+
+    def select(self, origin, boxes, margin: float = np.radians(1.0), rotation=None) -> np.ndarray:
+        """Indices (K,) int64, ascending, of the rays pointing into any box (plus margin).
+
+        Parameters
+        ----------
+        origin : (3,) float, metres, world: the sensor's origin for these rays
+        boxes : (B, 2, 3) or (2, 3) float, metres, world AABBs (min, max)
+        margin : float, radians
+        rotation : (3, 3) float or None, the selector directions' frame -> world (a sensor
+            rotation); the boxes are then taken into that frame (the box around their
+            rotated corners, which holds them)
+        """
+        boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 2, 3)
+        if margin < 0:
+            raise ValueError(f"margin must be >= 0, got {margin}")
+        origin = np.asarray(origin, dtype=np.float64)
+        if rotation is not None:
+            r = np.asarray(rotation, dtype=np.float64)
+            corners = np.stack(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij"), -1).reshape(-1, 3)
+            local = (boxes[:, corners, [0, 1, 2]] - origin) @ r  # (B, 8, 3) in the sensor frame
+            boxes = np.stack([local.min(1), local.max(1)], axis=1)
+            origin = np.zeros(3)
+        picked = []
+        for box in boxes:
+            c, half, el_lo, el_hi = angular_box(origin, box, margin)
+            if half >= np.pi:
+                cand = self.order
+            else:
+                a, b = c - half, c + half
+                spans = [(a, b)]
+                if a < -np.pi:
+                    spans = [(-np.pi, b), (a + 2 * np.pi, np.pi)]
+                elif b > np.pi:
+                    spans = [(a, np.pi), (-np.pi, b - 2 * np.pi)]
+                cand = np.concatenate([
+                    self.order[np.searchsorted(self.az_sorted, s, "left"):
+                               np.searchsorted(self.az_sorted, e, "right")] for s, e in spans])
+            el = self.el[cand]
+            picked.append(cand[(el >= el_lo) & (el <= el_hi)])
+        if not picked:
+            return np.zeros(0, np.int64)
+        return np.unique(np.concatenate(picked)).astype(np.int64)

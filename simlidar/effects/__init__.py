@@ -58,7 +58,8 @@ from simlidar.effects.config import (EFFECTS_PRESETS, NOISE_MODELS, RETURN_MODES
                                      ClutterConfig, DistortionConfig, DivergenceConfig, DropoutConfig,
                                      EffectsConfig, IntensityConfig, NoiseConfig, effects_from_dict,
                                      effects_preset, effects_to_dict, load_effects)
-from simlidar.effects.divergence import (CombinedReturns, _combine_returns_reference, combine_returns,
+# (_combine_returns_reference: the slow twin tests and benchmarks/effects_bench.py compare with)
+from simlidar.effects.divergence import (CombinedReturns, _combine_returns_reference, combine_returns,  # noqa: F401
                                          subray_directions, take_subray)
 from simlidar.effects.materials import (MATERIALS, UNKNOWN_MATERIAL, material_reflectivity,
                                         reflectivity_table)

@@ -22,7 +22,8 @@ against MuJoCo's ``mj_multiRay``).
 from __future__ import annotations
 
 from simlidar.raycast.casting import Hits, cast
-from simlidar.raycast.mesh import DEFAULT_MATERIAL, EmbreeMesh, Mesh, _build_embree
+# (_build_embree: tests and benchmarks/raycast_bench.py time and compare its two routes)
+from simlidar.raycast.mesh import DEFAULT_MATERIAL, EmbreeMesh, Mesh, _build_embree  # noqa: F401
 from simlidar.raycast.roi import RoiSelector, angular_box
 
 __all__ = ["DEFAULT_MATERIAL", "EmbreeMesh", "Hits", "Mesh", "RoiSelector", "angular_box", "cast"]

@@ -35,13 +35,13 @@ def test_worked_example_finds_the_hidden_cycle_and_only_it(tmp_path):
     assert G.shortest_loop(graph, comps[0]) == ["pkg.a", "pkg.b", "pkg.a"]
 
 
-def test_no_cycle_through_the_restructured_packages():
+def test_the_tree_has_no_import_cycle():
     graph = G.import_graph(REPO, ["simlidar", "bmlicap"])
-    ours = ("simlidar.dataset", "simlidar.motions", "simlidar.motion", "simlidar.export")
-    assert all(m in graph for m in ("simlidar.dataset.writer", "simlidar.motions.record", "simlidar.export"))
-    for comp in G.strongly_connected(graph):
-        touched = [m for m in comp if m in ours or m.startswith(tuple(p + "." for p in ours))]
-        assert not touched, G.describe_loop(graph, G.shortest_loop(graph, comp))
+    assert all(m in graph for m in ("simlidar.dataset.writer", "simlidar.motions.record", "simlidar.export",
+                                    "simlidar.effects.points", "simlidar.raycast.casting",
+                                    "simlidar.generate.__main__", "bmlicap.runconfig"))
+    loops = [G.describe_loop(graph, G.shortest_loop(graph, comp)) for comp in G.strongly_connected(graph)]
+    assert loops == []
 
 
 def test_command_line_reports_cycles_and_refuses_a_missing_package(tmp_path):

@@ -264,10 +264,3 @@ def main(argv=None) -> int:
         return 2
     print(f"wrote {out}")
     return 0
-
-
-if __name__ == "__main__":
-    # Under ``python -m`` this file runs as ``__main__``, a second copy whose classes are not
-    # simlidar.preview's (isinstance checks and pickling would fail): run the package module's main.
-    from simlidar.preview import main as _main
-    raise SystemExit(_main())

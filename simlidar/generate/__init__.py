@@ -724,10 +724,3 @@ def main(argv=None) -> int:
           f"{summary['realtime_factor']:.1f}x real time" + (f" ({summary['resumed']} sequences resumed)" if summary['resumed'] else ""))
     print("  time: " + ", ".join(f"{k} {100 * v / total:.0f}%" for k, v in t.items()))
     return 0
-
-
-if __name__ == "__main__":
-    # Under ``python -m`` this file runs as ``__main__``, a second copy whose classes are not
-    # simlidar.generate's (isinstance checks and pickling would fail): run the package module's main.
-    from simlidar.generate import main as _main
-    raise SystemExit(_main())

@@ -54,12 +54,11 @@ import torch
 from bmlicap import data as bdata
 from bmlicap import metrics
 from bmlicap.baselines import trivial_joints
-from bmlicap.models import build_model
-from bmlicap.checkpoint import load_checkpoint, load_state_strict
-from bmlicap.configs import from_dict
+from bmlicap.models import model_joints
 from bmlicap.ik import forward_kinematics
 from bmlicap.rotation6d import axis_angle_to_matrix
-from bmlicap.train import TrainConfig, model_joints
+# Model loading lives with the run configuration; re-exported here, where callers first found it.
+from bmlicap.runconfig import TrainConfig, load_model  # noqa: F401
 from bmlicap.cli import check_out_dir, run_command, sweep_temporaries
 from simlidar.atomic import atomic_path
 
@@ -136,23 +135,6 @@ def default_body_warning(seqs, body) -> str | None:
     return (f"warning: scoring {', '.join(real)} with the default body, not SMPL (set SMPL_MODEL_DIR to the "
             "licensed model): ground truth and prediction share the body, but the numbers are not "
             "comparable with published ones")
-
-
-def load_model(path, device="cpu") -> tuple[torch.nn.Module, TrainConfig, dict]:
-    """(network in eval mode, its TrainConfig, the checkpoint dict) from a training checkpoint."""
-    ckpt = load_checkpoint(path, kind="train")
-    try:
-        cfg = from_dict(TrainConfig, ckpt["config"])
-    except (KeyError, ValueError) as e:
-        raise ValueError(f"{path}: its configuration does not fit this code ({e})") from None
-    net = build_model(cfg.net)
-    load_state_strict(net, ckpt["model"], str(path))
-    bad = [k for k, v in ckpt["model"].items() if torch.is_tensor(v) and v.is_floating_point()
-           and not torch.isfinite(v).all()]
-    if bad:
-        raise ValueError(f"{path}: the model's weights hold NaN or inf ({len(bad)} tensors, e.g. {bad[0]}); "
-                         "the run diverged before it was saved")
-    return net.to(device).eval(), cfg, ckpt
 
 
 @torch.no_grad()

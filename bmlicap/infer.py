@@ -74,6 +74,7 @@ from bmlicap import data as bdata
 from bmlicap.baselines import LiDARCap, LiDARCapOutput
 from bmlicap.models import max_window
 from bmlicap.pointcloud_io import list_frames, read_points
+from bmlicap.runconfig import load_model
 from bmlicap.cli import check_out_dir, run_command, sweep_temporaries
 
 __all__ = ["FrameInput", "prepare_frame", "window_center", "Predictor", "StreamingInference",
@@ -311,7 +312,6 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def run(args) -> list[pathlib.Path]:
-    from bmlicap.evaluate import load_model
     from simlidar.body import load_body
 
     if args.device == "cuda" and not torch.cuda.is_available():

@@ -8,14 +8,15 @@
 configuration (chosen by its type), :func:`with_encoder` a configuration with another encoder.
 Every network answers ``encode(points)`` / ``decode(features)`` / ``forward(points)`` with an
 output whose first five fields are ``features, joints, rot6d, rotmats, pose``
-(``bmlicap.baselines.LiDARCapOutput``'s).
+(``bmlicap.baselines.LiDARCapOutput``'s); :func:`model_joints` turns such an output into the
+joints a run validates and evaluate scores.
 """
 from __future__ import annotations
 
 from bmlicap import baselines
 from bmlicap import model as bmodel
 
-__all__ = ["MODELS", "SIZES", "sizes", "make_config", "build_model", "with_encoder", "max_window"]
+__all__ = ["MODELS", "SIZES", "sizes", "make_config", "build_model", "with_encoder", "max_window", "model_joints"]
 
 MODELS = baselines.MODELS + ("bmlicap",)
 SIZES = ("small", "paper", "paper32")
@@ -58,3 +59,12 @@ def max_window(cfg) -> int | None:
     if isinstance(cfg, bmodel.BMLiCapConfig):
         return cfg.frames
     return cfg.max_frames if cfg.temporal == "transformer" else None
+
+
+def model_joints(out, betas, body=None):
+    """Joints of the predicted rotations (forward kinematics with ``betas`` (B, T, 10)), their root
+    moved onto the regressed root joint: (B, T, 24, 3) metres in the frame of the points."""
+    from bmlicap.ik import forward_kinematics
+
+    J = forward_kinematics(out.rotmats.float(), betas.float(), body=body)  # (B, T, 24, 3)
+    return J - J[:, :, :1] + out.joints[:, :, :1].float()

@@ -64,161 +64,21 @@ import numpy as np
 import torch
 
 from bmlicap import data as bdata
-from bmlicap.augment import AugmentConfig, Augment
-from bmlicap.baselines import LiDARCap, LiDARCapConfig, mean_pose
-from bmlicap.model import BMLiCapConfig
-from bmlicap.models import MODELS, SIZES, build_model, make_config
+from bmlicap.augment import Augment
+from bmlicap.baselines import LiDARCap, mean_pose
 from bmlicap.checkpoint import load_checkpoint, load_state_strict, save_checkpoint
-from bmlicap.configs import diff, from_dict, load_yaml, override, to_dict
-from bmlicap.configs.presets import PROTOCOLS, protocol
-from bmlicap.losses import BMLiCapLossConfig, LossConfig, bmlicap_loss, lidarcap_loss
-from bmlicap.norm import recalibrate_batchnorm
-from simlidar.atomic import atomic_path
 from bmlicap.cli import RunError, check_out_dir, positive, run_command, sweep_temporaries
+from bmlicap.configs import diff, from_dict, override, to_dict
+from bmlicap.losses import bmlicap_loss, lidarcap_loss
+from bmlicap.models import MODELS, build_model, model_joints
+from bmlicap.norm import recalibrate_batchnorm
+# The run configuration lives in bmlicap.runconfig; re-exported here, where callers first found it.
+from bmlicap.runconfig import (OPTIMIZERS, PROTOCOL_NAMES, SCHEDULES, SELECTIONS, OptimConfig,  # noqa: F401
+                               TrainConfig, config_from_flags, preset)
+from simlidar.atomic import atomic_path
 
 __all__ = ["OptimConfig", "TrainConfig", "preset", "parse_data_spec", "split_sequences", "keep_observed",
-           "build_datasets",
-           "model_joints", "validate", "main"]
-
-SCHEDULES = ("cosine", "step", "none", "plateau")
-OPTIMIZERS = ("adamw", "adam")
-SELECTIONS = ("val_mpjpe", "train_loss")
-
-
-@dataclass(frozen=True)
-class OptimConfig:
-    """The optimiser and its schedule.
-
-    optimizer : "adamw" (decoupled weight decay) or "adam" (L2 in the gradient, LiDARCap's)
-    lr, weight_decay : its; batch_size : windows per step (per rank under DDP)
-    epochs : passes over ``samples_per_epoch`` windows
-    schedule : "cosine" (linear warm-up, then cosine to ``min_lr_ratio * lr``, per step),
-        "step" (times ``gamma`` every ``step_epochs``), "none", or "plateau" (LiDARCap's
-        ReduceLROnPlateau on the epoch's mean training loss: times ``plateau_factor`` after
-        ``plateau_patience`` epochs without a relative improvement of ``plateau_threshold``,
-        never below ``min_lr``)
-    clip_grad : maximum global gradient norm (0: off); amp : mixed precision on CUDA
-    """
-    lr: float = 1e-4
-    weight_decay: float = 1e-4
-    batch_size: int = 8
-    epochs: int = 200
-    schedule: str = "cosine"
-    warmup_steps: int = 0
-    min_lr_ratio: float = 0.01
-    step_epochs: int = 50
-    gamma: float = 0.5
-    clip_grad: float = 1.0
-    amp: bool = True
-    optimizer: str = "adamw"
-    plateau_factor: float = 0.9
-    plateau_patience: int = 1
-    plateau_threshold: float = 0.01
-    min_lr: float = 0.0
-
-    def __post_init__(self):
-        if self.optimizer not in OPTIMIZERS:
-            raise ValueError(f"optim.optimizer is {self.optimizer!r}, expected one of {OPTIMIZERS}")
-        if self.schedule not in SCHEDULES:
-            raise ValueError(f"optim.schedule is {self.schedule!r}, expected one of {SCHEDULES}")
-        if self.batch_size < 1 or self.epochs < 1:
-            raise ValueError(f"optim.batch_size {self.batch_size} and optim.epochs {self.epochs} must be >= 1")
-        if not self.lr > 0:
-            raise ValueError(f"optim.lr is {self.lr}, expected > 0")
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """Everything a run depends on besides data paths and seed (both recorded beside it).
-
-    model : "lidarcap" | "lidarcap-transformer" | "bmlicap"; size : the preset it started from
-    net : the network (``LiDARCapConfig``, or ``BMLiCapConfig`` for bmlicap); window : how windows are cut (``window.stride`` for training windows;
-        validation always uses non-overlapping ones); augment : training augmentation or None
-    loss, optim : see their classes (``loss``: ``BMLiCapLossConfig`` for bmlicap)
-    val_fraction : share of each dataset's sequences held out when no ``--val`` is given
-    samples_per_epoch : windows drawn per epoch (None: as many as the training sets hold)
-    min_observed : training windows need at least this share of frames with measured points (a
-        window the subject is hidden in throughout has nothing to learn from, and its centroid
-        is undefined: its joints would sit metres from the origin); 0 keeps all. Validation and
-        evaluation keep every window.
-    select : which epoch ``best.pt`` keeps: "val_mpjpe" (lowest validation MPJPE) or
-        "train_loss" (lowest mean training loss, LiDARCap's ``best-train-loss.pth``)
-    eval_views : the LiDAR views ``bmlicap.evaluate`` scores and averages on FreeMotion /
-        NoiseMotion pickles (LiveHPS's test averages views 1, 2, 3)
-    bn_recalibration : before each validation, BatchNorm running statistics are recomputed over
-        this many of the epoch's training batches (``bmlicap.norm.recalibrate_batchnorm``), so
-        ``best.pt`` is not picked on statistics that lag the weights; 0: off. No effect on a
-        network without BatchNorm (``net.encoder.norm`` / ``net.ik.norm`` group or layer).
-    """
-    model: str = "lidarcap"
-    size: str = "small"
-    net: LiDARCapConfig | BMLiCapConfig = field(default_factory=LiDARCapConfig)
-    window: bdata.WindowConfig = field(default_factory=bdata.WindowConfig)
-    augment: AugmentConfig | None = field(default_factory=AugmentConfig)
-    loss: LossConfig | BMLiCapLossConfig = field(default_factory=LossConfig)
-    optim: OptimConfig = field(default_factory=OptimConfig)
-    val_fraction: float = 0.15
-    samples_per_epoch: int | None = None
-    min_observed: float = 0.5
-    select: str = "val_mpjpe"
-    eval_views: tuple[int, ...] = (1,)
-    bn_recalibration: int = 8
-
-    def __post_init__(self):
-        if self.select not in SELECTIONS:
-            raise ValueError(f"select is {self.select!r}, expected one of {SELECTIONS}")
-        if not self.eval_views or any(v not in (1, 2, 3) for v in self.eval_views):
-            raise ValueError(f"eval_views is {self.eval_views!r}, expected views among 1, 2, 3")
-        if self.bn_recalibration < 0:
-            raise ValueError(f"bn_recalibration is {self.bn_recalibration}, expected >= 0 batches")
-        if self.model not in MODELS:
-            raise ValueError(f"model is {self.model!r}, expected one of {MODELS}")
-        if not 0 <= self.val_fraction < 1:
-            raise ValueError(f"val_fraction is {self.val_fraction}, expected in [0, 1)")
-        if self.samples_per_epoch is not None and not self.samples_per_epoch >= 1:
-            raise ValueError(f"samples_per_epoch is {self.samples_per_epoch}, expected >= 1 or null (all windows)")
-        bml = self.model == "bmlicap"
-        if bml != isinstance(self.net, BMLiCapConfig) or bml != isinstance(self.loss, BMLiCapLossConfig):
-            raise ValueError(f"model {self.model!r} needs net and loss of its own kind (got "
-                             f"{type(self.net).__name__}, {type(self.loss).__name__})")
-        if bml and self.window.frames != self.net.frames:
-            raise ValueError(f"window.frames is {self.window.frames}, the bmlicap schedule spans net.frames "
-                             f"{self.net.frames}")
-
-
-PROTOCOL_NAMES = tuple(PROTOCOLS)
-
-
-def preset(model: str = "lidarcap", size: str = "small") -> TrainConfig:
-    """The named training configuration.
-
-    paper: REFERENCE.md section 3 (16 frames of 512 points, batch 8, lr 1e-4, weight decay 1e-4,
-    200 epochs; AdamW in place of Adam). small: 16 frames of 256 points, windows every 4 frames,
-    batch 8, lr 1e-3, 30 epochs, sized for 2 CPU cores. lidarcap, livehps: the protocols of
-    those papers' code (``bmlicap.configs.presets``), laid over paper. bmlicap: the same small training
-    as the baselines; paper and paper32 (32-frame windows) as section 4.1 (AdamW, lr 2.5e-4, 50 epochs).
-    """
-    if size in PROTOCOLS:
-        base, raw = protocol(size, LiDARCapConfig)
-
-        def merge(a, b):
-            for k, v in b.items():
-                a[k] = merge(a[k], v) if isinstance(v, dict) and isinstance(a.get(k), dict) else v
-            return a
-        return from_dict(TrainConfig, merge(to_dict(preset(model, base)), {**raw, "size": size}))
-    net = make_config(model, size)
-    if model == "bmlicap":
-        loss = BMLiCapLossConfig()
-        if size == "small":
-            return TrainConfig(model=model, size=size, net=net, window=bdata.WindowConfig(16, 4, 256), loss=loss,
-                               optim=OptimConfig(lr=1e-3, weight_decay=1e-4, batch_size=8, epochs=30, warmup_steps=20))
-        return TrainConfig(model=model, size=size, net=net, window=bdata.WindowConfig(net.frames, None, 512),
-                           loss=loss, optim=OptimConfig(lr=2.5e-4, weight_decay=1e-4, batch_size=8, epochs=50))
-    if size == "paper":
-        return TrainConfig(model=model, size=size, net=net, window=bdata.WindowConfig(16, None, 512),
-                           optim=OptimConfig(lr=1e-4, weight_decay=1e-4, batch_size=8, epochs=200))
-    return TrainConfig(model=model, size=size, net=net, window=bdata.WindowConfig(16, 4, 256),
-                       optim=OptimConfig(lr=1e-3, weight_decay=1e-4, batch_size=8, epochs=30, warmup_steps=20))
+           "build_datasets", "model_joints", "validate", "run", "main"]
 
 
 # ----------------------------------------------------------------------------- data
@@ -330,15 +190,6 @@ def compute_loss(net, out, gt: dict, cfg: TrainConfig, body=None):
     if cfg.model == "bmlicap":
         return bmlicap_loss(out, gt, net.targets(gt["joints"]), cfg.loss, body=body)
     return lidarcap_loss(out, gt, cfg.loss, body=body)
-
-
-def model_joints(out, betas: torch.Tensor, body=None) -> torch.Tensor:
-    """Joints of the predicted rotations (forward kinematics with ``betas`` (B, T, 10)), their root
-    moved onto the regressed root joint: (B, T, 24, 3) metres in the frame of the points."""
-    from bmlicap.ik import forward_kinematics
-
-    J = forward_kinematics(out.rotmats.float(), betas.float(), body=body)  # (B, T, 24, 3)
-    return J - J[:, :, :1] + out.joints[:, :, :1].float()
 
 
 @torch.no_grad()
@@ -453,28 +304,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _make_config(args) -> TrainConfig:
-    model = args.model or "lidarcap"
-    name = args.config or "small"
-    if name in SIZES or name in PROTOCOLS:
-        cfg = preset(model, name)
-    else:
-        raw = load_yaml(name)
-        base = to_dict(preset(raw.get("model", model), raw.get("size", "small")))
-
-        def merge(a, b):
-            for k, v in b.items():
-                a[k] = merge(a[k], v) if isinstance(v, dict) and isinstance(a.get(k), dict) else v
-            return a
-        cfg = from_dict(TrainConfig, merge(base, raw))
-        if args.model and cfg.model != args.model:
-            raise ValueError(f"--model {args.model} but {name} says model {cfg.model!r}")
-    if args.overrides:
-        cfg = override(cfg, args.overrides)
-    if args.epochs is not None:
-        cfg = replace(cfg, optim=replace(cfg.optim, epochs=args.epochs))
-    if cfg.net.ik.feature_dim not in (0, cfg.net.encoder.out_features):
-        raise ValueError("net.ik.feature_dim must equal the encoder's output width, or be 0 (joints only)")
-    return cfg
+    return config_from_flags(args.model, args.config, args.overrides, args.epochs)
 
 
 class _Interrupt:
@@ -491,273 +321,387 @@ class _Interrupt:
         self.asked = True
 
 
-def run(args, log=print, interrupt: _Interrupt | None = None) -> dict:
+@dataclass
+class _Plan:
+    """What a run trains: configuration, seed, data, and (resuming) the checkpoint it goes on from."""
+    cfg: TrainConfig
+    seed: int
+    data_specs: list
+    val_paths: list
+    init_encoder: str | None
+    resume: dict | None = None
+
+
+def _check_flags(args) -> None:
     positive("--max-minutes", args.max_minutes)
     if args.seed is not None and not 0 <= args.seed < 2**63:
         raise ValueError(f"--seed is {args.seed}, expected a whole number in [0, 2**63)")
     if args.stop_after is not None and not args.stop_after >= 1:
         raise ValueError(f"--stop-after is {args.stop_after}, expected an epoch >= 1")
-    out_dir = check_out_dir(args.out)
-    last_path = out_dir / "last.pt"
-    resume_ckpt = None
-    if args.resume:
-        if not last_path.is_file():
-            raise ValueError(f"--resume: {last_path} does not exist")
-        resume_ckpt = load_checkpoint(last_path, kind="train")
-        cfg = from_dict(TrainConfig, resume_ckpt["config"])
-        seed = int(resume_ckpt["seed"])
-        data_specs = [tuple(x) for x in resume_ckpt["data"]["train"]]
-        val_paths = list(resume_ckpt["data"]["val"])
-        init_encoder = resume_ckpt["data"].get("init_encoder")
-        # flags given again must agree with the stored run
-        given = {"seed": args.seed, "init_encoder": args.init_encoder}
-        if args.data:
-            given["data"] = [list(parse_data_spec(d)) for d in args.data]
-        # --config / --model name a whole configuration; --set / --epochs apply over the stored one
-        again = _make_config(args) if (args.config or args.model) else override(cfg, args.overrides)
-        if args.epochs is not None:
-            again = replace(again, optim=replace(again.optim, epochs=args.epochs))
-        d = diff(to_dict(again), to_dict(cfg))
-        if d is not None:
-            raise ValueError(f"--resume: the flags give another configuration than {last_path} (at {d!r})")
-        if given["seed"] is not None and given["seed"] != seed:
-            raise ValueError(f"--resume: --seed {args.seed} but the run used seed {seed}")
-        if "data" in given and given["data"] != [list(x) for x in data_specs]:
-            raise ValueError(f"--resume: --data differs from the run's {[f'{p}:{r}' for p, r in data_specs]}")
-        if given["init_encoder"] is not None and given["init_encoder"] != init_encoder:
-            raise ValueError(f"--resume: --init-encoder {args.init_encoder} but the run started from {init_encoder}")
-        # the epoch's draw is split over ranks, so another world size would take other steps
-        ran = int(resume_ckpt.get("world_size", 1))
-        if ran != int(os.environ.get("WORLD_SIZE", "1")):
-            raise ValueError(f"--resume: the run used {ran} process(es), this is {os.environ.get('WORLD_SIZE', '1')}"
-                             " (WORLD_SIZE); resume it with the same number")
-    else:
-        if last_path.exists():
-            raise ValueError(f"--out {out_dir}: holds a run already (last.pt); pass --resume or another --out")
-        if not args.data:
-            raise ValueError("--data: give at least one dataset")
-        cfg = _make_config(args)
-        seed = 0 if args.seed is None else args.seed
-        data_specs = [parse_data_spec(d) for d in args.data]
-        val_paths = list(args.val)
-        init_encoder = args.init_encoder
 
-    # a bad encoder file fails before the data are read
-    enc_ckpt = load_checkpoint(init_encoder) if init_encoder and resume_ckpt is None else None
-    world, rank, device = _dist_setup(args.device)
-    main_rank = rank == 0
-    if not main_rank:
-        log = lambda *a, **k: None  # noqa: E731
-    torch.manual_seed(seed)
-    random.seed(seed)
 
-    train_set, ratios, val_set, train_seqs = build_datasets(cfg, data_specs, val_paths, seed, log)
-    n_samples = cfg.samples_per_epoch or len(train_set)
-    sampler = bdata.MixedSampler([len(p) for p in train_set.parts], ratios, n_samples, seed=seed)
-    B = cfg.optim.batch_size
-    steps_per_epoch = math.ceil((n_samples // world) / B)
+def _new_plan(args, out_dir: pathlib.Path, last_path: pathlib.Path) -> _Plan:
+    if last_path.exists():
+        raise ValueError(f"--out {out_dir}: holds a run already (last.pt); pass --resume or another --out")
+    if not args.data:
+        raise ValueError("--data: give at least one dataset")
+    return _Plan(_make_config(args), 0 if args.seed is None else args.seed,
+                 [parse_data_spec(d) for d in args.data], list(args.val), args.init_encoder)
 
-    from simlidar.body import load_body
-    body = load_body()
-    net = build_model(cfg.net).to(device)
-    if init_encoder and resume_ckpt is None:
-        _load_encoder(net, init_encoder, enc_ckpt)
-        log(f"encoder initialised from {init_encoder}")
-    Opt = torch.optim.Adam if cfg.optim.optimizer == "adam" else torch.optim.AdamW
-    opt = Opt(net.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, _schedule(cfg.optim, steps_per_epoch))
-    # LiDARCap steps ReduceLROnPlateau once an epoch on the training loss; the per-step
-    # LambdaLR is then never stepped, so the two never fight over the rate
-    plateau = (torch.optim.lr_scheduler.ReduceLROnPlateau(
-        opt, "min", factor=cfg.optim.plateau_factor, patience=cfg.optim.plateau_patience,
-        threshold=cfg.optim.plateau_threshold, threshold_mode="rel", min_lr=cfg.optim.min_lr)
-        if cfg.optim.schedule == "plateau" else None)
-    amp = cfg.optim.amp and device.type == "cuda"
-    amp_dtype = torch.float16 if amp and not torch.cuda.is_bf16_supported() else torch.bfloat16
-    scaler = torch.amp.GradScaler("cuda", enabled=amp and amp_dtype == torch.float16)
 
-    all_pose = torch.from_numpy(np.concatenate([s.pose for s in train_seqs]))
-    mpose = mean_pose(all_pose)
-    mbetas = torch.from_numpy(np.concatenate([s.betas for s in train_seqs]).mean(0))
+def _resumed_plan(args, last_path: pathlib.Path) -> _Plan:
+    """The stored run of ``last_path``; flags given again must agree with it."""
+    if not last_path.is_file():
+        raise ValueError(f"--resume: {last_path} does not exist")
+    ckpt = load_checkpoint(last_path, kind="train")
+    plan = _Plan(from_dict(TrainConfig, ckpt["config"]), int(ckpt["seed"]), [tuple(x) for x in ckpt["data"]["train"]],
+                 list(ckpt["data"]["val"]), ckpt["data"].get("init_encoder"), ckpt)
+    # --config / --model name a whole configuration; --set / --epochs apply over the stored one
+    again = _make_config(args) if (args.config or args.model) else override(plan.cfg, args.overrides)
+    if args.epochs is not None:
+        again = replace(again, optim=replace(again.optim, epochs=args.epochs))
+    d = diff(to_dict(again), to_dict(plan.cfg))
+    if d is not None:
+        raise ValueError(f"--resume: the flags give another configuration than {last_path} (at {d!r})")
+    if args.seed is not None and args.seed != plan.seed:
+        raise ValueError(f"--resume: --seed {args.seed} but the run used seed {plan.seed}")
+    if args.data and [list(parse_data_spec(d)) for d in args.data] != [list(x) for x in plan.data_specs]:
+        raise ValueError(f"--resume: --data differs from the run's {[f'{p}:{r}' for p, r in plan.data_specs]}")
+    if args.init_encoder is not None and args.init_encoder != plan.init_encoder:
+        raise ValueError(f"--resume: --init-encoder {args.init_encoder} but the run started from {plan.init_encoder}")
+    # the epoch's draw is split over ranks, so another world size would take other steps
+    ran = int(ckpt.get("world_size", 1))
+    if ran != int(os.environ.get("WORLD_SIZE", "1")):
+        raise ValueError(f"--resume: the run used {ran} process(es), this is {os.environ.get('WORLD_SIZE', '1')}"
+                         " (WORLD_SIZE); resume it with the same number")
+    return plan
 
-    epoch, batch0, global_step, best = 0, 0, 0, float("inf")
-    terms_names = loss_terms(cfg)
-    sums, count = dict.fromkeys(("loss",) + terms_names, 0.0), 0  # the epoch's running loss sums
-    if resume_ckpt is not None:
-        load_state_strict(net, resume_ckpt["model"], f"{last_path}")
-        opt.load_state_dict(resume_ckpt["optimizer"])
-        sched.load_state_dict(resume_ckpt["scheduler"])
-        if plateau is not None:
-            plateau.load_state_dict(resume_ckpt["plateau"])
-        scaler.load_state_dict(resume_ckpt["scaler"])
-        epoch, batch0 = int(resume_ckpt["epoch"]), int(resume_ckpt["batch"])
-        global_step, best = int(resume_ckpt["global_step"]), float(resume_ckpt["best"])
-        rng = resume_ckpt["rng"]
-        torch.set_rng_state(rng["torch"])
-        if device.type == "cuda" and rng.get("cuda") is not None:
-            torch.cuda.set_rng_state(rng["cuda"][min(rank, len(rng["cuda"]) - 1)], device)
-        random.setstate(rng["python"])
-        if batch0:  # the running means of the epoch it stopped in
-            sums, count = dict(resume_ckpt["partial"]["sums"]), int(resume_ckpt["partial"]["count"])
-        log(f"resumed {last_path}: epoch {epoch + 1}, batch {batch0}, step {global_step}, best {best:.1f} mm")
 
-    model = net
-    if world > 1:
-        from torch.nn.parallel import DistributedDataParallel as DDP
-        model = DDP(net, device_ids=[device.index] if device.type == "cuda" else None)
+@dataclass
+class _Progress:
+    """Where a run is: the next epoch and batch in it, steps taken, the best score, and the running
+    loss sums of the epoch in progress (``last.pt`` stores all of it)."""
+    terms: tuple
+    epoch: int = 0
+    batch0: int = 0
+    global_step: int = 0
+    best: float = float("inf")
+    sums: dict = field(default_factory=dict)
+    count: int = 0
 
-    record = {"model": cfg.model, "seed": seed, "config": to_dict(cfg),
-              "data": {"train": [[p, r] for p, r in data_specs], "val": val_paths, "init_encoder": init_encoder},
-              "world_size": world, "device": str(device), "torch": torch.__version__, "argv": sys.argv}
-    tb = None
-    log_path = out_dir / "log.csv"
-    fields = ["epoch", "step", "lr", "loss", *terms_names, "val_mpjpe_mm", "minutes"]
-    if main_rank:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        sweep_temporaries(out_dir)  # what a killed run's writers left
-        if resume_ckpt is None:
-            with atomic_path(out_dir / "config.json") as tmp:
-                tmp.write_text(json.dumps(record, indent=2) + "\n")
-        _reset_log(log_path, fields, None if resume_ckpt is None else epoch)
+    def __post_init__(self):
+        self.new_epoch()
+
+    def new_epoch(self) -> None:
+        self.sums, self.count = dict.fromkeys(("loss",) + self.terms, 0.0), 0
+
+    def means(self) -> dict:
+        return {key: v / max(self.count, 1) for key, v in self.sums.items()}
+
+
+class _Trainer:
+    """One run, in the stages :func:`run` calls in order: plan, process, data, model, restore,
+    folder, then the epochs (train, validate and save, decide whether to stop)."""
+
+    def __init__(self, args, log, interrupt: _Interrupt):
+        self.args, self.log, self.interrupt = args, log, interrupt
+
+    # -- stages ------------------------------------------------------------------------------
+
+    def plan(self) -> None:
+        """The configuration, seed and data of a new run, or the stored ones of a resumed run."""
+        args = self.args
+        _check_flags(args)
+        self.out_dir = check_out_dir(args.out)
+        self.last_path = self.out_dir / "last.pt"
+        p = _resumed_plan(args, self.last_path) if args.resume else _new_plan(args, self.out_dir, self.last_path)
+        self.p, self.cfg = p, p.cfg
+        # a bad encoder file fails before the data are read
+        self.enc_ckpt = load_checkpoint(p.init_encoder) if p.init_encoder and p.resume is None else None
+
+    def process(self) -> None:
+        """This process's rank and device (DDP under torchrun), and the run's seeds."""
+        self.world, self.rank, self.device = _dist_setup(self.args.device)
+        self.main_rank = self.rank == 0
+        if not self.main_rank:
+            self.log = lambda *a, **k: None  # noqa: E731
+        torch.manual_seed(self.p.seed)
+        random.seed(self.p.seed)
+
+    def data(self) -> None:
+        """Training and validation windows, the mixing sampler and the steps an epoch takes."""
+        cfg, p = self.cfg, self.p
+        self.train_set, ratios, self.val_set, train_seqs = build_datasets(cfg, p.data_specs, p.val_paths, p.seed,
+                                                                          self.log)
+        n_samples = cfg.samples_per_epoch or len(self.train_set)
+        self.sampler = bdata.MixedSampler([len(q) for q in self.train_set.parts], ratios, n_samples, seed=p.seed)
+        self.steps_per_epoch = math.ceil((n_samples // self.world) / cfg.optim.batch_size)
+        # the trivial baseline evaluate scores: the training data's mean pose and shape
+        self.mean_pose = mean_pose(torch.from_numpy(np.concatenate([s.pose for s in train_seqs])))
+        self.mean_betas = torch.from_numpy(np.concatenate([s.betas for s in train_seqs]).mean(0))
+
+    def model(self) -> None:
+        """The network (its encoder from ``--init-encoder``), optimiser, schedules and AMP scaler."""
+        from simlidar.body import load_body
+
+        cfg, o = self.cfg, self.cfg.optim
+        self.body = load_body()
+        self.net = build_model(cfg.net).to(self.device)
+        if self.p.init_encoder and self.p.resume is None:
+            _load_encoder(self.net, self.p.init_encoder, self.enc_ckpt)
+            self.log(f"encoder initialised from {self.p.init_encoder}")
+        Opt = torch.optim.Adam if o.optimizer == "adam" else torch.optim.AdamW
+        self.opt = Opt(self.net.parameters(), lr=o.lr, weight_decay=o.weight_decay)
+        self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, _schedule(o, self.steps_per_epoch))
+        # LiDARCap steps ReduceLROnPlateau once an epoch on the training loss; the per-step
+        # LambdaLR is then never stepped, so the two never fight over the rate
+        self.plateau = (torch.optim.lr_scheduler.ReduceLROnPlateau(
+            self.opt, "min", factor=o.plateau_factor, patience=o.plateau_patience,
+            threshold=o.plateau_threshold, threshold_mode="rel", min_lr=o.min_lr)
+            if o.schedule == "plateau" else None)
+        self.amp = o.amp and self.device.type == "cuda"
+        self.amp_dtype = torch.float16 if self.amp and not torch.cuda.is_bf16_supported() else torch.bfloat16
+        self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp and self.amp_dtype == torch.float16)
+
+    def restore(self) -> None:
+        """The resumed run's weights, optimiser, schedules, scaler, generators and place; then DDP."""
+        self.at = at = _Progress(loss_terms(self.cfg))
+        ckpt = self.p.resume
+        if ckpt is not None:
+            load_state_strict(self.net, ckpt["model"], f"{self.last_path}")
+            self.opt.load_state_dict(ckpt["optimizer"])
+            self.sched.load_state_dict(ckpt["scheduler"])
+            if self.plateau is not None:
+                self.plateau.load_state_dict(ckpt["plateau"])
+            self.scaler.load_state_dict(ckpt["scaler"])
+            at.epoch, at.batch0 = int(ckpt["epoch"]), int(ckpt["batch"])
+            at.global_step, at.best = int(ckpt["global_step"]), float(ckpt["best"])
+            rng = ckpt["rng"]
+            torch.set_rng_state(rng["torch"])
+            if self.device.type == "cuda" and rng.get("cuda") is not None:
+                torch.cuda.set_rng_state(rng["cuda"][min(self.rank, len(rng["cuda"]) - 1)], self.device)
+            random.setstate(rng["python"])
+            if at.batch0:  # the running means of the epoch it stopped in
+                at.sums, at.count = dict(ckpt["partial"]["sums"]), int(ckpt["partial"]["count"])
+            self.log(f"resumed {self.last_path}: epoch {at.epoch + 1}, batch {at.batch0}, step {at.global_step}, "
+                     f"best {at.best:.1f} mm")
+        # after the restore: DDP starts every rank from rank 0's weights
+        self.ddp = self.net
+        if self.world > 1:
+            from torch.nn.parallel import DistributedDataParallel as DDP
+            self.ddp = DDP(self.net, device_ids=[self.device.index] if self.device.type == "cuda" else None)
+
+    def folder(self) -> None:
+        """The run folder (main rank): temporaries swept, config.json, log.csv, TensorBoard."""
+        p = self.p
+        self.record = {"model": self.cfg.model, "seed": p.seed, "config": to_dict(self.cfg),
+                       "data": {"train": [[q, r] for q, r in p.data_specs], "val": p.val_paths,
+                                "init_encoder": p.init_encoder},
+                       "world_size": self.world, "device": str(self.device), "torch": torch.__version__,
+                       "argv": sys.argv}
+        self.tb = None
+        self.log_path = self.out_dir / "log.csv"
+        if not self.main_rank:
+            return
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        sweep_temporaries(self.out_dir)  # what a killed run's writers left
+        if p.resume is None:
+            with atomic_path(self.out_dir / "config.json") as tmp:
+                tmp.write_text(json.dumps(self.record, indent=2) + "\n")
+        fields = ["epoch", "step", "lr", "loss", *self.at.terms, "val_mpjpe_mm", "minutes"]
+        _reset_log(self.log_path, fields, None if p.resume is None else self.at.epoch)
         try:
             from torch.utils.tensorboard import SummaryWriter
-            tb = SummaryWriter(str(out_dir / "tb"))
+            self.tb = SummaryWriter(str(self.out_dir / "tb"))
         except Exception:  # noqa: BLE001  (tensorboard not installed: the CSV log is enough)
-            tb = None
+            self.tb = None
 
-    def checkpoint(path, epoch_, batch_, val):
-        cuda_states = None
-        if device.type == "cuda":
-            cuda_states = [torch.cuda.get_rng_state(device)]
-        save_checkpoint(path, {
-            "kind": "train", "model_name": cfg.model, "config": to_dict(cfg), "seed": seed, "data": record["data"],
-            "model": net.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-            "plateau": plateau.state_dict() if plateau is not None else None, "scaler": scaler.state_dict(),
-            "rng": {"torch": torch.get_rng_state(), "cuda": cuda_states, "python": random.getstate()},
-            "epoch": epoch_, "batch": batch_, "global_step": global_step, "world_size": world,
-            "best": best, "val_mpjpe": val,
-            "mean_pose": mpose, "mean_betas": mbetas, "partial": {"sums": dict(sums), "count": count}})
-
-    t0 = time.monotonic()
-    deadline = None if args.max_minutes is None else t0 + 60.0 * args.max_minutes
-    stopped = False
-    val = float("nan")
-    from tqdm import tqdm
-
-    interrupt = interrupt if interrupt is not None else _Interrupt()
-    interrupt.armed = True
-    log(f"training: {steps_per_epoch} steps per epoch, epochs {epoch + 1}..{cfg.optim.epochs}")
-
-    net.train()
-    while epoch < cfg.optim.epochs and not stopped:
-        sampler.set_epoch(epoch)
-        train_set.set_epoch(epoch)
-        idx = list(sampler)
-        idx = idx[:len(idx) - len(idx) % world][rank::world]  # every rank takes as many steps (DDP syncs each)
-        batches = [idx[a:a + B] for a in range(0, len(idx), B)]
-        if batch0 == 0:
-            sums, count = dict.fromkeys(("loss",) + terms_names, 0.0), 0
-        bar = tqdm(total=len(batches), initial=batch0, desc=f"epoch {epoch + 1}/{cfg.optim.epochs}",
-                   disable=True if (args.quiet or not main_rank) else None, leave=False)
-        for k in range(batch0, len(batches)):
-            b = bdata.collate([train_set.window(i) for i in batches[k]])
-            with torch.autocast(device.type, dtype=amp_dtype, enabled=amp):
-                out = model(b["points"].to(device, non_blocking=True))
-            gt = {key: b[key].to(device) for key in ("pose", "betas", "joints")}
-            loss, terms = compute_loss(net, out, gt, cfg, body)
-            opt.zero_grad(set_to_none=True)
-            scaler.scale(loss).backward()
-            grad_norm = None
-            if cfg.optim.clip_grad > 0:
-                scaler.unscale_(opt)
-                grad_norm = torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.optim.clip_grad)
-            # Stop before a non-finite step reaches the weights (the float16 scaler skips its own
-            # overflowing steps, so only its loss is checked).
-            bad = not math.isfinite(loss.item()) or (
-                grad_norm is not None and not scaler.is_enabled() and not math.isfinite(grad_norm.item()))
-            if _all_any(bad, world, device):
-                raise RunError(_diverged(loss.item(), epoch, k, global_step, last_path, main_rank))
-            scaler.step(opt)
-            scaler.update()
-            if plateau is None:  # LambdaLR would reset the rate ReduceLROnPlateau lowered
-                sched.step()
-            global_step += 1
-            sums["loss"] += loss.item()
-            for key, v in terms.items():
-                sums[key] += v.item()
-            count += 1
-            bar.update(1)
-            bar.set_postfix(loss=f"{sums['loss'] / count:.4f}")
-            over = (deadline is not None and time.monotonic() > deadline)
-            if _all_any(over or interrupt.asked, world, device) and k + 1 < len(batches):
-                stopped = True
-                batch0 = k + 1
+    def train(self) -> None:
+        """The epochs, until the last one or a stop (--max-minutes, --stop-after, Ctrl-C)."""
+        self.t0 = time.monotonic()
+        self.deadline = None if self.args.max_minutes is None else self.t0 + 60.0 * self.args.max_minutes
+        self.stopped = False
+        self.val = float("nan")
+        self.interrupt.armed = True
+        at, epochs = self.at, self.cfg.optim.epochs
+        self.log(f"training: {self.steps_per_epoch} steps per epoch, epochs {at.epoch + 1}..{epochs}")
+        self.net.train()
+        while at.epoch < epochs and not self.stopped:
+            batches = self._epoch_batches()
+            if self._train_epoch(batches):  # stopped mid-epoch: the place is kept, no validation
+                self._save(self.last_path, at.epoch, at.batch0, float("nan"))
+                why = "interrupted (Ctrl-C)" if self.interrupt.asked else "stopped by --max-minutes"
+                if self.main_rank:
+                    print(f"{why} in epoch {at.epoch + 1} after batch {at.batch0}; {self.last_path} saved, "
+                          "--resume continues", file=sys.stderr if self.interrupt.asked else sys.stdout)
                 break
-        bar.close()
-        if stopped:  # mid-epoch: keep the place, no validation (it belongs to whole epochs)
-            if main_rank:
-                checkpoint(last_path, epoch, batch0, float("nan"))
-            why = "interrupted (Ctrl-C)" if interrupt.asked else "stopped by --max-minutes"
-            if main_rank:
-                print(f"{why} in epoch {epoch + 1} after batch {batch0}; {last_path} saved, --resume continues",
-                      file=sys.stderr if interrupt.asked else sys.stdout)
-            break
-        batch0 = 0
-        epoch += 1
-        if main_rank and cfg.bn_recalibration:
-            recalibrate_batchnorm(net, (bdata.collate([train_set.window(i) for i in bb])["points"].to(device)
-                                        for bb in batches[:cfg.bn_recalibration]))
-        val = validate(net, val_set, B, device, body) if main_rank else float("nan")
-        val = _broadcast_float(val, world, device)
-        if len(val_set) and not math.isfinite(val):
-            raise RunError(f"epoch {epoch}: the validation MPJPE is {val} (the model's output is not finite); "
-                           f"stopped, {_kept(last_path)}")
-        minutes = (time.monotonic() - t0) / 60.0
-        if plateau is not None:  # every rank steps it alike: the loss is the same mean on each
-            plateau.step(_broadcast_float(sums["loss"] / max(count, 1), world, device))
-        if main_rank:
-            means = {key: v / max(count, 1) for key, v in sums.items()}
-            row = [epoch, global_step, opt.param_groups[0]["lr"], means["loss"], *(means[t] for t in terms_names),
-                   val, round(minutes, 3)]
-            with open(log_path, "a", newline="") as f:
-                csv.writer(f).writerow(row)
-            if tb is not None:
-                for key, v in means.items():
-                    tb.add_scalar(f"train/{key}", v, global_step)
-                tb.add_scalar("val/mpjpe_mm", val, global_step)
-                tb.add_scalar("lr", opt.param_groups[0]["lr"], global_step)
-            score = means["loss"] if cfg.select == "train_loss" else val
-            best_unit = "(training loss)" if cfg.select == "train_loss" else "mm"
-            improved = math.isfinite(score) and score < best
-            # without validation windows, best is the last; a non-finite score never replaces a best
-            if improved or (cfg.select != "train_loss" and len(val_set) == 0):
-                best = score if improved else best
-                checkpoint(out_dir / "best.pt", epoch, 0, val)
-            checkpoint(last_path, epoch, 0, val)
-            parts = " ".join(f"{t} {means[t]:.5f}" for t in terms_names)
-            log(f"epoch {epoch}/{cfg.optim.epochs}  loss {means['loss']:.4f} ({parts})  val MPJPE {val:.1f} mm  "
-                f"best {best:.4g} {best_unit}  {minutes:.1f} min")
-        if _all_any(interrupt.asked, world, device) and epoch < cfg.optim.epochs:
-            if main_rank:
-                print(f"interrupted (Ctrl-C) after epoch {epoch}; {last_path} saved, --resume continues",
+            at.batch0 = 0
+            at.epoch += 1
+            self._end_epoch(batches)
+            self.stopped = self._stop_between_epochs()
+        self.interrupt.armed = False
+
+    def finish(self) -> dict:
+        if self.tb is not None:
+            self.tb.close()
+        if self.world > 1:
+            import torch.distributed as dist
+            dist.barrier()
+            dist.destroy_process_group()
+        return {"epoch": self.at.epoch, "best": self.at.best, "val_mpjpe": self.val, "stopped": self.stopped,
+                "out": str(self.out_dir), "interrupted": self.interrupt.asked and self.stopped}
+
+    # -- inside the epochs -------------------------------------------------------------------
+
+    def _epoch_batches(self) -> list:
+        """This rank's batches of the epoch's draw (window indices)."""
+        self.sampler.set_epoch(self.at.epoch)
+        self.train_set.set_epoch(self.at.epoch)
+        idx = list(self.sampler)
+        idx = idx[:len(idx) - len(idx) % self.world][self.rank::self.world]  # every rank takes as many steps
+        B = self.cfg.optim.batch_size
+        return [idx[a:a + B] for a in range(0, len(idx), B)]
+
+    def _train_epoch(self, batches: list) -> bool:
+        """The epoch's steps from ``at.batch0`` on; True when a stop came before its last step."""
+        from tqdm import tqdm
+
+        at, cfg, device = self.at, self.cfg, self.device
+        if at.batch0 == 0:
+            at.new_epoch()
+        bar = tqdm(total=len(batches), initial=at.batch0, desc=f"epoch {at.epoch + 1}/{cfg.optim.epochs}",
+                   disable=True if (self.args.quiet or not self.main_rank) else None, leave=False)
+        try:
+            for k in range(at.batch0, len(batches)):
+                self._step(batches[k], k)
+                bar.update(1)
+                bar.set_postfix(loss=f"{at.sums['loss'] / at.count:.4f}")
+                over = (self.deadline is not None and time.monotonic() > self.deadline)
+                if _all_any(over or self.interrupt.asked, self.world, device) and k + 1 < len(batches):
+                    self.stopped = True
+                    at.batch0 = k + 1
+                    return True
+            return False
+        finally:
+            bar.close()
+
+    def _step(self, batch: list, k: int) -> None:
+        """One optimiser step on the windows ``batch`` (the epoch's k-th)."""
+        at, cfg, device, opt, scaler = self.at, self.cfg, self.device, self.opt, self.scaler
+        b = bdata.collate([self.train_set.window(i) for i in batch])
+        with torch.autocast(device.type, dtype=self.amp_dtype, enabled=self.amp):
+            out = self.ddp(b["points"].to(device, non_blocking=True))
+        gt = {key: b[key].to(device) for key in ("pose", "betas", "joints")}
+        loss, terms = compute_loss(self.net, out, gt, cfg, self.body)
+        opt.zero_grad(set_to_none=True)
+        scaler.scale(loss).backward()
+        grad_norm = None
+        if cfg.optim.clip_grad > 0:
+            scaler.unscale_(opt)
+            grad_norm = torch.nn.utils.clip_grad_norm_(self.net.parameters(), cfg.optim.clip_grad)
+        # Stop before a non-finite step reaches the weights (the float16 scaler skips its own
+        # overflowing steps, so only its loss is checked).
+        bad = not math.isfinite(loss.item()) or (
+            grad_norm is not None and not scaler.is_enabled() and not math.isfinite(grad_norm.item()))
+        if _all_any(bad, self.world, device):
+            raise RunError(_diverged(loss.item(), at.epoch, k, at.global_step, self.last_path, self.main_rank))
+        scaler.step(opt)
+        scaler.update()
+        if self.plateau is None:  # LambdaLR would reset the rate ReduceLROnPlateau lowered
+            self.sched.step()
+        at.global_step += 1
+        at.sums["loss"] += loss.item()
+        for key, v in terms.items():
+            at.sums[key] += v.item()
+        at.count += 1
+
+    def _end_epoch(self, batches: list) -> None:
+        """After a whole epoch: BatchNorm recalibration, validation, the log row, best.pt and last.pt."""
+        at, cfg, world, device = self.at, self.cfg, self.world, self.device
+        if self.main_rank and cfg.bn_recalibration:
+            recalibrate_batchnorm(self.net, (bdata.collate([self.train_set.window(i) for i in bb])["points"].to(device)
+                                             for bb in batches[:cfg.bn_recalibration]))
+        val = validate(self.net, self.val_set, cfg.optim.batch_size, device, self.body) if self.main_rank \
+            else float("nan")
+        self.val = val = _broadcast_float(val, world, device)
+        if len(self.val_set) and not math.isfinite(val):
+            raise RunError(f"epoch {at.epoch}: the validation MPJPE is {val} (the model's output is not finite); "
+                           f"stopped, {_kept(self.last_path)}")
+        minutes = (time.monotonic() - self.t0) / 60.0
+        if self.plateau is not None:  # every rank steps it alike: the loss is the same mean on each
+            self.plateau.step(_broadcast_float(at.sums["loss"] / max(at.count, 1), world, device))
+        if not self.main_rank:
+            return
+        means = at.means()
+        lr = self.opt.param_groups[0]["lr"]
+        with open(self.log_path, "a", newline="") as f:
+            csv.writer(f).writerow([at.epoch, at.global_step, lr, means["loss"], *(means[t] for t in at.terms),
+                                    val, round(minutes, 3)])
+        if self.tb is not None:
+            for key, v in means.items():
+                self.tb.add_scalar(f"train/{key}", v, at.global_step)
+            self.tb.add_scalar("val/mpjpe_mm", val, at.global_step)
+            self.tb.add_scalar("lr", lr, at.global_step)
+        score = means["loss"] if cfg.select == "train_loss" else val
+        best_unit = "(training loss)" if cfg.select == "train_loss" else "mm"
+        improved = math.isfinite(score) and score < at.best
+        # without validation windows, best is the last; a non-finite score never replaces a best
+        if improved or (cfg.select != "train_loss" and len(self.val_set) == 0):
+            at.best = score if improved else at.best
+            self._save(self.out_dir / "best.pt", at.epoch, 0, val)
+        self._save(self.last_path, at.epoch, 0, val)
+        parts = " ".join(f"{t} {means[t]:.5f}" for t in at.terms)
+        self.log(f"epoch {at.epoch}/{cfg.optim.epochs}  loss {means['loss']:.4f} ({parts})  val MPJPE {val:.1f} mm  "
+                 f"best {at.best:.4g} {best_unit}  {minutes:.1f} min")
+
+    def _stop_between_epochs(self) -> bool:
+        """Whether Ctrl-C, --stop-after or --max-minutes ends the run after this epoch (not the last)."""
+        epoch, world, device = self.at.epoch, self.world, self.device
+        if _all_any(self.interrupt.asked, world, device) and epoch < self.cfg.optim.epochs:
+            if self.main_rank:
+                print(f"interrupted (Ctrl-C) after epoch {epoch}; {self.last_path} saved, --resume continues",
                       file=sys.stderr)
-            stopped = True
-        elif args.stop_after is not None and epoch >= args.stop_after and epoch < cfg.optim.epochs:
-            log(f"stopped after epoch {epoch} (--stop-after); --resume continues")
-            stopped = True
-        elif deadline is not None and _all_any(time.monotonic() > deadline, world, device) \
-                and epoch < cfg.optim.epochs:
-            log(f"stopped by --max-minutes after epoch {epoch}; --resume continues")
-            stopped = True
-    interrupt.armed = False
-    if tb is not None:
-        tb.close()
-    if world > 1:
-        import torch.distributed as dist
-        dist.barrier()
-        dist.destroy_process_group()
-    return {"epoch": epoch, "best": best, "val_mpjpe": val, "stopped": stopped, "out": str(out_dir),
-            "interrupted": interrupt.asked and stopped}
+            return True
+        if self.args.stop_after is not None and epoch >= self.args.stop_after and epoch < self.cfg.optim.epochs:
+            self.log(f"stopped after epoch {epoch} (--stop-after); --resume continues")
+            return True
+        if self.deadline is not None and _all_any(time.monotonic() > self.deadline, world, device) \
+                and epoch < self.cfg.optim.epochs:
+            self.log(f"stopped by --max-minutes after epoch {epoch}; --resume continues")
+            return True
+        return False
+
+    def _save(self, path, epoch: int, batch: int, val: float) -> None:
+        """A checkpoint of everything ``--resume`` needs to go on exactly (main rank only)."""
+        if not self.main_rank:
+            return
+        at, device = self.at, self.device
+        cuda_states = [torch.cuda.get_rng_state(device)] if device.type == "cuda" else None
+        save_checkpoint(path, {
+            "kind": "train", "model_name": self.cfg.model, "config": to_dict(self.cfg), "seed": self.p.seed,
+            "data": self.record["data"], "model": self.net.state_dict(), "optimizer": self.opt.state_dict(),
+            "scheduler": self.sched.state_dict(),
+            "plateau": self.plateau.state_dict() if self.plateau is not None else None,
+            "scaler": self.scaler.state_dict(),
+            "rng": {"torch": torch.get_rng_state(), "cuda": cuda_states, "python": random.getstate()},
+            "epoch": epoch, "batch": batch, "global_step": at.global_step, "world_size": self.world,
+            "best": at.best, "val_mpjpe": val,
+            "mean_pose": self.mean_pose, "mean_betas": self.mean_betas,
+            "partial": {"sums": dict(at.sums), "count": at.count}})
+
+
+def run(args, log=print, interrupt: _Interrupt | None = None) -> dict:
+    """Train as the command line ``args`` say; returns a summary (epoch reached, best, last validation
+    MPJPE, whether it stopped early or was interrupted, the run folder)."""
+    t = _Trainer(args, log, interrupt if interrupt is not None else _Interrupt())
+    t.plan()
+    t.process()
+    t.data()
+    t.model()
+    t.restore()
+    t.folder()
+    t.train()
+    return t.finish()
 
 
 def _kept(last_path: pathlib.Path) -> str:
@@ -805,3 +749,4 @@ def main(argv=None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+

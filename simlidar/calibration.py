@@ -6,7 +6,12 @@
   ``beam_altitude_angles`` and ``beam_azimuth_angles`` in degrees (top level, or under
   ``beam_intrinsics``), beams in the file's order (channel 0 at the top). Ouster measures a
   beam's azimuth angle clockwise (its points use ``theta_encoder - beam_azimuth``), our
-  azimuth counterclockwise: the offset is ``-beam_azimuth_angles``.
+  azimuth counterclockwise: the offset is ``-beam_azimuth_angles``. Both layouts the Ouster
+  SDK reads are accepted: firmware 2.4 and later nest the beams under ``beam_intrinsics``
+  beside ``lidar_data_format``, ``config_params`` and ``sensor_info``; older firmware puts
+  them, ``data_format`` and ``lidar_mode`` at the top level. Where the file gives
+  ``pixels_per_column``, the beam count must match it. The catalog ships one OS1-128 unit's
+  file, ``simlidar/calibrations/ouster-os1-128.json`` (see the README's sensor table).
 - a Velodyne calibration of the kind the ROS velodyne driver ships (YAML ``lasers:`` with
   ``laser_id``, ``vert_correction`` and ``rot_correction`` in radians). The driver turns a
   laser's azimuth by ``head_azimuth - rot_correction`` in Velodyne's clockwise azimuth, our
@@ -57,7 +62,7 @@ def load_calibration(path: str | Path) -> dict[str, tuple[float, ...]]:
         return _velodyne(data, path)
     intrinsics = data.get("beam_intrinsics", data)
     if isinstance(intrinsics, dict) and "beam_altitude_angles" in intrinsics:
-        return _ouster(intrinsics, path)
+        return _ouster(intrinsics, path, data)
     return _own(data, path)
 
 
@@ -72,12 +77,17 @@ def _numbers(values: Any, what: str, path: Path) -> list[float]:
     return out
 
 
-def _ouster(data: dict, path: Path) -> dict[str, tuple[float, ...]]:
+def _ouster(data: dict, path: Path, whole: dict) -> dict[str, tuple[float, ...]]:
     alt = _numbers(data["beam_altitude_angles"], "beam_altitude_angles", path)
     az = _numbers(data.get("beam_azimuth_angles", [0.0] * len(alt)), "beam_azimuth_angles", path)
     if len(az) != len(alt):
         raise ValueError(f"{path}: {len(az)} beam_azimuth_angles for {len(alt)} "
                          "beam_altitude_angles: expected one per beam")
+    # The packet layout says how many beams a column carries (nested or legacy key).
+    fmt = whole.get("lidar_data_format", whole.get("data_format"))
+    if isinstance(fmt, dict) and "pixels_per_column" in fmt and fmt["pixels_per_column"] != len(alt):
+        raise ValueError(f"{path}: {len(alt)} beam_altitude_angles for pixels_per_column = "
+                         f"{fmt['pixels_per_column']!r}: expected one per pixel of a column")
     return {"elevations": tuple(a * _DEG for a in alt),
             "azimuth_offsets": tuple(-a * _DEG for a in az),
             "firing_delays": ()}

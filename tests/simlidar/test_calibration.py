@@ -129,3 +129,52 @@ def test_calibration_and_explicit_beams_do_not_mix(tmp_path):
         load_sensor(tmp_path / "s.yaml")
     with pytest.raises(ValueError, match="firing_delays"):  # they must stay inside one frame
         dataclasses.replace(get_sensor("velodyne-vlp16"), firing_delays=(0.2,) * 16)
+
+
+def _ouster_directions(alt_deg, az_deg, columns):
+    """Unit directions (columns, beams, 3) in Ouster's sensor frame, as its manual projects a
+    pixel: encoder angle 2 pi (1 - m / w), beam at encoder - beam_azimuth in the lidar frame,
+    whose x and y the lidar-to-sensor transform (diag(-1, -1, 1)) turns around."""
+    enc = 2 * np.pi * (1 - np.arange(columns) / columns)[:, None] - np.radians(az_deg)[None, :]
+    phi = np.radians(alt_deg)[None, :] + 0 * enc
+    lidar = np.stack([np.cos(enc) * np.cos(phi), np.sin(enc) * np.cos(phi), np.sin(phi)], -1)
+    return lidar * np.array([-1.0, -1.0, 1.0])
+
+
+def test_the_shipped_os1_128_unit_projects_as_ouster_does():
+    path = CALIBRATIONS_DIR / "ouster-os1-128.json"
+    meta = json.loads(path.read_text())
+    alt = meta["beam_intrinsics"]["beam_altitude_angles"]
+    az = meta["beam_intrinsics"]["beam_azimuth_angles"]
+    assert meta["sensor_info"]["prod_line"] == "OS-1-128" and len(alt) == len(az) == 128
+    cal = load_calibration(path)
+    s = dataclasses.replace(get_sensor("ouster-os1-128"), **cal)
+    assert s.n_rings == 128 and np.all(np.diff(s.elevations) < 0)  # ring 0 at the top
+    d = s.pattern().directions.astype(np.float64).reshape(s.columns, 128, 3)
+    want = _ouster_directions(np.array(alt), np.array(az), s.columns)
+    np.testing.assert_allclose(d, want, atol=2e-6)
+
+
+def test_an_ouster_file_in_either_sdk_layout(tmp_path):
+    """A metadata file written as firmware 2.4+ nests it and as older firmware flattens it
+    gives the same beams; a beam count that disagrees with the packet layout is named."""
+    alt = list(np.round(np.linspace(16.5, -16.5, 32), 2))
+    az = [3.1, 1.0, -1.0, -3.1] * 8
+    nested = {"beam_intrinsics": {"beam_altitude_angles": alt, "beam_azimuth_angles": az,
+                                  "lidar_origin_to_beam_origin_mm": 15.8},
+              "config_params": {"lidar_mode": "1024x10"},
+              "lidar_data_format": {"columns_per_frame": 1024, "pixels_per_column": 32,
+                                    "column_window": [0, 1023]},
+              "sensor_info": {"prod_line": "OS-1-32-U0", "prod_sn": "example"}}
+    legacy = {"beam_altitude_angles": alt, "beam_azimuth_angles": az, "lidar_mode": "1024x10",
+              "data_format": {"columns_per_frame": 1024, "pixels_per_column": 32},
+              "prod_line": "OS-1-32-U0"}
+    for name, meta in (("nested.json", nested), ("legacy.json", legacy)):
+        (tmp_path / name).write_text(json.dumps(meta, indent=4))
+    a, b = load_calibration(tmp_path / "nested.json"), load_calibration(tmp_path / "legacy.json")
+    assert a == b
+    np.testing.assert_allclose(a["azimuth_offsets"], -np.radians(az))
+    nested["lidar_data_format"]["pixels_per_column"] = 64
+    (tmp_path / "bad.json").write_text(json.dumps(nested))
+    with pytest.raises(ValueError, match="pixels_per_column"):
+        load_calibration(tmp_path / "bad.json")

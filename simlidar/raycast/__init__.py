@@ -10,6 +10,10 @@ keeps working):
 - ``casting``: :func:`cast`, the nearest hits (:class:`Hits`) of rays against a static scene
   and any number of dynamic meshes (EmbreeMesh or Mesh, the latter built on the fly), split
   over threads, each dynamic mesh cast only with the rays that enter its box.
+- ``moving``: :class:`MovingMesh`, a rigid mesh posed per ray (a car seen by each ray where
+  it was when the ray fired).
+- ``static_hits``: :class:`StaticHitCache`, a still sensor's static-scene hits cast once and
+  reused across sweeps, with the same result as a full cast.
 - ``roi``: :func:`angular_box` and :class:`RoiSelector`, the rays of a sensor's fixed direction
   set that point into target boxes (people's AABBs) plus a margin; the capture casts those.
 - ``embree_direct``: Embree 4 driven through ctypes for meshes rebuilt every frame (people),
@@ -24,6 +28,9 @@ from __future__ import annotations
 from simlidar.raycast.casting import Hits, cast
 # (_build_embree: tests and benchmarks/raycast_bench.py time and compare its two routes)
 from simlidar.raycast.mesh import DEFAULT_MATERIAL, EmbreeMesh, Mesh, _build_embree  # noqa: F401
+from simlidar.raycast.moving import MovingMesh
 from simlidar.raycast.roi import RoiSelector, angular_box
+from simlidar.raycast.static_hits import StaticHitCache
 
-__all__ = ["DEFAULT_MATERIAL", "EmbreeMesh", "Hits", "Mesh", "RoiSelector", "angular_box", "cast"]
+__all__ = ["DEFAULT_MATERIAL", "EmbreeMesh", "Hits", "Mesh", "MovingMesh", "RoiSelector", "StaticHitCache",
+           "angular_box", "cast"]

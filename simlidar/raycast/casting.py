@@ -198,14 +198,17 @@ def cast(origins, directions, max_range: float, static: EmbreeMesh | None = None
     return _gather(o, d32, best, src, prim, targets, sources, threads, override)
 
 
-def _nearest(o, d32, best, targets, sources, threads):
+def _nearest(o, d32, best, targets, sources, threads, ray_ids=None, src=None, prim=None):
     """The nearest triangle hit of each ray over all targets, within best (R,) float32.
 
+    ray_ids : (R,) int or None, which rays of the outer cast these are (a MovingMesh poses
+        each ray of the outer cast); src, prim : the hits so far (None: none)
     returns best (R,) float32 metres, src (R,) int16 (-1: none), prim (R,) int32 triangle
     """
     n = len(d32)
-    src = np.full(n, -1, np.int16)
-    prim = np.full(n, -1, np.int32)
+    single = o.ndim == 1
+    src = np.full(n, -1, np.int16) if src is None else src
+    prim = np.full(n, -1, np.int32) if prim is None else prim
     o32 = o.astype(np.float32)
     for k, target in zip(sources, targets):
         if n == 0:
@@ -217,15 +220,28 @@ def _nearest(o, d32, best, targets, sources, threads):
             best, prim = _run(target.scene, o32, d32, best, threads)
             src = np.where(prim >= 0, np.int16(0), np.int16(-1))
             continue
-        # Only rays entering the mesh's box before the nearest hit so far can change.
-        lo_o, lo_d = target.to_local(o, d32)
-        enter = _slab_enter(lo_o, lo_d, target.lo, target.hi)
-        sel = np.flatnonzero(enter < best)
+        if target.per_ray:
+            # Only rays entering the box swept by all its poses are taken into their own
+            # pose's frame; then, as below, only those entering the mesh's box there.
+            wb = target.world_bounds()
+            sel = np.flatnonzero(_slab_enter(o, d32, wb[0], wb[1]) < best)
+            if len(sel) == 0:
+                continue
+            lo_o, lo_d = target.to_local(o if single else o[sel], d32[sel],
+                                         sel if ray_ids is None else ray_ids[sel])
+            keep = np.flatnonzero(_slab_enter(lo_o, lo_d, target.lo, target.hi) < best[sel])
+            sel, lo_o, lo_d = sel[keep], lo_o[keep], lo_d[keep]
+        else:
+            # Only rays entering the mesh's box before the nearest hit so far can change.
+            lo_o, lo_d = target.to_local(o, d32)
+            enter = _slab_enter(lo_o, lo_d, target.lo, target.hi)
+            sel = np.flatnonzero(enter < best)
+            lo_o = lo_o if lo_o.ndim == 1 else lo_o[sel]
+            lo_d = lo_d[sel]
         if len(sel) == 0:
             continue
-        lo_o = lo_o if lo_o.ndim == 1 else lo_o[sel]
         tfar, p = _run(target.scene, np.ascontiguousarray(lo_o, np.float32),
-                       np.ascontiguousarray(lo_d[sel], np.float32), best[sel], threads)
+                       np.ascontiguousarray(lo_d, np.float32), best[sel], threads)
         won = (p >= 0) & (tfar < best[sel])
         idx = sel[won]
         best[idx], src[idx], prim[idx] = tfar[won], k, p[won]
@@ -255,19 +271,22 @@ def _primitive_table(mesh: Mesh) -> dict:
     return table
 
 
-def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, threads, d_in=None):
+def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, threads, d_in=None,
+                      first=None, recast_log=None):
     """Replace proxy hits by the exact hits of their primitives (simlidar.primitives).
 
     A ray that met a proxy but misses its primitive (the thin shell between them) is cast
     again from just beyond the proxy's surface, as often as it takes. d_in : (R, 3) the
     caller's directions (unit), whose float64 precision the analytic hits use where given:
     near a silhouette the hit moves by sqrt(r * offset), so float32 rounding would show.
+    first : (K,) int or None, the rays to refine (None: every ray)
+    recast_log : list or None, gets the rays cast again, one array per pass
     returns best, src, prim and the override (rays (K,), world normals (K, 3) float32) of
     the normals of the rays that hit a primitive
     """
     single = o.ndim == 1
     start = {}  # ray -> metres along it where its current cast began (re-cast rays only)
-    pending = None  # None: every ray (the first pass)
+    pending = first  # None: every ray (the first pass)
     over_rays, over_normals = [], []
     for _ in range(_MAX_PROXY_PASSES):
         recast = []
@@ -284,7 +303,7 @@ def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, thre
             s0 = (np.array([start.get(int(r), 0.0) for r in rays]) if start
                   else np.zeros(len(rays)))
             d = (d_in if d_in is not None and d_in.dtype == np.float64 else d32)[rays].astype(np.float64)
-            lo_o, lo_d = t.to_local((o if single else o[rays]) + s0[:, None] * d, d)
+            lo_o, lo_d = t.to_local((o if single else o[rays]) + s0[:, None] * d, d, rays)
             # One batch per kind: every ray taken into its own primitive's frame at once.
             table = _primitive_table(m)
             kinds = table["kind"].take(pid)
@@ -301,11 +320,14 @@ def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, thre
                 best[r[hit]] = total[hit]
                 world_n = np.einsum("gij,gj->gi", rot_q[hit], nrm[hit])
                 over_rays.append(r[hit])
-                over_normals.append(world_n if t.identity else world_n @ t.rotation.T)
+                over_normals.append(world_n if t.identity else t.normals_to_world(world_n, r[hit])
+                                    if t.per_ray else world_n @ t.rotation.T)
                 recast.append(r[~hit])
         recast = np.concatenate(recast) if recast else np.zeros(0, np.intp)
         if len(recast) == 0:
             break
+        if recast_log is not None:
+            recast_log.append(recast)
         # Beyond the proxy face just hit: float32 hits are good to ~1e-7 of the range.
         b = best[recast].astype(np.float64)
         s_new = b + 1e-4 + 1e-6 * b
@@ -313,7 +335,7 @@ def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, thre
         d = d32[recast]
         o2 = (o if single else o[recast]) + s_new[:, None] * d
         b2 = np.maximum(max_range - s_new, 1e-6).astype(np.float32)
-        b2, s2, p2 = _nearest(o2, np.ascontiguousarray(d), b2, targets, sources, threads)
+        b2, s2, p2 = _nearest(o2, np.ascontiguousarray(d), b2, targets, sources, threads, ray_ids=recast)
         best[recast] = np.where(s2 >= 0, s_new + b2, max_range)
         src[recast], prim[recast] = s2, p2
         pending = recast
@@ -324,31 +346,74 @@ def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, thre
     return best, src, prim, override
 
 
-def _gather(origins, d32, best, src, prim, targets, sources, threads=1, override=None) -> Hits:
+# The labels of "nothing hit", in _gather's packed order.
+_LABEL_KEYS = ("instance", "semantic", "part", "geom", "material")
+_NO_HIT_ROW = (NO_HIT, int(Semantic.UNLABELLED), NO_PART, -1, -1)
+
+
+def _label_table(t: EmbreeMesh) -> tuple[np.ndarray, np.ndarray]:
+    """(F + 1, 5) int32 labels (_LABEL_KEYS) and (F + 1, 3) float32 local normals of every
+    triangle of a mesh built once (the static scene), a no-hit row last; made once."""
+    cache = t._normal_cache
+    if "table" not in cache:
+        m = t.mesh
+        f = len(m.faces)
+        labels = np.empty((f + 1, len(_LABEL_KEYS)), np.int32)
+        for j, key in enumerate(_LABEL_KEYS):
+            labels[:f, j] = getattr(m, key)
+        labels[f] = _NO_HIT_ROW
+        normals = np.empty((f + 1, 3), np.float32)
+        normals[:f] = t.normals
+        normals[f] = np.nan
+        cache["table"] = (labels, normals)
+    return cache["table"]
+
+
+def _gather(origins, d32, best, src, prim, targets, sources, threads=1, override=None,
+            ray_ids=None) -> Hits:
     """Labels, points, facing normals and incidence of the nearest hits.
 
     override : None or (rays (K,), normals (K, 3) world) taking the place of those rays'
         triangle normals (exact primitives)
+    ray_ids : (R,) int or None, which rays of the outer cast these are (a MovingMesh's poses)
 
-    Each source's labels are taken for the rays it won only: no table of every triangle of
-    every source (the static scene alone has tens of thousands) is assembled per call.
+    The static scene, which wins most rays of a sweep, labels every ray in one gather from
+    its packed table (the no-hit row where it did not win: 131k rays' labels cost 15 ms of
+    scattered writes before). Other sources' labels are written for the rays they won only.
     """
     n = len(best)
     names: list[str] = []
     for t in targets:
         names += [m for m in t.mesh.material_names if m not in names]
-    normal = np.full((n, 3), np.nan, np.float32)
-    labels = {"instance": np.full(n, NO_HIT, np.int32), "semantic": np.full(n, int(Semantic.UNLABELLED), np.int16),
-              "part": np.full(n, NO_PART, np.int16), "geom": np.full(n, -1, np.int32),
-              "material": np.full(n, -1, np.int16)}
-    for k, t in zip(sources, targets):
+    bulk = next((j for j, (k, t) in enumerate(zip(sources, targets))
+                 if k == 0 and t.identity and t.scene is not None), None)
+    if bulk is not None:
+        t = targets[bulk]
+        table, table_normals = _label_table(t)
+        row = np.where(src == 0, prim, len(t.mesh.faces))
+        packed = table.take(row, axis=0)
+        normal = table_normals.take(row, axis=0)
+        remap = np.array([names.index(x) for x in t.mesh.material_names] + [-1], np.int16)
+        labels = {"instance": np.ascontiguousarray(packed[:, 0]), "semantic": packed[:, 1].astype(np.int16),
+                  "part": packed[:, 2].astype(np.int16), "geom": np.ascontiguousarray(packed[:, 3]),
+                  "material": remap.take(packed[:, 4])}
+    else:
+        normal = np.full((n, 3), np.nan, np.float32)
+        labels = {"instance": np.full(n, NO_HIT, np.int32), "semantic": np.full(n, int(Semantic.UNLABELLED), np.int16),
+                  "part": np.full(n, NO_PART, np.int16), "geom": np.full(n, -1, np.int32),
+                  "material": np.full(n, -1, np.int16)}
+    for j, (k, t) in enumerate(zip(sources, targets)):
+        if j == bulk:
+            continue
         rays = np.flatnonzero(src == k)
         if len(rays) == 0:
             continue
         tri = prim[rays]
         m = t.mesh
         nrm = t.normals_of(tri)
-        normal[rays] = nrm if t.identity else nrm @ t.rotation.T.astype(np.float32)
+        normal[rays] = (nrm if t.identity
+                        else t.normals_to_world(nrm, rays if ray_ids is None else ray_ids[rays]) if t.per_ray
+                        else nrm @ t.rotation.T.astype(np.float32))
         for key in ("instance", "semantic", "part", "geom"):
             labels[key][rays] = getattr(m, key)[tri]
         remap = np.array([names.index(x) for x in m.material_names], np.int16)
@@ -364,4 +429,3 @@ def _gather(origins, d32, best, src, prim, targets, sources, threads=1, override
     return Hits(rng, normal, incidence, labels["instance"], labels["semantic"], labels["part"],
                 labels["geom"], labels["material"], tuple(names or [DEFAULT_MATERIAL]), src, prim,
                 origins=origins, directions=d32)
-

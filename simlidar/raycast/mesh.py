@@ -261,8 +261,14 @@ class EmbreeMesh:
         w = corners @ self.rotation.T + self.translation
         return np.stack([w.min(0), w.max(0)])
 
-    def to_local(self, origins, directions):
-        """Rays world -> local frame: origins (3,) or (R, 3), directions (R, 3) stay unit."""
+    # One pose for every ray (simlidar.raycast.moving.MovingMesh: a pose per ray).
+    per_ray = False
+
+    def to_local(self, origins, directions, rays=None):
+        """Rays world -> local frame: origins (3,) or (R, 3), directions (R, 3) stay unit.
+
+        rays : (R,) int, which rays of the cast these are (only a MovingMesh uses them)
+        """
         if self.identity:
             return origins, directions
         return ((origins - self.translation) @ self.rotation,

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -38,7 +38,7 @@ from simlidar import rotations as rot
 from simlidar.body import Body
 from simlidar.effects.config import check_number
 from simlidar.labels import Semantic
-from simlidar.raycast import EmbreeMesh, Mesh, RoiSelector, angular_box, cast
+from simlidar.raycast import EmbreeMesh, Mesh, MovingMesh, RoiSelector, StaticHitCache, angular_box, cast
 # Placement lives with scenario sampling; re-exported here, where callers first found it.
 from simlidar.scenario import Actor, facing_yaw, transform_smpl  # noqa: F401
 from simlidar.scene import Scene
@@ -189,6 +189,10 @@ class Scan:
     rays_cast: int = 0
     label_offset: np.ndarray | None = None
 
+    # The (N, ...) fields: one row per returned point.
+    POINT_FIELDS = ("points", "range", "intensity", "ring", "column", "time_offset", "instance", "semantic",
+                    "part", "mixed", "triangle", "label_offset")
+
     def __post_init__(self):
         if self.label_offset is None:
             self.label_offset = np.zeros(len(self.range), np.float32)
@@ -216,12 +220,14 @@ class Capture:
     visibility_samples : triangles probed for the visible share (0: every triangle)
     torch_threads : torch's intra-op threads while capturing (restored after each frame);
         None leaves torch alone
+    reuse_static_hits : a still sensor casts the static scene once per ray and reuses the
+        hits in later sweeps (simlidar.static_hits; the output is the same bit for bit)
     """
 
     def __init__(self, scene: Scene, sensor: Sensor, body: Body, actors, betas=None,
                  effects: fx.EffectsConfig | None = None, mount: str | None = None,
                  start_time: float = 0.0, threads: int | None = None, visibility_samples: int = 4096,
-                 torch_threads: int | None = 1):
+                 torch_threads: int | None = 1, reuse_static_hits: bool = True):
         self.scene = scene
         self.sensor = sensor
         self.body = body
@@ -248,6 +254,8 @@ class Capture:
         self._selector_cache = (None, None, None)
         self.visibility_samples = int(visibility_samples)
         self.torch_threads = torch_threads
+        self.reuse_static_hits = bool(reuse_static_hits)
+        self._still_cache = None  # (key, StaticHitCache) of a still sensor's rays
         self._vis_sample = None
         # Seconds spent per stage, summed over frames (the generator reports the shares).
         self.timing = {"posing": 0.0, "building": 0.0, "casting": 0.0, "effects": 0.0}
@@ -319,22 +327,48 @@ class Capture:
     def _capture(self, frame_index: int, rng: np.random.Generator, roi_only: bool = False,
                  roi_actors=None, visibility_actors=(0,), start: float | None = None,
                  sensor_pose=None, truth_actors=None) -> Scan:
-        cfg = self.effects
-        sensor = self.sensor
-        period = sensor.frame_period
-        t0 = self.frame_time(frame_index) if start is None else float(start)
-        pattern = sensor.pattern(frame_index)
-        n_sec = cfg.distortion.sectors
-        sector = sector_of(pattern.time_offset, period, n_sec)
-        times = sector_times(t0, period, n_sec)
-        stamp = t0 + period / 2
-        # Sectors and the ground-truth stamp, posed in one batch and visited in time order,
-        # since the scene steps forward cheaply but replays from the start to go back.
-        # Where everyone is at each sector's time and at the stamp, from joints alone; meshes are
-        # skinned only for the sectors whose rays can reach them, and for the stamp.
-        tic = time.perf_counter()
+        """The frame in five named steps: plan the sweep, pose the people, step the scene,
+        cast the sectors, then combine the sub-rays and measure (effects, truth, clutter)."""
+        sweep = self._plan(frame_index, start)
         n_act = len(self.actors)
-        pose_w, trans_w = self.people_smpl(np.append(times, stamp))  # (P, S + 1, 24, 3), (P, S + 1, 3)
+        truth = list(range(n_act)) if truth_actors is None else list(truth_actors)
+        bodies = self._pose_people(sweep, truth if truth_actors is None
+                                   else sorted(set(truth_actors) | set(visibility_actors)))
+        sub_rng, clutter_rng, effect_rng = rng.spawn(3)
+        states = self._step_scene(sweep, sensor_pose)
+        cast = self._cast_sweep(sweep, bodies, states, sub_rng, roi_only, roi_actors, visibility_actors)
+        tic = time.perf_counter()
+        beams = self._combine(cast.pieces)
+        scan = self._measure(sweep, beams, effect_rng, cast.rays_cast, states.stamp_pose)
+        scan.people = self._truth(bodies.pose_w[:, sweep.n_sec], bodies.trans_w[:, sweep.n_sec],
+                                  *states.stamp_pose, bodies.verts_stamp, bodies.joints[:, sweep.n_sec], truth)
+        for k, (share, parts) in cast.seen.items():
+            if k in truth:
+                scan.people[truth.index(k)].visible_share = share
+                scan.people[truth.index(k)].part_visibility = parts
+        if self.effects.clutter.enabled and scan.people:
+            scan = _add_clutter(scan, self.effects.clutter, clutter_rng)
+        self._tick("effects", tic)
+        return scan
+
+    # -- the capture's steps -------------------------------------------------------------
+
+    def _plan(self, frame_index: int, start: float | None) -> "_Sweep":
+        """Step 1: the frame's rays, their sectors, the sectors' times and the stamp."""
+        period = self.sensor.frame_period
+        t0 = self.frame_time(frame_index) if start is None else float(start)
+        pattern = self.sensor.pattern(frame_index)
+        n_sec = self.effects.distortion.sectors
+        return _Sweep(pattern=pattern, t0=t0, period=period, n_sec=n_sec,
+                      sector=sector_of(pattern.time_offset, period, n_sec),
+                      times=sector_times(t0, period, n_sec), stamp=t0 + period / 2)
+
+    def _pose_people(self, sweep: "_Sweep", stamp_actors) -> "_Bodies":
+        """Step 2: everyone at each sector's time and at the stamp, from joints alone (one
+        batch); meshes only at the stamp, for ``stamp_actors`` (truth and visibility)."""
+        tic = time.perf_counter()
+        n_act, n_sec = len(self.actors), sweep.n_sec
+        pose_w, trans_w = self.people_smpl(np.append(sweep.times, sweep.stamp))  # (P, S + 1, 24, 3), (P, S + 1, 3)
         joints = (self.body.joints(pose_w.reshape(-1, NUM_JOINTS, 3).astype(np.float32),
                                    trans=trans_w.reshape(-1, 3).astype(np.float32),
                                    shaped=self._shaped.take(np.repeat(np.arange(n_act), n_sec + 1), vertices=False)
@@ -343,217 +377,270 @@ class Capture:
         # Each person's fastest joint over the sweep (m/s), from the sector times' joints:
         # it sets how finely the rays that reach the person are sliced in time.
         speed = (np.linalg.norm(np.diff(joints[:, :n_sec], axis=1), axis=-1).max(axis=(1, 2))
-                 / (period / n_sec) if n_sec > 1 else np.zeros(n_act))
-        coarse_lo = joints.min(axis=2) - _JOINT_BOX_MARGIN  # (P, S + 1, 3)
-        coarse_hi = joints.max(axis=2) + _JOINT_BOX_MARGIN
-        truth = list(range(n_act)) if truth_actors is None else sorted(set(truth_actors) | set(visibility_actors))
-        verts_stamp = dict(zip(truth, self._skin(truth, pose_w[truth, n_sec], trans_w[truth, n_sec])))
+                 / (sweep.period / n_sec) if n_sec > 1 else np.zeros(n_act))
+        verts = dict(zip(stamp_actors, self._skin(stamp_actors, pose_w[stamp_actors, n_sec],
+                                                  trans_w[stamp_actors, n_sec])))
         self._tick("posing", tic)
-        order = np.argsort(np.append(times, stamp), kind="stable")
-        n_sub = cfg.divergence.sub_rays
-        # (horizontal, vertical) full angles: the sensor's elliptical beam, or a circular one
-        divergence = (sensor.divergence_axes if cfg.divergence.divergence is None
-                      else (cfg.divergence.divergence,) * 2)
-        sub_rng, clutter_rng, effect_rng = rng.spawn(3)
+        return _Bodies(pose_w=pose_w, trans_w=trans_w, joints=joints, speed=speed,
+                       lo=joints.min(axis=2) - _JOINT_BOX_MARGIN, hi=joints.max(axis=2) + _JOINT_BOX_MARGIN,
+                       verts_stamp=verts)
+
+    def _step_scene(self, sweep: "_Sweep", sensor_pose) -> "_SceneStates":
+        """Step 3: the scene at every sector time and the stamp, stepped once in time order
+        (it steps forward cheaply but replays from the start to go back): the sensor's pose
+        and the movers'. With distortion, tracks through the sectors' poses give the sensor
+        (when it moves) and each moving mover a pose at every ray's own firing time."""
+        cfg, n_sec = self.effects.distortion, sweep.n_sec
+        poses, movers = {}, {}
+        for s in sweep.order:
+            t_s = sweep.times[s] if s < n_sec else sweep.stamp
+            self.scene.step_to(t_s)
+            r_s, o_s = self.scene.sensor_pose(self.mount) if sensor_pose is None else sensor_pose(t_s)
+            poses[s] = (np.asarray(r_s, np.float64), np.asarray(o_s, np.float64))
+            movers[s] = list(self.scene.dynamic_targets())
+        ego, tracks = None, []
+        if cfg.enabled and n_sec > 1:
+            if cfg.per_ray_sensor_pose:
+                ego = _track(sweep.times, [poses[s] for s in range(n_sec)])
+            if cfg.per_ray_movers:
+                tracks = [_track(sweep.times, [(movers[s][j].rotation, movers[s][j].translation)
+                                               for s in range(n_sec)]) for j in range(len(movers[0]))]
+        # A sensor that stands still sees the static scene the same way every sweep: its
+        # static hits are kept (spinning sensors cast the same rays each sweep; a jittered
+        # sub-ray pattern does not).
+        still = (self.reuse_static_hits and ego is None and sensor_pose is None
+                 and self.sensor.scan == "spinning"
+                 and not self.scene.sensor_on_moving_body(self.mount)
+                 and (self.effects.divergence.sub_rays == 1 or self.effects.divergence.pattern != "jitter"))
+        return _SceneStates(poses=poses, movers=movers, ego=ego, mover_tracks=tracks,
+                            stamp_pose=poses[n_sec], still=still)
+
+    def _cast_sweep(self, sweep: "_Sweep", bodies: "_Bodies", states: "_SceneStates", sub_rng,
+                    roi_only: bool, roi_actors, visibility_actors) -> "_SweepHits":
+        """Step 4: every sector's rays cast against the scene, its movers and the people.
+
+        Per sector: the rays that point at each person (their box seen from the sensor,
+        widened by the beam's half-divergence), time slices of those rays with the people
+        posed at each slice's time (one skinning batch), then one cast per slice. Each
+        actor's visible share is measured at the sector holding most of its rays.
+        """
+        n_sec = sweep.n_sec
         # Random draws are made for every ray of the sweep and taken at the rays cast, so a ray's
         # noise, dropout and jitter do not depend on how many others were cast: a region of
         # interest gives what a full sweep gives for its rays, with effects on too.
-        jitter_draws: list = []
-        selector = self._selector(pattern)
-
-        # Per sector: the rays cast and their sub-ray results, joined after the loop (a region
-        # of interest is a few hundred of a sweep's rays: no sweep-sized buffers).
-        id_keys = ("instance", "semantic", "part", "triangle")
-        pieces = []
-        rays_cast = 0
-        r_gt = o_gt = None
+        draws = _SubRayDraws(sub_rng)
+        selector = self._selector(sweep.pattern)
+        out = _SweepHits()
         look = None  # actor -> the sector whose time its visibility is measured at
-        seen = {}
-        # The scene's state at every sector time (and the stamp), stepped once in time order:
-        # the sensor's pose and the movers. A moving sensor's rays then start from its pose at
-        # their own firing time, interpolated between the sectors' poses.
-        states = {}
-        for s in order:
-            t_s = times[s] if s < n_sec else stamp
-            self.scene.step_to(t_s)
-            r_s, o_s = self.scene.sensor_pose(self.mount) if sensor_pose is None else sensor_pose(t_s)
-            states[s] = (np.asarray(r_s, np.float64), np.asarray(o_s, np.float64),
-                         list(self.scene.dynamic_targets()))
-        ego = None
-        if cfg.distortion.enabled and cfg.distortion.per_ray_sensor_pose and n_sec > 1:
-            poses_r = np.stack([states[k][0] for k in range(n_sec)])
-            poses_o = np.stack([states[k][1] for k in range(n_sec)])
-            if np.ptp(poses_o, axis=0).max() > 0 or np.ptp(poses_r, axis=0).max() > 0:
-                ego = _PoseTrack(times, poses_r, poses_o)
-        for s in order:
-            t_s = times[s] if s < n_sec else stamp
-            r_s, o_s, dyn = states[s]
+        for s in sweep.order:
+            r_s, o_s = states.poses[s]
             if look is None:
-                look = self._look_sectors(visibility_actors, coarse_lo[:, n_sec], coarse_hi[:, n_sec],
-                                          r_s, o_s, selector, sector)
+                look = self._look_sectors(visibility_actors, bodies.lo[:, n_sec], bodies.hi[:, n_sec],
+                                          r_s, o_s, selector, sweep.sector)
             if s == n_sec:
-                r_gt, o_gt = r_s, o_s
                 tic = time.perf_counter()
                 for k in visibility_actors:
                     if look[k] is None:  # nobody's rays reach it: judge it at the stamp
-                        mesh = EmbreeMesh(self._person_mesh(k, verts_stamp[k]), deforming=True)
-                        seen[k] = self._visibility(verts_stamp[k], mesh, [mesh], o_s, dyn)
+                        mesh = EmbreeMesh(self._person_mesh(k, bodies.verts_stamp[k]), deforming=True)
+                        out.seen[k] = self._visibility(bodies.verts_stamp[k], mesh, [mesh], o_s, states.movers[s])
                 self._tick("casting", tic)
                 continue
-            # Rays of this sector that point at each person (its box seen from the sensor,
-            # widened by the beam's half-divergence): a person nobody's ray reaches is not built.
-            person_rays = []
-            chosen = range(n_act) if roi_actors is None else roi_actors
-            if roi_only:
-                roi_boxes = [angular_box(o_s, np.stack([coarse_lo[k, s], coarse_hi[k, s]])) for k in chosen]
-            for k in range(n_act):
-                lo, hi = coarse_lo[k, s], coarse_hi[k, s]
-                if roi_only and k not in chosen and not any(
-                        _overlap(b, angular_box(o_s, np.stack([lo, hi]))) for b in roi_boxes):
-                    person_rays.append(np.zeros(0, np.int64))  # nowhere near the region of interest
-                    continue
-                corners = np.stack(np.meshgrid(*zip(lo, hi), indexing="ij"), -1).reshape(-1, 3)
-                local = (corners - o_s) @ r_s  # world -> sensor frame
-                idx = selector.select(np.zeros(3), np.stack([local.min(0), local.max(0)]),
-                                      margin=max(divergence) / 2 + _ANGLE_MARGIN)
-                person_rays.append(idx[sector[idx] == s])
-            if roi_only:
-                rays = np.unique(np.concatenate([person_rays[k] for k in chosen] + [np.zeros(0, np.int64)]))
-                person_rays = [np.intersect1d(r, rays, assume_unique=True) for r in person_rays]
-            else:
-                rays = np.flatnonzero(sector == s)
-            if len(rays) == 0:
-                continue
-            # Rays that may reach people are cast in time slices of the sweep, the people posed
-            # at each slice's own time (the sector's scene, sensor pose and movers otherwise):
-            # a return's person is where it was within half a slice of its firing time, and
-            # the slices run on one grid from the sweep's start, so no sector seam cuts a body.
-            groups = self._slice_groups(rays, person_rays, pattern.time_offset, t0, t_s,
-                                        self._slice_length(person_rays, speed, period, n_sec))
-            main = int(np.argmin([abs(g[1] - t_s) if g[2] else np.inf for g in groups])) if groups else -1
-            # Every (group, person) of the sector skinned in one batch.
-            tic = time.perf_counter()
-            pairs = [(gi, k) for gi, g in enumerate(groups) for k in g[2]]
-            if pairs:
-                ks = [k for _, k in pairs]
-                # At the sector's own time the poses are those already made for it.
-                sliced = {k: [groups[gi][1] for gi, kk in pairs if kk == k and groups[gi][1] != t_s]
-                          for k in set(ks)}
-                smpl = {k: self.actors[k].world_smpl(np.array(ts), self._pelvis_rest[k])
-                        for k, ts in sliced.items() if ts}
-                used = dict.fromkeys(smpl, 0)
-                pose_b, trans_b = [], []
-                for gi, k in pairs:
-                    if groups[gi][1] == t_s:
-                        pose_b.append(pose_w[k, s])
-                        trans_b.append(trans_w[k, s])
-                    else:
-                        pose_b.append(smpl[k][0][used[k]])
-                        trans_b.append(smpl[k][1][used[k]])
-                        used[k] += 1
-                verts_all = dict(zip(pairs, self._skin(ks, np.stack(pose_b), np.stack(trans_b))))
-            self._tick("posing", tic)
-            for gi, (rays_g, t_g, needed) in enumerate(groups):
-                if n_sub > 1:
-                    # Spread in the sensor frame, where each beam's footprint axes are defined
-                    # (horizontal = the scan's azimuth direction), then carried into the world.
-                    d_sensor = fx.subray_directions(pattern.directions[rays_g], divergence, n_sub,
-                                                    cfg.divergence.pattern,
-                                                    rng=PerRayDraws(sub_rng, pattern.n_rays, rays_g, jitter_draws)
-                                                    ).astype(np.float64)  # (K, S, 3)
-                else:
-                    d_sensor = pattern.directions[rays_g].astype(np.float64)[:, None, :]
-                if ego is None:
-                    o_cast, d_cast = o_s, d_sensor.reshape(-1, 3) @ r_s.T
-                else:  # each ray from the sensor's pose when it fired
-                    r_ray, o_ray = ego.at(t0 + pattern.time_offset[rays_g].astype(np.float64))
-                    d_cast = np.einsum("kij,ksj->ksi", r_ray, d_sensor).reshape(-1, 3)
-                    o_cast = np.repeat(o_ray, n_sub, axis=0)
-                tic = time.perf_counter()
-                verts_s = [verts_all[gi, k] for k in needed]
-                people = [EmbreeMesh(self._person_mesh(k, v), deforming=True) for k, v in zip(needed, verts_s)]
-                self.builds += len(people)
-                tic = self._tick("building", tic)
-                hits = cast(o_cast, d_cast, sensor.max_range, self._static, dyn + people, threads=self.threads)
-                for k in visibility_actors:
-                    if look[k] == s and gi == main:
-                        if k in needed:
-                            v_k, mesh_k, others = verts_s[needed.index(k)], people[needed.index(k)], people
-                        else:
-                            v_k = self._skin([k], *self._smpl_at([k], t_g))[0]
-                            mesh_k = EmbreeMesh(self._person_mesh(k, v_k), deforming=True)
-                            others = people + [mesh_k]
-                        seen[k] = self._visibility(v_k, mesh_k, others, o_s, dyn)
-                self._tick("casting", tic)
-                rays_cast += len(d_cast)
-                shape = (len(rays_g), n_sub)
-                table = fx.reflectivity_table(hits.material_names)
-                refl = np.where(hits.material >= 0, table[np.maximum(hits.material, 0)], 0.0).astype(np.float32)
-                pieces.append((rays_g, hits.range.astype(np.float64).reshape(shape), hits.incidence.reshape(shape),
-                               refl.reshape(shape), [getattr(hits, k).reshape(shape) for k in id_keys]))
+            self._cast_sector(s, sweep, bodies, states, selector, draws, roi_only, roi_actors,
+                              visibility_actors, look, out)
+        return out
 
-        # One return per beam, over the beams actually cast (a region of interest is a few
-        # hundred of a sweep's 131k).
+    def _sector_rays(self, s: int, sweep: "_Sweep", bodies: "_Bodies", pose, selector, roi_only: bool,
+                     roi_actors) -> tuple[np.ndarray, list]:
+        """A sector's rays to cast (K,) and, per actor, those of them that point at it."""
+        n_act = len(self.actors)
+        r_s, o_s = pose
+        divergence = self._divergence()
+        person_rays = []
+        chosen = range(n_act) if roi_actors is None else roi_actors
+        if roi_only:
+            roi_boxes = [angular_box(o_s, np.stack([bodies.lo[k, s], bodies.hi[k, s]])) for k in chosen]
+        for k in range(n_act):
+            box = np.stack([bodies.lo[k, s], bodies.hi[k, s]])
+            if roi_only and k not in chosen and not any(_overlap(b, angular_box(o_s, box)) for b in roi_boxes):
+                person_rays.append(np.zeros(0, np.int64))  # nowhere near the region of interest
+                continue
+            idx = selector.select(o_s, box, margin=max(divergence) / 2 + _ANGLE_MARGIN, rotation=r_s)
+            person_rays.append(idx[sweep.sector[idx] == s])
+        if roi_only:
+            rays = np.unique(np.concatenate([person_rays[k] for k in chosen] + [np.zeros(0, np.int64)]))
+            person_rays = [np.intersect1d(r, rays, assume_unique=True) for r in person_rays]
+        else:
+            rays = np.flatnonzero(sweep.sector == s)
+        return rays, person_rays
+
+    def _skin_groups(self, s: int, t_s: float, groups, bodies: "_Bodies") -> dict:
+        """(group, actor) -> vertices (V, 3) world of every person a sector's casts need, in
+        one skinning batch; at the sector's own time the sector's poses are reused."""
+        pairs = [(gi, k) for gi, g in enumerate(groups) for k in g[2]]
+        if not pairs:
+            return {}
+        ks = [k for _, k in pairs]
+        sliced = {k: [groups[gi][1] for gi, kk in pairs if kk == k and groups[gi][1] != t_s] for k in set(ks)}
+        smpl = {k: self.actors[k].world_smpl(np.array(ts), self._pelvis_rest[k]) for k, ts in sliced.items() if ts}
+        used = dict.fromkeys(smpl, 0)
+        pose_b, trans_b = [], []
+        for gi, k in pairs:
+            if groups[gi][1] == t_s:
+                pose_b.append(bodies.pose_w[k, s])
+                trans_b.append(bodies.trans_w[k, s])
+            else:
+                pose_b.append(smpl[k][0][used[k]])
+                trans_b.append(smpl[k][1][used[k]])
+                used[k] += 1
+        return dict(zip(pairs, self._skin(ks, np.stack(pose_b), np.stack(trans_b))))
+
+    def _cast_sector(self, s: int, sweep: "_Sweep", bodies: "_Bodies", states: "_SceneStates", selector,
+                     draws: "_SubRayDraws", roi_only: bool, roi_actors, visibility_actors, look,
+                     out: "_SweepHits") -> None:
+        """One sector's casts, appended to ``out`` (see _cast_sweep)."""
+        t_s = sweep.times[s]
+        pose, dyn = states.poses[s], states.movers[s]
+        rays, person_rays = self._sector_rays(s, sweep, bodies, pose, selector, roi_only, roi_actors)
+        if len(rays) == 0:
+            return
+        # Rays that may reach people are cast in time slices of the sweep, the people posed
+        # at each slice's own time (the sector's scene, sensor pose and movers otherwise):
+        # a return's person is where it was within half a slice of its firing time, and
+        # the slices run on one grid from the sweep's start, so no sector seam cuts a body.
+        groups = self._slice_groups(rays, person_rays, sweep.pattern.time_offset, sweep.t0, t_s,
+                                    self._slice_length(person_rays, bodies.speed, sweep.period, sweep.n_sec))
+        main = int(np.argmin([abs(g[1] - t_s) if g[2] else np.inf for g in groups])) if groups else -1
         tic = time.perf_counter()
+        verts_all = self._skin_groups(s, t_s, groups, bodies)
+        self._tick("posing", tic)
+        for gi, (rays_g, t_g, needed) in enumerate(groups):
+            o_cast, d_cast = self._rays_of(rays_g, sweep, pose, states.ego, draws)
+            movers = self._movers_at(rays_g, sweep, dyn, states.mover_tracks)
+            tic = time.perf_counter()
+            verts_s = [verts_all[gi, k] for k in needed]
+            people = [EmbreeMesh(self._person_mesh(k, v), deforming=True) for k, v in zip(needed, verts_s)]
+            self.builds += len(people)
+            tic = self._tick("building", tic)
+            hits = self._cast(rays_g, sweep, states, o_cast, d_cast, movers + people)
+            for k in visibility_actors:
+                if look[k] == s and gi == main:
+                    if k in needed:
+                        v_k, mesh_k, others = verts_s[needed.index(k)], people[needed.index(k)], people
+                    else:
+                        v_k = self._skin([k], *self._smpl_at([k], t_g))[0]
+                        mesh_k = EmbreeMesh(self._person_mesh(k, v_k), deforming=True)
+                        others = people + [mesh_k]
+                    out.seen[k] = self._visibility(v_k, mesh_k, others, pose[1], dyn)
+            self._tick("casting", tic)
+            out.rays_cast += len(d_cast)
+            out.pieces.append(_Piece.of(rays_g, hits, self.effects.divergence.sub_rays))
+
+    def _cast(self, rays_g, sweep: "_Sweep", states: "_SceneStates", origins, directions, dynamic):
+        """cast() of a group's sub-rays against the scene; from a still sensor through the
+        static-hit cache (simlidar.static_hits: the same hits, the static scene cast once)."""
+        if not states.still:
+            return cast(origins, directions, self.sensor.max_range, self._static, dynamic, threads=self.threads)
+        n_sub = self.effects.divergence.sub_rays
+        key = (id(sweep.pattern.directions), np.asarray(origins, np.float64).tobytes(), n_sub)
+        if self._still_cache is None or self._still_cache[0] != key:
+            self._still_cache = (key, StaticHitCache(self._static, origins, self.sensor.max_range,
+                                                     sweep.pattern.n_rays * n_sub))
+        rows = (np.asarray(rays_g, np.intp)[:, None] * n_sub + np.arange(n_sub)).ravel()
+        return self._still_cache[1].cast(rows, directions, dynamic, threads=self.threads)
+
+    def _divergence(self) -> tuple[float, float]:
+        """(horizontal, vertical) full angles: the sensor's elliptical beam, or a circular one."""
+        d = self.effects.divergence.divergence
+        return self.sensor.divergence_axes if d is None else (d, d)
+
+    def _rays_of(self, rays_g, sweep: "_Sweep", pose, ego, draws: "_SubRayDraws"):
+        """World origins ((3,) or (K * S, 3)) and directions (K * S, 3) of rays_g's sub-rays."""
+        cfg = self.effects.divergence
+        pattern = sweep.pattern
+        if cfg.sub_rays > 1:
+            # Spread in the sensor frame, where each beam's footprint axes are defined
+            # (horizontal = the scan's azimuth direction), then carried into the world.
+            d_sensor = fx.subray_directions(pattern.directions[rays_g], self._divergence(), cfg.sub_rays,
+                                            cfg.pattern, rng=draws.of(pattern.n_rays, rays_g)
+                                            ).astype(np.float64)  # (K, S, 3)
+        else:
+            d_sensor = pattern.directions[rays_g].astype(np.float64)[:, None, :]
+        r_s, o_s = pose
+        if ego is None:
+            return o_s, d_sensor.reshape(-1, 3) @ r_s.T
+        # each ray from the sensor's pose when it fired
+        r_ray, o_ray = ego.at(sweep.t0 + pattern.time_offset[rays_g].astype(np.float64))
+        return (np.repeat(o_ray, cfg.sub_rays, axis=0),
+                np.einsum("kij,ksj->ksi", r_ray, d_sensor).reshape(-1, 3))
+
+    def _movers_at(self, rays_g, sweep: "_Sweep", movers, tracks) -> list:
+        """The sector's movers, each that moves seen by every ray at its pose when the ray fired."""
+        if not any(t is not None for t in tracks):
+            return list(movers)
+        # Rays fire at a few distinct times (a column's beams together): one pose each.
+        times, slot = np.unique(sweep.t0 + sweep.pattern.time_offset[rays_g].astype(np.float64),
+                                return_inverse=True)
+        slot = np.repeat(slot, self.effects.divergence.sub_rays)
+        out = []
+        for m, track in zip(movers, tracks):
+            if track is None:
+                out.append(m)
+            else:
+                out.append(MovingMesh(m, *track.at(times), slot))
+        return out
+
+    def _combine(self, pieces) -> "_Beams":
+        """Step 5a: one return per beam from its sub-rays, over the beams actually cast (a
+        region of interest is a few hundred of a sweep's 131k), in ray order."""
+        cfg = self.effects
+        n_sub = cfg.divergence.sub_rays
         if pieces:
-            cast_idx = np.concatenate([p[0] for p in pieces])
+            cast_idx = np.concatenate([p.rays for p in pieces])
             order_r = np.argsort(cast_idx, kind="stable")  # ray order, whatever the sectors' order
             cast_idx = cast_idx[order_r]
-            rng_c, inc_c, refl_c = (np.concatenate([p[i] for p in pieces])[order_r] for i in (1, 2, 3))
-            ids_c = {k: np.concatenate([p[4][i] for p in pieces])[order_r] for i, k in enumerate(id_keys)}
+            joined = {k: np.concatenate([p.values[k] for p in pieces])[order_r] for k in pieces[0].values}
         else:
             cast_idx = np.zeros(0, np.int64)
-            rng_c = np.zeros((0, n_sub))
-            inc_c, refl_c = np.zeros((0, n_sub), np.float32), np.zeros((0, n_sub), np.float32)
-            ids_c = {k: np.zeros((0, n_sub), np.int32) for k in id_keys}
+            joined = _Piece.empty(n_sub)
+        rng_c = joined.pop("range")
         if n_sub > 1:
-            inten_sub = fx.compute_intensity(rng_c, np.nan_to_num(inc_c), refl_c, cfg.intensity,
-                                             range_exponent=return_signal.range_exponent(sensor))
+            inten_sub = fx.compute_intensity(rng_c, np.nan_to_num(joined["incidence"]), joined["reflectivity"],
+                                             cfg.intensity, range_exponent=return_signal.range_exponent(self.sensor))
             weight_i = inten_sub if cfg.intensity.enabled else np.where(np.isfinite(rng_c), 1.0, 0.0)
-            comb = fx.combine_returns(rng_c, weight_i, inc_c, refl_c, *ids_c.values(),
+            comb = fx.combine_returns(rng_c, weight_i, *joined.values(),
                                       mode=cfg.divergence.mode, mixed_pixel=cfg.divergence.mixed_pixel,
                                       range_resolution=cfg.divergence.range_resolution,
                                       edge_threshold=cfg.divergence.edge_threshold)
-            r_true, coverage, mixed = comb.range, comb.coverage, comb.mixed
             # The true range of the surface a return is labelled with (its strongest sub-ray):
             # a mixed pixel can sit well off it.
             r_label = np.where(comb.subray >= 0, rng_c[np.arange(len(rng_c)), np.maximum(comb.subray, 0)], np.inf)
-            inc, refl = comb.ids[0], comb.ids[1]
-            beam_ids = dict(zip(ids_c, comb.ids[2:]))
-        else:
-            r_true, inc, refl = rng_c[:, 0], inc_c[:, 0], refl_c[:, 0]
-            r_label = r_true
-            coverage, mixed = None, np.zeros(len(cast_idx), bool)
-            beam_ids = {k: v[:, 0] for k, v in ids_c.items()}
-        hit = np.isfinite(r_true)
-        eff = fx.apply_point_effects(np.where(hit, r_true, np.inf), np.nan_to_num(inc).astype(np.float32),
-                                     np.nan_to_num(refl).astype(np.float32), pattern.ring[cast_idx], cfg,
-                                     PerRayDraws(effect_rng, pattern.n_rays, cast_idx),
-                                     sensor=sensor, coverage=coverage, bias=self._bias)
+            return _Beams(cast_idx, comb.range, r_label, comb.coverage, comb.mixed, dict(zip(joined, comb.ids)))
+        return _Beams(cast_idx, rng_c[:, 0], rng_c[:, 0], None, np.zeros(len(cast_idx), bool),
+                      {k: v[:, 0] for k, v in joined.items()})
+
+    def _measure(self, sweep: "_Sweep", beams: "_Beams", effect_rng, rays_cast: int, stamp_pose) -> Scan:
+        """Step 5b: noise, detection and intensity on every beam's return; the kept ones become
+        the Scan's points, reported along the beam's direction in the sensor frame."""
+        pattern = sweep.pattern
+        hit = np.isfinite(beams.range)
+        eff = fx.apply_point_effects(np.where(hit, beams.range, np.inf),
+                                     np.nan_to_num(beams.ids["incidence"]).astype(np.float32),
+                                     np.nan_to_num(beams.ids["reflectivity"]).astype(np.float32),
+                                     pattern.ring[beams.rays], self.effects,
+                                     PerRayDraws(effect_rng, pattern.n_rays, beams.rays),
+                                     sensor=self.sensor, coverage=beams.coverage, bias=self._bias)
         keep_c = eff.keep & hit
-        keep = cast_idx[keep_c]  # indices into the pattern's rays
+        keep = beams.rays[keep_c]  # indices into the pattern's rays
         r_meas = np.asarray(eff.ranges)[keep_c].astype(np.float32)
         points = pattern.directions[keep] * r_meas[:, None]
-        label_offset = np.abs(r_meas - r_label[keep_c]).astype(np.float32)
-
-        people = self._truth(pose_w[:, n_sec], trans_w[:, n_sec], r_gt, o_gt, verts_stamp, joints[:, n_sec],
-                             list(range(n_act)) if truth_actors is None else list(truth_actors))
-        order_truth = list(range(n_act)) if truth_actors is None else list(truth_actors)
-        for k, (share, parts) in seen.items():
-            if k in order_truth:
-                people[order_truth.index(k)].visible_share, people[order_truth.index(k)].part_visibility = share, parts
-
-        scan = Scan(points=points.astype(np.float32), range=r_meas, intensity=eff.intensity[keep_c].astype(np.float32),
-                    ring=pattern.ring[keep], column=pattern.column[keep],
-                    time_offset=pattern.time_offset[keep], instance=beam_ids["instance"][keep_c],
-                    semantic=beam_ids["semantic"][keep_c], part=beam_ids["part"][keep_c],
-                    mixed=mixed[keep_c], triangle=beam_ids["triangle"][keep_c], label_offset=label_offset,
-                    timestamp=stamp,
-                    sensor_rotation=r_gt, sensor_origin=o_gt, people=people, rays_cast=rays_cast)
-        if cfg.clutter.enabled and people:
-            scan = _add_clutter(scan, cfg.clutter, clutter_rng)
-        self._tick("effects", tic)
-        return scan
+        r_gt, o_gt = stamp_pose
+        return Scan(points=points.astype(np.float32), range=r_meas, intensity=eff.intensity[keep_c].astype(np.float32),
+                    ring=pattern.ring[keep], column=pattern.column[keep], time_offset=pattern.time_offset[keep],
+                    instance=beams.ids["instance"][keep_c], semantic=beams.ids["semantic"][keep_c],
+                    part=beams.ids["part"][keep_c], mixed=beams.mixed[keep_c],
+                    triangle=beams.ids["triangle"][keep_c],
+                    label_offset=np.abs(r_meas - beams.label_range[keep_c]).astype(np.float32),
+                    timestamp=sweep.stamp, sensor_rotation=r_gt, sensor_origin=o_gt, rays_cast=rays_cast)
 
     def _smpl_at(self, actors, t: float) -> tuple[np.ndarray, np.ndarray]:
         """World SMPL pose (K, 24, 3) and trans (K, 3) of the given actors at scene time t."""
@@ -646,9 +733,7 @@ class Capture:
         """
         look = {}
         for k in actors:
-            corners = np.stack(np.meshgrid(*zip(lo[k], hi[k]), indexing="ij"), -1).reshape(-1, 3)
-            local = (corners - o_s) @ r_s
-            idx = selector.select(np.zeros(3), np.stack([local.min(0), local.max(0)]), margin=_ANGLE_MARGIN)
+            idx = selector.select(o_s, np.stack([lo[k], hi[k]]), margin=_ANGLE_MARGIN, rotation=r_s)
             look[k] = int(np.bincount(sector[idx]).argmax()) if len(idx) else None
         return look
 
@@ -718,6 +803,118 @@ class _PoseTrack:
         return r, o
 
 
+# ----------------------------------------------------------------------------- the steps' data
+
+@dataclass
+class _Sweep:
+    """One frame's sweep: its ray pattern, the rays' sectors, the sectors' times (s)."""
+
+    pattern: object  # simlidar.sensors pattern of the frame
+    t0: float  # scene time of the sweep's start
+    period: float
+    n_sec: int
+    sector: np.ndarray  # (R,) sector of each ray
+    times: np.ndarray  # (n_sec,) scene time each sector is posed at
+    stamp: float  # the frame's timestamp, mid-sweep
+
+    @property
+    def order(self) -> np.ndarray:
+        """The sectors and the stamp (index n_sec) in time order."""
+        return np.argsort(np.append(self.times, self.stamp), kind="stable")
+
+
+@dataclass
+class _Bodies:
+    """Everyone over a sweep: (P, S + 1, ...) at the sector times then the stamp."""
+
+    pose_w: np.ndarray  # (P, S + 1, 24, 3) world SMPL pose
+    trans_w: np.ndarray  # (P, S + 1, 3)
+    joints: np.ndarray  # (P, S + 1, 24, 3) metres, world
+    speed: np.ndarray  # (P,) m/s, the fastest joint
+    lo: np.ndarray  # (P, S + 1, 3) the joints' box grown to hold the mesh
+    hi: np.ndarray
+    verts_stamp: dict  # actor -> (V, 3) world vertices at the stamp
+
+
+@dataclass
+class _SceneStates:
+    """The scene at every sector time and the stamp (index n_sec)."""
+
+    poses: dict  # s -> (rotation (3, 3) sensor -> world, origin (3,))
+    movers: dict  # s -> list of EmbreeMesh posed at that time
+    ego: "_PoseTrack | None"  # the sensor's pose at any time of the sweep, when it moves
+    mover_tracks: list  # per mover, its _PoseTrack when it moves (None: still); [] when frozen
+    stamp_pose: tuple
+    still: bool = False  # the sensor stands still: static hits are reused across sweeps
+
+
+@dataclass
+class _Piece:
+    """One cast's rays (K,) and their sub-rays' results (K, S), by name."""
+
+    rays: np.ndarray
+    values: dict  # range (float64), incidence, reflectivity, instance, semantic, part, triangle
+
+    @staticmethod
+    def of(rays, hits, n_sub: int) -> "_Piece":
+        shape = (len(rays), n_sub)
+        table = fx.reflectivity_table(hits.material_names)
+        refl = np.where(hits.material >= 0, table[np.maximum(hits.material, 0)], 0.0).astype(np.float32)
+        values = {"range": hits.range.astype(np.float64).reshape(shape), "incidence": hits.incidence.reshape(shape),
+                  "reflectivity": refl.reshape(shape)}
+        values.update((k, getattr(hits, k).reshape(shape)) for k in _ID_KEYS)
+        return _Piece(rays, values)
+
+    @staticmethod
+    def empty(n_sub: int) -> dict:
+        values = {"range": np.zeros((0, n_sub)), "incidence": np.zeros((0, n_sub), np.float32),
+                  "reflectivity": np.zeros((0, n_sub), np.float32)}
+        values.update((k, np.zeros((0, n_sub), np.int32)) for k in _ID_KEYS)
+        return values
+
+
+# The labels a return carries from its hit, beside its range, incidence and reflectivity.
+_ID_KEYS = ("instance", "semantic", "part", "triangle")
+
+
+@dataclass
+class _SweepHits:
+    pieces: list = field(default_factory=list)  # _Piece per cast, in casting order
+    seen: dict = field(default_factory=dict)  # actor -> (visible share, (24,) per part)
+    rays_cast: int = 0
+
+
+@dataclass
+class _Beams:
+    """One return per beam cast, in ray order."""
+
+    rays: np.ndarray  # (N,) indices into the pattern's rays
+    range: np.ndarray  # (N,) true metres, inf where nothing returned
+    label_range: np.ndarray  # (N,) true range of the surface the return is labelled with
+    coverage: np.ndarray | None  # (N,) beam energy share of the return (sub-rays) or None
+    mixed: np.ndarray  # (N,) bool
+    ids: dict  # incidence, reflectivity and _ID_KEYS, (N,) each
+
+
+class _SubRayDraws:
+    """The sub-ray jitter's draws of a frame, shared by its casts (see PerRayDraws)."""
+
+    def __init__(self, rng: np.random.Generator):
+        self.rng, self.shared = rng, []
+
+    def of(self, total: int, rays) -> PerRayDraws:
+        return PerRayDraws(self.rng, total, rays, self.shared)
+
+
+def _track(times, poses) -> "_PoseTrack | None":
+    """A _PoseTrack through (rotation, translation) poses at times, None when they are all one."""
+    r = np.stack([np.asarray(p[0], np.float64) for p in poses])
+    o = np.stack([np.asarray(p[1], np.float64) for p in poses])
+    if np.ptp(o, axis=0).max() > 0 or np.ptp(r, axis=0).max() > 0:
+        return _PoseTrack(times, r, o)
+    return None
+
+
 def _overlap(a, b) -> bool:
     """Whether two angular boxes (az_centre, az_half, el_lo, el_hi) overlap."""
     gap = abs((a[0] - b[0] + np.pi) % (2 * np.pi) - np.pi)
@@ -725,20 +922,16 @@ def _overlap(a, b) -> bool:
 
 
 def _add_clutter(scan: Scan, config: fx.ClutterConfig, rng: np.random.Generator) -> Scan:
+    """The scan with clutter points (noise balls, random points near people) appended."""
     boxes = np.stack([p.box for p in scan.people])
     cl = fx.clutter_points(boxes, config, rng, label=int(Semantic.CLUTTER))
     n = len(cl.points)
     if n == 0:
         return scan
-    rng_c = np.linalg.norm(cl.points, axis=1).astype(np.float32)
-    def cat(a, b):
-        return np.concatenate([a, np.asarray(b, a.dtype)])
-    return Scan(points=cat(scan.points, cl.points), range=cat(scan.range, rng_c),
-                intensity=cat(scan.intensity, rng.uniform(0, 0.2, n)),
-                ring=cat(scan.ring, np.full(n, -1)), column=cat(scan.column, np.full(n, -1)),
-                time_offset=cat(scan.time_offset, np.zeros(n)), instance=cat(scan.instance, np.zeros(n)),
-                semantic=cat(scan.semantic, cl.label), part=cat(scan.part, np.full(n, -1)),
-                mixed=cat(scan.mixed, np.zeros(n, bool)), triangle=cat(scan.triangle, np.full(n, -1)),
-                label_offset=cat(scan.label_offset, np.zeros(n)),
-                timestamp=scan.timestamp, sensor_rotation=scan.sensor_rotation,
-                sensor_origin=scan.sensor_origin, people=scan.people, rays_cast=scan.rays_cast)
+    # What a clutter point carries; every other per-point field takes its "none" value.
+    extra = {"points": cl.points, "range": np.linalg.norm(cl.points, axis=1).astype(np.float32),
+             "intensity": rng.uniform(0, 0.2, n), "semantic": cl.label}
+    none = {"ring": -1, "column": -1, "part": -1, "triangle": -1}
+    return replace(scan, **{f: np.concatenate([getattr(scan, f), np.asarray(
+        extra[f] if f in extra else np.full(n, none.get(f, 0)), getattr(scan, f).dtype)])
+        for f in Scan.POINT_FIELDS})

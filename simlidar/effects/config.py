@@ -200,7 +200,8 @@ class DistortionConfig:
 
     per_ray_sensor_pose : a moving sensor casts each ray from its pose at the ray's firing
         time (interpolated between the sectors' poses); False: from the sector's pose
-        (movers stay at their sector's pose either way)
+    per_ray_movers : each ray sees the movers (cars, rigid bodies) at their pose at its
+        firing time (interpolated between the sectors' poses); False: at its sector's pose
 
     Off means one sector and no slices: the whole frame sees one frozen scene.
     """
@@ -211,12 +212,14 @@ class DistortionConfig:
     n_sectors: int = 9
     person_tolerance: float = 0.003
     per_ray_sensor_pose: bool = True
+    per_ray_movers: bool = True
 
     def __post_init__(self) -> None:
         check_bool("DistortionConfig", "enabled", self.enabled)
         check_number("DistortionConfig", "n_sectors", self.n_sectors, 1, 1 << 16, integer=True)
         check_number("DistortionConfig", "person_tolerance", self.person_tolerance, 0.0, 10.0)
         check_bool("DistortionConfig", "per_ray_sensor_pose", self.per_ray_sensor_pose)
+        check_bool("DistortionConfig", "per_ray_movers", self.per_ray_movers)
 
     @property
     def sectors(self) -> int:

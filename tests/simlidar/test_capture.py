@@ -7,6 +7,7 @@ from simlidar import effects as fx
 from simlidar.capture import Actor, Capture, sector_of, sector_times, transform_smpl
 from simlidar.labels import Semantic
 from simlidar.motion import Motion
+from simlidar.raycast import cast
 from simlidar.rotations import rot_z
 from simlidar.scene import load_scene
 from simlidar.sensors import get_sensor
@@ -270,3 +271,43 @@ def test_sectors_partition_the_sweep(n_sectors):
     if n_sectors == 1:
         assert not sec.any() and times[0] == pytest.approx(2.0 + period / 2)
     assert fx.sector_of is sector_of and fx.sector_times is sector_times  # the old path
+
+
+def test_movers_are_posed_at_their_returns_firing_time(body, street):
+    """The street's car passing 4.5 m in front of the tripod at 8 m/s, against the exact slow
+    twin: the scene stepped to each firing time and only the rays fired then cast. Each ray
+    seeing the car where it was when the ray fired agrees to float rounding, with no seams;
+    the sectors' frozen car was off by centimetres and tore at the seams."""
+    sensor = get_sensor("ouster-os1-64", "512x10")
+    start = 5.3  # the car at x = -2.6 m, driving +x past the tripod (which looks along +y)
+    pattern = sensor.pattern(0)
+    street.step_to(start)
+    r, o = street.sensor_pose("lidar_tripod")
+    car = np.unique(street.body_meshes["car"].instance)
+    static = street.static_scene()
+    twin = {}
+    for t in np.unique(pattern.time_offset):
+        idx = np.flatnonzero(pattern.time_offset == t)
+        street.step_to(start + float(t))
+        hits = cast(o, pattern.directions[idx].astype(np.float64) @ r.T, sensor.max_range, static,
+                    street.dynamic_targets())
+        on = np.isin(hits.instance, car)
+        twin.update(zip(zip(pattern.ring[idx[on]].tolist(), pattern.column[idx[on]].tolist()),
+                        hits.range[on].astype(np.float64)))
+    assert len(twin) > 500
+
+    def car_ranges(per_ray):
+        cap = Capture(street, sensor, body, [], mount="lidar_tripod", start_time=start,
+                      effects=fx.EffectsConfig(distortion=fx.DistortionConfig(n_sectors=9, per_ray_movers=per_ray)))
+        s = cap.capture(0, np.random.default_rng(0), visibility_actors=())
+        on = np.isin(s.instance, car)
+        return dict(zip(zip(s.ring[on].tolist(), s.column[on].tolist()), s.range[on].astype(np.float64)))
+
+    now = car_ranges(True)
+    assert now.keys() == twin.keys(), "no ray leaves or joins the car's silhouette"
+    err = np.array([abs(now[k] - twin[k]) for k in twin])
+    assert err.max() < 1e-4
+    old = car_ranges(False)
+    common = old.keys() & twin.keys()
+    old_err = np.array([abs(old[k] - twin[k]) for k in common])
+    assert len(old.keys() ^ twin.keys()) > 10 or old_err.max() > 0.02

@@ -35,9 +35,9 @@ CASES = {
 
 GOLDEN = {
     'lab-clean': 'b108d3c05971f4f236f93357',
-    'street-roof-realistic': 'b1222d734e89394e8c232183',
-    'street-tripod-heavy': '28576added821f3be48c6eef',
-    'street-tripod-realistic': 'fc9aa45b395b8e2a4a71bb7b',
+    'street-roof-realistic': '0719545eab8fe5dd5f624a8f',
+    'street-tripod-heavy': '80c9bdbf9ce8074e2fd953e4',
+    'street-tripod-realistic': 'ccb246d573f89602fa263b7c',
     'street-tripod-roi': 'f6a69907a9e5b406c8f0d075',
 }
 

@@ -256,6 +256,7 @@ class Capture:
         self.torch_threads = torch_threads
         self.reuse_static_hits = bool(reuse_static_hits)
         self._still_cache = None  # (key, StaticHitCache) of a still sensor's rays
+        self._sweep_rays = None  # (key, (R, S, 3) world sub-ray directions) of a still sensor
         self._vis_sample = None
         # Seconds spent per stage, summed over frames (the generator reports the shares).
         self.timing = {"posing": 0.0, "building": 0.0, "casting": 0.0, "effects": 0.0}
@@ -514,7 +515,7 @@ class Capture:
         verts_all = self._skin_groups(s, t_s, groups, bodies)
         self._tick("posing", tic)
         for gi, (rays_g, t_g, needed) in enumerate(groups):
-            o_cast, d_cast = self._rays_of(rays_g, sweep, pose, states.ego, draws)
+            o_cast, d_cast = self._rays_of(rays_g, sweep, pose, states.ego, draws, states.still)
             movers = self._movers_at(rays_g, sweep, dyn, states.mover_tracks)
             tic = time.perf_counter()
             verts_s = [verts_all[gi, k] for k in needed]
@@ -553,10 +554,23 @@ class Capture:
         d = self.effects.divergence.divergence
         return self.sensor.divergence_axes if d is None else (d, d)
 
-    def _rays_of(self, rays_g, sweep: "_Sweep", pose, ego, draws: "_SubRayDraws"):
-        """World origins ((3,) or (K * S, 3)) and directions (K * S, 3) of rays_g's sub-rays."""
+    def _rays_of(self, rays_g, sweep: "_Sweep", pose, ego, draws: "_SubRayDraws", still: bool = False):
+        """World origins ((3,) or (K * S, 3)) and directions (K * S, 3) of rays_g's sub-rays.
+
+        still : the sensor stands still; its sweep's sub-rays (not jittered) are the same every
+            sweep, so they are made once for all rays and each cast takes its rows: the same
+            numbers, row by row, as making them per cast (one row's arithmetic does not
+            depend on the others')
+        """
         cfg = self.effects.divergence
         pattern = sweep.pattern
+        if still and ego is None and (cfg.sub_rays == 1 or cfg.pattern != "jitter"):
+            key = (id(pattern.directions), pose[0].tobytes(), self._divergence(), cfg.sub_rays, cfg.pattern)
+            if self._sweep_rays is None or self._sweep_rays[0] != key:
+                every = np.arange(pattern.n_rays)
+                _, d_all = self._rays_of(every, sweep, pose, None, draws)
+                self._sweep_rays = (key, d_all.reshape(pattern.n_rays, cfg.sub_rays, 3))
+            return pose[1], self._sweep_rays[1][rays_g].reshape(-1, 3)
         if cfg.sub_rays > 1:
             # Spread in the sensor frame, where each beam's footprint axes are defined
             # (horizontal = the scan's azimuth direction), then carried into the world.

@@ -146,6 +146,33 @@ def _slab_enter(origins, directions, lo, hi):
     return np.where(tmax >= tmin, tmin, np.inf)
 
 
+def _near_box(o, d32, lo, hi, best) -> np.ndarray:
+    """Indices (K,) of the rays that may enter the world box [lo, hi] before ``best``: every
+    ray whose slab entry is below best, and some more (a superset, so a slab test of just
+    these gives the same rays as one of all).
+
+    The test is against the box's circumscribed sphere, one float32 projection a ray instead
+    of the slab test's six float64 divisions: a person's box takes a few hundred of a sector's
+    73k sub-rays. The projection's float32 rounding (under 1e-6 of the distance) is padded
+    with 1e-5 of it. o : (3,) or (R, 3) float64; d32 : (R, 3) unit float32
+    """
+    centre = 0.5 * (np.asarray(lo, np.float64) + np.asarray(hi, np.float64))
+    radius = 0.5 * float(np.linalg.norm(np.asarray(hi, np.float64) - np.asarray(lo, np.float64))) + 1e-3
+    v = centre - o
+    if o.ndim == 1:
+        proj = (d32 @ v.astype(np.float32)).astype(np.float64)
+        vv = float(v @ v)
+    else:
+        proj = np.einsum("ij,ij->i", d32, v.astype(np.float32)).astype(np.float64)
+        vv = np.einsum("ij,ij->i", v, v)
+    slack = 1e-5 * np.sqrt(vv)
+    # The sphere's entry lies at or beyond proj - radius; the box's at or beyond the sphere's.
+    ok = (vv - proj * proj <= radius * radius + 2.0 * slack * np.sqrt(vv) + slack * slack)
+    ok &= proj + slack + radius >= 0.0
+    ok &= proj - slack - radius < best
+    return np.flatnonzero(ok)
+
+
 def _check_rays(origins, directions):
     d = np.asarray(directions)
     if d.ndim != 2 or d.shape[1] != 3:
@@ -224,13 +251,20 @@ def _nearest(o, d32, best, targets, sources, threads, ray_ids=None, src=None, pr
             # Only rays entering the box swept by all its poses are taken into their own
             # pose's frame; then, as below, only those entering the mesh's box there.
             wb = target.world_bounds()
-            sel = np.flatnonzero(_slab_enter(o, d32, wb[0], wb[1]) < best)
+            sel = _near_box(o, d32, wb[0], wb[1], best)
+            sel = sel[_slab_enter(o if single else o[sel], d32[sel], wb[0], wb[1]) < best[sel]]
             if len(sel) == 0:
                 continue
             lo_o, lo_d = target.to_local(o if single else o[sel], d32[sel],
                                          sel if ray_ids is None else ray_ids[sel])
             keep = np.flatnonzero(_slab_enter(lo_o, lo_d, target.lo, target.hi) < best[sel])
             sel, lo_o, lo_d = sel[keep], lo_o[keep], lo_d[keep]
+        elif target.identity:
+            # A person, in the world frame: the rays near its box, then those entering it.
+            sel = _near_box(o, d32, target.lo, target.hi, best)
+            lo_o, lo_d = o if single else o[sel], d32[sel]
+            keep = np.flatnonzero(_slab_enter(lo_o, lo_d, target.lo, target.hi) < best[sel])
+            sel, lo_o, lo_d = sel[keep], lo_o if single else lo_o[keep], lo_d[keep]
         else:
             # Only rays entering the mesh's box before the nearest hit so far can change.
             lo_o, lo_d = target.to_local(o, d32)

@@ -92,7 +92,10 @@ class StaticHitCache:
         d_in = np.asarray(d_in)
         directions = np.asarray(directions)
         n = len(rows)
-        fresh = ~(self.known[rows] & np.all(self.directions[rows] == directions, axis=1))
+        # A sector's rays are one run of rows: slices copy, where an index would gather.
+        run = slice(int(rows[0]), int(rows[0]) + n) if n and np.array_equal(
+            rows, np.arange(rows[0], rows[0] + n)) else rows
+        fresh = ~(self.known[run] & np.all(self.directions[run] == directions, axis=1))
         if fresh.any():
             f = np.flatnonzero(fresh)
             self._fill(rows[f], o, np.ascontiguousarray(d32[f]), d_in[f], directions[f], threads)
@@ -101,12 +104,12 @@ class StaticHitCache:
         targets = [self.static] + dynamic
         sources = list(range(len(targets)))
         # The dynamic meshes against what the static scene's first pass left, as in cast.
-        best = self.threshold[rows].copy()
-        src, prim = self.first_src[rows].copy(), self.first_prim[rows].copy()
+        best = self.threshold[run].copy()
+        src, prim = self.first_src[run].copy(), self.first_prim[run].copy()
         if dynamic:
             best, src, prim = rc._nearest(o, d32, best, dynamic, sources[1:], threads, src=src, prim=prim)
-        out = {f: self.hits[f][rows] for f in _HIT_FIELDS}
-        plain = self.plain[rows]
+        out = {f: self.hits[f][run].copy() for f in _HIT_FIELDS}
+        plain = self.plain[run]
         won = np.flatnonzero((src > 0) & plain)
         if len(won):
             override = None

@@ -313,3 +313,25 @@ def test_moving_primitives_are_exact_too():
         assert np.all(err[moving] <= 2e-6 * dist[moving] + 2e-6), (name, err[moving].max())
         # (flat surfaces hit at grazing angles lose more to float32: not at issue here)
         assert np.all(err[mj_hit] <= 1e-4), (name, err[mj_hit].max())
+
+
+def test_the_sphere_precull_keeps_every_ray_the_slab_test_keeps():
+    """_near_box is a superset of the slab test's rays, for rays aimed at the box's corners
+    and edges (grazing), far boxes, one origin or one per ray, and a nearest hit so far."""
+    from simlidar.raycast.casting import _near_box, _slab_enter
+    rng = np.random.default_rng(3)
+    for trial in range(20):
+        lo = rng.uniform(-50, 50, 3)
+        hi = lo + rng.uniform(0.05, 3.0, 3)
+        corners = np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(3, -1).T
+        single = trial % 2 == 0
+        o = rng.uniform(-60, 60, 3) if single else rng.uniform(-60, 60, (4000, 3))
+        aim = corners[rng.integers(0, 8, 4000)] + rng.normal(0, 1e-4, (4000, 3))
+        aim[:2000] = rng.uniform(lo - 0.5, hi + 0.5, (2000, 3))
+        d = aim - o
+        d32 = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+        best = rng.uniform(0, 150, 4000).astype(np.float32)
+        want = np.flatnonzero(_slab_enter(o, d32, lo, hi) < best)
+        got = _near_box(o, d32, lo, hi, best)
+        assert np.isin(want, got).all()
+        assert len(got) < 4000  # it does cull

@@ -391,6 +391,7 @@ class Capture:
         (it steps forward cheaply but replays from the start to go back): the sensor's pose
         and the movers'. With distortion, tracks through the sectors' poses give the sensor
         (when it moves) and each moving mover a pose at every ray's own firing time."""
+        tic = time.perf_counter()
         cfg, n_sec = self.effects.distortion, sweep.n_sec
         poses, movers = {}, {}
         for s in sweep.order:
@@ -413,6 +414,7 @@ class Capture:
                  and self.sensor.scan == "spinning"
                  and not self.scene.sensor_on_moving_body(self.mount)
                  and (self.effects.divergence.sub_rays == 1 or self.effects.divergence.pattern != "jitter"))
+        self._tick("posing", tic)  # posing the scene: its movers and the sensor
         return _SceneStates(poses=poses, movers=movers, ego=ego, mover_tracks=tracks,
                             stamp_pose=poses[n_sec], still=still)
 
@@ -515,9 +517,10 @@ class Capture:
         verts_all = self._skin_groups(s, t_s, groups, bodies)
         self._tick("posing", tic)
         for gi, (rays_g, t_g, needed) in enumerate(groups):
+            tic = time.perf_counter()
             o_cast, d_cast = self._rays_of(rays_g, sweep, pose, states.ego, draws, states.still)
             movers = self._movers_at(rays_g, sweep, dyn, states.mover_tracks)
-            tic = time.perf_counter()
+            tic = self._tick("casting", tic)
             verts_s = [verts_all[gi, k] for k in needed]
             people = [EmbreeMesh(self._person_mesh(k, v), deforming=True) for k, v in zip(needed, verts_s)]
             self.builds += len(people)

@@ -36,6 +36,18 @@ CALIBRATIONS_DIR = Path(__file__).resolve().parent / "calibrations"
 _DEG = math.pi / 180.0
 
 
+def catalog_calibration(name: str) -> Path | None:
+    """The file of a calibration simlidar ships (``ouster-os1-128``, ``velodyne-hdl64e``), by
+    its name without suffix; None when there is none of that name."""
+    if not isinstance(name, str) or "/" in name or "\\" in name:
+        return None
+    for suffix in (".json", ".yaml"):
+        path = CALIBRATIONS_DIR / f"{name}{suffix}"
+        if path.is_file():
+            return path
+    return None
+
+
 def load_calibration(path: str | Path) -> dict[str, tuple[float, ...]]:
     """Sensor fields ``elevations``, ``azimuth_offsets``, ``firing_delays`` from a calibration
     file (see the module); ValueError naming the file and what was wrong."""

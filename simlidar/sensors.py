@@ -574,6 +574,8 @@ def sensor_from_dict(data: Mapping[str, Any], source: str = "sensor",
     ``calibration: FILE`` (relative to base_dir) takes ``elevations``, ``azimuth_offsets``
     and ``firing_delays`` from an Ouster metadata file, a Velodyne calibration or simlidar's
     own calibration YAML (simlidar.calibration); those fields may then not be given too.
+    A name of a file in ``simlidar/calibrations`` without its suffix (``ouster-os1-128``)
+    takes the unit simlidar ships, where no such file lies beside the sensor file.
 
     Angle fields may be given in degrees instead, with a ``_deg`` suffix
     (``elevations_deg``, ``divergence_deg``, ...). ``elevations_deg`` may also be
@@ -594,9 +596,12 @@ def sensor_from_dict(data: Mapping[str, Any], source: str = "sensor",
         if clash:
             raise ValueError(f"{source}: give either 'calibration' or {', '.join(map(repr, clash))}, "
                              "not both")
+        from simlidar.calibration import catalog_calibration
         cal_path = Path(cal_file)
         if base_dir is not None and not cal_path.is_absolute():
             cal_path = Path(base_dir) / cal_path
+        if not cal_path.is_file() and catalog_calibration(cal_file) is not None:
+            cal_path = catalog_calibration(cal_file)  # a unit simlidar ships, by name
         kwargs.update(load_calibration(cal_path))
     for key, value in data.items():
         base = key[:-4] if isinstance(key, str) and key.endswith("_deg") else key

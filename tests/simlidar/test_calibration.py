@@ -178,3 +178,14 @@ def test_an_ouster_file_in_either_sdk_layout(tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps(nested))
     with pytest.raises(ValueError, match="pixels_per_column"):
         load_calibration(tmp_path / "bad.json")
+
+
+def test_a_sensor_file_names_a_shipped_unit(tmp_path):
+    (tmp_path / "s.yaml").write_text(
+        "name: my-os1\nscan: spinning\nframe_rate: 10\nmin_range: 0.8\nmax_range: 120\n"
+        "range_sigma: 0.015\ncolumns: 1024\ncalibration: ouster-os1-128\n")
+    s = load_sensor(tmp_path / "s.yaml")
+    assert s.elevations == load_calibration(CALIBRATIONS_DIR / "ouster-os1-128.json")["elevations"]
+    (tmp_path / "t.yaml").write_text((tmp_path / "s.yaml").read_text().replace("ouster-os1-128", "no-such-unit"))
+    with pytest.raises(ValueError, match="does not exist"):
+        load_sensor(tmp_path / "t.yaml")

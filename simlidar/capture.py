@@ -1,25 +1,29 @@
 """One LiDAR frame, and a sequence of them, end to end.
 
-A frame is a sweep. Its rays are cut into sectors by firing time (:func:`sector_of`); each
-sector sees the scene's movers at the sector's own time. A moving sensor casts each ray from
-its pose at the ray's own firing time (interpolated between the sectors' poses), and people
-are posed in time slices of at most ``2 * person_tolerance / speed`` (one grid from the
-sweep's start), so a spinning sensor smears moving people as a real one does with no seam at
-the sectors' edges (one sector is a frozen frame at mid-sweep). Per sector:
+A frame is a sweep. Its rays are cut into sectors by firing time (:func:`sector_of`); the
+scene is stepped to each sector's time. A moving sensor casts each ray from its pose at the
+ray's own firing time and every ray sees each moving mover (a car, a rigid body) at its pose
+then (both interpolated between the sectors' poses), and people are posed in time slices of
+at most ``2 * person_tolerance / speed`` (one grid from the sweep's start), so a spinning
+sensor smears moving things as a real one does with no seam at the sectors' edges (one
+sector is a frozen frame at mid-sweep). ``Capture._capture`` runs five named steps:
 
-1. the MuJoCo scene is stepped to the sector's time (all sectors first, in time order); rigid
-   movers are placed (free of cost: rays go into their frame) and the sensor site gives the
-   origin and rotation;
-2. people are posed at their slices' times with the body layer (one batch per sector) and
-   become labelled dynamic meshes, built only when the slice's rays enter their box;
-3. rays (and their beam-divergence sub-rays) are cast against the static scene, the movers and
-   the people; the nearest hit wins.
+1. ``_plan``: the frame's rays, their sectors, the sectors' times and the stamp (mid-sweep);
+2. ``_pose_people``: everyone at every sector time from joints alone (one batch), the
+   meshes at the stamp for the truth;
+3. ``_step_scene``: the MuJoCo scene at every sector time, in time order: the sensor's and
+   the movers' poses, and their tracks through the sweep;
+4. ``_cast_sweep``: per sector, the rays that point at each person (``RoiSelector``), time
+   slices of them with the people posed at each slice's time (one skinning batch), one cast
+   per slice against the static scene, the movers and the people (the nearest hit wins;
+   from a still sensor the static hits are reused across sweeps,
+   simlidar.raycast.static_hits); each actor's visible share;
+5. ``_combine`` and ``_measure``: the sub-rays combined into one return per beam, then noise,
+   dropout and intensity (``effects.apply_point_effects``); the truth, then clutter.
 
-Then the sub-rays are combined into one return per beam, and noise, dropout and intensity are
-applied (``effects.apply_point_effects``). Points are reported as a real sensor reports them:
-the beam's direction in the sensor frame times the measured range, so ego-motion distorts them
-too. Clutter (noise balls near people) is added last. Ground truth is given for the frame's
-timestamp, mid-sweep.
+Points are reported as a real sensor reports them: the beam's direction in the sensor frame
+times the measured range, so ego-motion distorts them too. Ground truth is given for the
+frame's timestamp, mid-sweep.
 
 Frames: world is z up (MuJoCo's); the sensor frame is the mount site's (x forward, y left, z up).
 """

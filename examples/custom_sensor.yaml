@@ -26,3 +26,4 @@ divergence_vertical_deg: 0.1  # the beam's full angle along the elevation (0: ci
 # A unit's own beams instead of elevations_deg: an Ouster metadata JSON, a ROS velodyne
 # driver calibration YAML, or elevations_deg / azimuth_offsets_deg / firing_delays (s):
 # calibration: my_unit_metadata.json
+# or a unit simlidar ships, by name: calibration: ouster-os1-128 (or velodyne-hdl64e)

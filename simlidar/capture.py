@@ -619,7 +619,20 @@ class Capture:
             cast_idx = np.concatenate([p.rays for p in pieces])
             order_r = np.argsort(cast_idx, kind="stable")  # ray order, whatever the sectors' order
             cast_idx = cast_idx[order_r]
-            joined = {k: np.concatenate([p.values[k] for p in pieces])[order_r] for k in pieces[0].values}
+            joined = {}
+            if np.array_equal(order_r, np.arange(len(order_r))):  # the casts came in ray order
+                joined = {k: np.concatenate([p.values[k] for p in pieces]) for k in pieces[0].values}
+            else:
+                # Each cast's rows written straight to their places in ray order: one pass
+                # over the sub-ray arrays, where joining then reordering took two.
+                pos = np.empty(len(order_r), np.intp)
+                pos[order_r] = np.arange(len(order_r))
+                bounds = np.cumsum([0] + [len(p.rays) for p in pieces])
+                for k, first in pieces[0].values.items():
+                    out = np.empty((len(pos),) + first.shape[1:], first.dtype)
+                    for p, a, b in zip(pieces, bounds[:-1], bounds[1:]):
+                        out[pos[a:b]] = p.values[k]
+                    joined[k] = out
         else:
             cast_idx = np.zeros(0, np.int64)
             joined = _Piece.empty(n_sub)

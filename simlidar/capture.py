@@ -225,7 +225,8 @@ class Capture:
     torch_threads : torch's intra-op threads while capturing (restored after each frame);
         None leaves torch alone
     reuse_static_hits : a still sensor casts the static scene once per ray and reuses the
-        hits in later sweeps (simlidar.static_hits; the output is the same bit for bit)
+        hits in later full sweeps (simlidar.raycast.static_hits; the output is the same bit
+        for bit)
     """
 
     def __init__(self, scene: Scene, sensor: Sensor, body: Body, actors, betas=None,
@@ -340,7 +341,7 @@ class Capture:
         bodies = self._pose_people(sweep, truth if truth_actors is None
                                    else sorted(set(truth_actors) | set(visibility_actors)))
         sub_rng, clutter_rng, effect_rng = rng.spawn(3)
-        states = self._step_scene(sweep, sensor_pose)
+        states = self._step_scene(sweep, sensor_pose, roi_only)
         cast = self._cast_sweep(sweep, bodies, states, sub_rng, roi_only, roi_actors, visibility_actors)
         tic = time.perf_counter()
         beams = self._combine(cast.pieces)
@@ -390,7 +391,7 @@ class Capture:
                        lo=joints.min(axis=2) - _JOINT_BOX_MARGIN, hi=joints.max(axis=2) + _JOINT_BOX_MARGIN,
                        verts_stamp=verts)
 
-    def _step_scene(self, sweep: "_Sweep", sensor_pose) -> "_SceneStates":
+    def _step_scene(self, sweep: "_Sweep", sensor_pose, roi_only: bool = False) -> "_SceneStates":
         """Step 3: the scene at every sector time and the stamp, stepped once in time order
         (it steps forward cheaply but replays from the start to go back): the sensor's pose
         and the movers'. With distortion, tracks through the sectors' poses give the sensor
@@ -413,8 +414,10 @@ class Capture:
                                                for s in range(n_sec)]) for j in range(len(movers[0]))]
         # A sensor that stands still sees the static scene the same way every sweep: its
         # static hits are kept (spinning sensors cast the same rays each sweep; a jittered
-        # sub-ray pattern does not).
-        still = (self.reuse_static_hits and ego is None and sensor_pose is None
+        # sub-ray pattern does not). Full sweeps only: a region of interest casts a few
+        # hundred rays a frame, and the default job (regions of interest) ran at 0.18x real
+        # time with the cache against 0.19-0.20x without (load 11-12).
+        still = (self.reuse_static_hits and not roi_only and ego is None and sensor_pose is None
                  and self.sensor.scan == "spinning"
                  and not self.scene.sensor_on_moving_body(self.mount)
                  and (self.effects.divergence.sub_rays == 1 or self.effects.divergence.pattern != "jitter"))

@@ -5,10 +5,17 @@ Each case is a capture whose every Scan array (and the people's truth) is hashed
 were made by the code before a change that must not alter output; a change that is meant to
 alter output (new physics) regenerates them, ``python tests/simlidar/test_capture_golden.py``,
 and says why in its commit.
+
+Bit equality holds on one platform only: Embree picks its kernels by the CPU's vector width,
+and numpy, torch and MuJoCo may round differently across versions. So the hashes carry the
+platform they were made on, and elsewhere the test skips with that reason (the slow-twin tests
+of the capture and the caster hold the output to tolerance on every platform).
 """
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata
+import platform
 import sys
 
 import numpy as np
@@ -42,6 +49,28 @@ GOLDEN = {
 }
 
 
+# The platform the hashes above were made on (print it with the regeneration command).
+GOLDEN_PLATFORM = "x86_64|AMD EPYC|avx+avx2+fma+sse4_2|numpy=2.4.6,torch=2.13.0+cpu,embreex=4.4.0.post1,mujoco=4.1.0"
+
+
+def platform_key() -> str:
+    """What decides bit equality: CPU model and vector extensions, and the numeric libraries."""
+    cpu, flags = platform.processor(), set()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name") and not cpu:
+                    cpu = line.split(":", 1)[1].strip()
+                elif line.startswith("flags"):
+                    flags = set(line.split(":", 1)[1].split())
+                    break
+    except OSError:
+        pass
+    isa = "+".join(sorted(flags & {"avx", "avx2", "avx512f", "fma", "sse4_2"}))
+    libs = ",".join(f"{m}={importlib.metadata.version(m)}" for m in ("numpy", "torch", "embreex", "mujoco"))
+    return f"{platform.machine()}|{cpu}|{isa}|{libs}"
+
+
 def digest(name: str, body) -> str:
     scene_name, sensor, mode, mount, preset, start, roi, frames = CASES[name]
     scene = load_scene(scene_name)
@@ -68,6 +97,9 @@ def digest(name: str, body) -> str:
 
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_capture_is_bit_identical_to_its_golden(name, body):
+    here = platform_key()
+    if here != GOLDEN_PLATFORM:
+        pytest.skip(f"golden hashes were made on {GOLDEN_PLATFORM}, this is {here}")
     if name not in GOLDEN:
         pytest.fail(f"no golden hash for {name}: run python {__file__}")
     assert digest(name, body) == GOLDEN[name]
@@ -76,5 +108,6 @@ def test_capture_is_bit_identical_to_its_golden(name, body):
 if __name__ == "__main__":
     from simlidar.body import load_body
     b = load_body()
+    print(f"GOLDEN_PLATFORM = {platform_key()!r}")
     for n in (sys.argv[1:] or sorted(CASES)):
         print(f"    {n!r}: {digest(n, b)!r},", flush=True)

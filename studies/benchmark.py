@@ -46,8 +46,10 @@ import pathlib
 import statistics
 import subprocess
 import sys
+import threading
 import time
-from dataclasses import asdict, dataclass, field
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field, replace
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a script from anywhere: the repository's packages first
@@ -82,6 +84,7 @@ class Profile:
     main_schedule: tuple[int, ...] = (4, 8, 16)
     pretrain_points: int = 256
     data_seed: int = 2024
+    runs_dir: str = "runs"  # under the work folder; --epochs N: runs-e<N>, beside the same data
 
 
 PROFILES = {
@@ -179,23 +182,32 @@ def data_path(work: pathlib.Path, split: str, scene: str) -> pathlib.Path:
     return work / "data" / f"{split}_{scene}" / "dataset.h5"
 
 
-def make_data(p: Profile, work: pathlib.Path, threads: int, log) -> None:
+def make_data(p: Profile, work: pathlib.Path, threads: int, log, jobs: int = 1) -> None:
     """Generate every split of every scene that is not there yet (fixed seeds per split and scene)."""
+    todo = []
     for si, split in enumerate(SPLITS):
         for ci, scene in enumerate(SCENES):
             path = data_path(work, split, scene)
             if path.is_file():
                 continue
             seed = p.data_seed + 100 * si + 10 * ci
-            _call([sys.executable, "-m", "simlidar.generate", "--scene", scene, "--sequences",
-                   str(p.sequences[split]), "--frames", str(p.frames), "--noise", "realistic", "--points",
-                   str(p.points), "--seed", str(seed), "--out", str(path.parent), "--quiet"]
-                  + (["--resume"] if path.parent.exists() else []), threads, log)
+            todo.append([sys.executable, "-m", "simlidar.generate", "--scene", scene, "--sequences",
+                         str(p.sequences[split]), "--frames", str(p.frames), "--noise", "realistic", "--points",
+                         str(p.points), "--seed", str(seed), "--out", str(path.parent), "--quiet"]
+                        + (["--resume"] if path.parent.exists() else []))
+    with ThreadPoolExecutor(max(1, jobs)) as pool:
+        for f in [pool.submit(_call, argv, threads, log) for argv in todo]:
+            f.result()
+
+
+_PRETRAIN_LOCK = threading.Lock()  # with --jobs, the first pretrained run makes the encoder, the others wait
 
 
 def pretrain(p: Profile, work: pathlib.Path, threads: int, log) -> pathlib.Path:
     enc = work / "pretrain" / "encoder.pt"
-    if not enc.is_file():
+    with _PRETRAIN_LOCK:
+        if enc.is_file():
+            return enc
         data = [a for scene in SCENES for a in ("--data", str(data_path(work, "train", scene)))]
         _call([sys.executable, "-m", "bmlicap.pretrain", *data, "--out", str(enc.parent), "--model", "bmlicap",
                "--epochs", str(p.pretrain_epochs), "--points", str(p.pretrain_points), "--seed", "0", "--quiet"],
@@ -204,7 +216,7 @@ def pretrain(p: Profile, work: pathlib.Path, threads: int, log) -> pathlib.Path:
 
 
 def train_args(p: Profile, run: Run, work: pathlib.Path, encoder: pathlib.Path | None) -> list[str]:
-    out = work / "runs" / run.name
+    out = work / p.runs_dir / run.name
     data = [a for scene in SCENES for a in ("--data", str(data_path(work, "train", scene)))]
     val = [a for scene in SCENES for a in ("--val", str(data_path(work, "val", scene)))]
     sets = list(p.overrides) + (list(p.bmlicap_overrides) if run.model == "bmlicap" else []) + list(run.overrides)
@@ -220,7 +232,7 @@ def train_args(p: Profile, run: Run, work: pathlib.Path, encoder: pathlib.Path |
 
 
 def do_run(p: Profile, run: Run, work: pathlib.Path, threads: int, log) -> str:
-    out = work / "runs" / run.name
+    out = work / p.runs_dir / run.name
     metrics_csv = out / "eval" / "metrics.csv"
     if metrics_csv.is_file():
         return "skipped (done)"
@@ -283,7 +295,7 @@ def collect(p: Profile, runs: list[Run], work: pathlib.Path) -> tuple[list[dict]
     """CSV rows (one per finished run and method) and the aggregated tables."""
     rows, res = [], {}
     for r in runs:
-        path = work / "runs" / r.name / "eval" / "metrics.csv"
+        path = work / p.runs_dir / r.name / "eval" / "metrics.csv"
         if not path.is_file():
             continue
         m = read_metrics(path)
@@ -397,9 +409,9 @@ def draw(tables: dict, path: pathlib.Path, title: str) -> None:
 
 def write_results(p: Profile, runs: list[Run], work: pathlib.Path, out: pathlib.Path, command: str) -> str:
     rows, tables = collect(p, runs, work)
-    missing = [r.name for r in runs if not (work / "runs" / r.name / "eval" / "metrics.csv").is_file()]
-    logs = {r.name: read_log(work / "runs" / r.name / "log.csv") for r in runs
-            if (work / "runs" / r.name / "eval" / "metrics.csv").is_file()}
+    missing = [r.name for r in runs if not (work / p.runs_dir / r.name / "eval" / "metrics.csv").is_file()]
+    logs = {r.name: read_log(work / p.runs_dir / r.name / "log.csv") for r in runs
+            if (work / p.runs_dir / r.name / "eval" / "metrics.csv").is_file()}
     md = to_markdown(p, tables, command, missing, {k: v for k, v in logs.items() if v})
     out.mkdir(parents=True, exist_ok=True)
     with atomic_path(out / "results.md") as tmp:
@@ -425,6 +437,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="tables and figure (default results/benchmark/<mode>)")
     p.add_argument("--runs", default=None, help="comma-separated run names or prefixes (default: all)")
     p.add_argument("--threads", type=int, default=1, help="torch threads per child process (default 1)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="runs (and data splits) made at once, each a child process of --threads threads (default 1)")
+    p.add_argument("--epochs", type=int, default=None,
+                   help="training epochs instead of the mode's (a larger budget; default folders get -e<N>)")
     p.add_argument("--list", action="store_true", help="list the runs and whether they are done, then stop")
     p.add_argument("--data-only", action="store_true", help="generate the benchmark data, then stop")
     return p
@@ -437,32 +453,58 @@ def main(argv=None) -> int:
         prof = PROFILES[args.mode]
         if args.threads < 1:
             raise ValueError(f"--threads is {args.threads}, expected >= 1")
+        if args.jobs < 1:
+            raise ValueError(f"--jobs is {args.jobs}, expected >= 1")
+        if args.epochs is not None:
+            if args.epochs < 1:
+                raise ValueError(f"--epochs is {args.epochs}, expected >= 1")
+            prof = replace(prof, name=f"{prof.name}-e{args.epochs}", epochs=args.epochs,
+                           runs_dir=f"runs-e{args.epochs}")
         everything = plan(prof)
         runs = select(everything, args.runs)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    work = pathlib.Path(args.work or ROOT / "runs" / "benchmark" / prof.name)
+    work = pathlib.Path(args.work or ROOT / "runs" / "benchmark" / args.mode)
     out = pathlib.Path(args.out or ROOT / "results" / "benchmark" / prof.name)
-    done = lambda r: (work / "runs" / r.name / "eval" / "metrics.csv").is_file()  # noqa: E731
+    done = lambda r: (work / prof.runs_dir / r.name / "eval" / "metrics.csv").is_file()  # noqa: E731
     if args.list:
         for r in runs:
             print(f"{'done' if done(r) else 'todo'}  {r.name}  ({r.model}, seed {r.seed})")
         return 0
     command = "python studies/benchmark.py " + " ".join(argv if argv is not None else sys.argv[1:])
     t0 = time.monotonic()
-    print(f"benchmark {prof.name}: {len(runs)} runs, work {work}, results {out}", flush=True)
+    print(f"benchmark {prof.name}: {len(runs)} runs, {args.jobs} at a time, work {work}, results {out}", flush=True)
     try:
-        make_data(prof, work, args.threads, print)
-        if args.data_only:
-            print(f"data in {work / 'data'}")
-            return 0
-        for i, r in enumerate(runs):
-            print(f"[{i + 1}/{len(runs)}] {r.name}", flush=True)
-            print(f"  {do_run(prof, r, work, args.threads, print)}", flush=True)
-            write_results(prof, everything, work, out, command)  # the tables so far, after every run
+        make_data(prof, work, args.threads, print, args.jobs)
     except RuntimeError as e:
         print(f"error: {e}", file=sys.stderr)
+        return 1
+    if args.data_only:
+        print(f"data in {work / 'data'}")
+        return 0
+    lock, failed = threading.Lock(), []
+
+    def one(i: int, r: Run) -> None:
+        if failed:  # a run failed: start no new ones (those under way finish)
+            return
+        log = (lambda s: print(f"  [{r.name}] {s.strip()}", flush=True)) if args.jobs > 1 else print
+        print(f"[{i + 1}/{len(runs)}] {r.name}", flush=True)
+        try:
+            status = do_run(prof, r, work, args.threads, log)
+        except RuntimeError as e:
+            failed.append(str(e))
+            return
+        with lock:
+            print(f"  {r.name}: {status}", flush=True)
+            write_results(prof, everything, work, out, command)  # the tables so far, after every run
+
+    with ThreadPoolExecutor(args.jobs) as pool:
+        for f in [pool.submit(one, i, r) for i, r in enumerate(runs)]:
+            f.result()
+    if failed:
+        for e in failed:
+            print(f"error: {e}", file=sys.stderr)
         write_results(prof, everything, work, out, command)
         return 1
     md = write_results(prof, everything, work, out, command)

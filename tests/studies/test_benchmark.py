@@ -45,8 +45,9 @@ def test_tiny_mode_end_to_end(tmp_path):
             write_tiny_dataset(path, sequences=2, frames=12, seed=10 * i + j)
     runs = "main/bmlicap/s0,t4/ms"
     args = ("--mode", "tiny", "--work", str(work), "--out", str(out), "--runs", runs)
-    r = _cli(*args)
+    r = _cli(*args, "--jobs", "2")  # the two runs at once, each its own child process
     assert r.returncode == 0, r.stderr + r.stdout
+    assert "2 runs, 2 at a time" in r.stdout
     md = (out / "results.md").read_text()
     assert "## Main comparison" in md and "| bmlicap | 1 |" in md and "| trivial | 1 |" in md
     assert "| ms + ml + bm + mma (main) |" in md and "| Base (none) |" not in md  # base was not run
@@ -57,5 +58,12 @@ def test_tiny_mode_end_to_end(tmp_path):
     assert (work / "runs" / "main" / "bmlicap" / "s0" / "config.json").is_file()
     again = _cli(*args)
     assert again.returncode == 0 and again.stdout.count("skipped (done)") == 2
+    # a larger budget is a separate set of runs beside the same data: nothing of it is done yet
+    listed = _cli("--mode", "tiny", "--work", str(work), "--runs", runs, "--list")
+    longer = _cli("--mode", "tiny", "--work", str(work), "--runs", runs, "--list", "--epochs", "3")
+    assert listed.stdout.count("done ") == 2 and longer.stdout.count("todo ") == 2, listed.stdout + longer.stdout
+    for flag in ("--jobs", "--epochs"):
+        bad = _cli("--mode", "tiny", "--work", str(work), flag, "0")
+        assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and flag in bad.stderr
     bad = _cli("--mode", "tiny", "--work", str(work), "--runs", "nope")
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "nope" in bad.stderr

@@ -31,7 +31,8 @@ generated data and the pretrained encoder are made once and shared.
 
 Results go to ``--out`` (default ``results/benchmark/<mode>``): ``results.md`` (the tables,
 mean +- standard deviation over seeds, and the command), ``results.csv`` (one row per run and
-method), ``errors.png`` (error against model, and the ablations), ``config.json`` (mode, sizes,
+method), ``errors.png`` (error against model, and the ablations), ``curves.png`` (validation
+MPJPE against optimiser step of the main runs), ``config.json`` (mode, sizes,
 seeds, command). Metrics are ``bmlicap.evaluate``'s: MPJPE, PA-MPJPE, PVE in mm, Accel in
 mm/frame^2, PCK@0.3 / PCK@0.5; the trivial baseline (mean training pose at the point centroid)
 comes from the same evaluation.
@@ -407,6 +408,47 @@ def draw(tables: dict, path: pathlib.Path, title: str) -> None:
     plt.close(fig)
 
 
+def read_curve(path: pathlib.Path) -> tuple[list[int], list[float]]:
+    """(optimiser steps, validation MPJPE in mm) at the end of every epoch of a run's log.csv."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    return [int(r["step"]) for r in rows], [float(r["val_mpjpe_mm"]) for r in rows]
+
+
+def draw_curves(p: Profile, runs: list[Run], work: pathlib.Path, path: pathlib.Path, title: str) -> None:
+    """Validation MPJPE against optimiser step of the main comparison's runs (one line per run,
+    one colour per model): is the budget spent before the curves flatten?"""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colors = {"lidarcap": "tab:blue", "base": "tab:gray", "bmlicap": "tab:red", "bmlicap-pretrained": "tab:orange"}
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    drawn = set()
+    for r in runs:
+        log = work / p.runs_dir / r.name / "log.csv"
+        if r.table != "main" or not log.is_file():
+            continue
+        steps, val = read_curve(log)
+        if not steps:
+            continue
+        ax.plot(steps, val, "-o", ms=3, color=colors[r.label], label=None if r.label in drawn else r.label,
+                alpha=0.85, ls="-" if r.seed == p.seeds[0] else "--")
+        drawn.add(r.label)
+    if not drawn:
+        plt.close(fig)
+        return
+    ax.set_xlabel("optimiser step")
+    ax.set_ylabel("validation MPJPE (mm)")
+    ax.set_title(title + " (dashed: later seeds)", fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+
+
 def write_results(p: Profile, runs: list[Run], work: pathlib.Path, out: pathlib.Path, command: str) -> str:
     rows, tables = collect(p, runs, work)
     missing = [r.name for r in runs if not (work / p.runs_dir / r.name / "eval" / "metrics.csv").is_file()]
@@ -425,6 +467,7 @@ def write_results(p: Profile, runs: list[Run], work: pathlib.Path, out: pathlib.
         tmp.write_text(json.dumps({"profile": asdict(p), "runs": [asdict(r) for r in runs], "command": command,
                                    "work": str(work), "missing": missing}, indent=2) + "\n")
     draw(tables, out / "errors.png", f"BMLiCap benchmark, {p.name} mode (test split)")
+    draw_curves(p, runs, work, out / "curves.png", f"BMLiCap benchmark, {p.name} mode: learning curves")
     return md
 
 
@@ -510,7 +553,7 @@ def main(argv=None) -> int:
     md = write_results(prof, everything, work, out, command)
     print(md)
     print(f"{len(runs)} runs in {(time.monotonic() - t0) / 60:.1f} min; wrote {out / 'results.md'}, results.csv, "
-          "errors.png", flush=True)
+          "errors.png, curves.png", flush=True)
     return 0
 
 

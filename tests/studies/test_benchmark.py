@@ -55,6 +55,9 @@ def test_tiny_mode_end_to_end(tmp_path):
     assert {x["run"] for x in rows} == {"main/bmlicap/s0", "t4/ms"}
     assert {x["method"] for x in rows} == {"bmlicap", "bmlicap (regressed joints)", "trivial (mean pose at centroid)"}
     assert (out / "errors.png").read_bytes()[:4] == b"\x89PNG" and (out / "config.json").is_file()
+    assert (out / "curves.png").read_bytes()[:4] == b"\x89PNG"
+    steps, val = benchmark.read_curve(work / "runs" / "main" / "bmlicap" / "s0" / "log.csv")
+    assert len(steps) == len(val) == 1 and steps[0] > 0 and val[0] > 0
     assert (work / "runs" / "main" / "bmlicap" / "s0" / "config.json").is_file()
     again = _cli(*args)
     assert again.returncode == 0 and again.stdout.count("skipped (done)") == 2

@@ -5,6 +5,9 @@ simlidar benchmark, with the paper's ablations (Tables 2, 3 and 4) at the small 
     python studies/benchmark.py --mode full             # a few hours
     python studies/benchmark.py --list                  # the runs of a mode, and which are done
     python studies/benchmark.py --runs main/bmlicap/s0,t4/ms   # a subset (comma separated, or prefixes)
+    python studies/benchmark.py --jobs 2                # two runs at once (each one thread: 2 cores)
+    python studies/benchmark.py --epochs 10 --runs main/lidarcap,main/base,main/bmlicap
+                                                        # a larger budget: runs-e10/, the same data
 
 The benchmark, made by the script from fixed seeds (``simlidar.generate``): the ``street`` and
 ``crowd`` scenes with realistic sensor effects, three splits generated with different seeds (so

@@ -1,7 +1,7 @@
 """The BMLiCap benchmark: LiDARCap, Base (LiDARCap with a transformer) and BMLiCap on one fixed
 simlidar benchmark, with the paper's ablations (Tables 2, 3 and 4) at the small size.
 
-    python studies/benchmark.py --mode quick            # about 20 minutes on 2 free CPU cores
+    python studies/benchmark.py --mode quick --jobs 2   # about 85 CPU-minutes: 45 minutes on 2 free cores
     python studies/benchmark.py --mode full             # a few hours
     python studies/benchmark.py --list                  # the runs of a mode, and which are done
     python studies/benchmark.py --runs main/bmlicap/s0,t4/ms   # a subset (comma separated, or prefixes)

@@ -74,8 +74,14 @@ BODY_PARTS = {
 
 @dataclass(frozen=True)
 class Sizes:
-    """How big a study runs. frames: per sequence; points: per crop; minutes: training budget
-    per model; seeds: test seeds (and training seeds when ``train_per_seed``)."""
+    """How big a study runs. frames: per sequence; points: per crop in the data files; seeds:
+    test seeds (and training seeds when ``train_per_seed``).
+
+    Training budget: ``epochs`` of ``samples_per_epoch`` windows (batches of ``batch_size``), so a
+    run takes the same optimiser steps, and gives the same model, however busy the machine is;
+    ``minutes`` only where ``epochs`` is 0 (or ``--minutes`` is given). ``train_points``: points a
+    training window holds (0: the preset's 256); the pretraining study pretrains at it too.
+    """
 
     train_sequences: int = 48
     test_sequences: int = 6
@@ -86,18 +92,40 @@ class Sizes:
     train_per_seed: bool = True
     samples_per_epoch: int = 256
     train_overrides: tuple[str, ...] = ()  # bmlicap.train --set items
+    epochs: int = 0
+    batch_size: int = 8
+    train_points: int = 0
+
+    @property
+    def window_points(self) -> int:
+        return self.train_points or 256
+
+    def overrides(self) -> tuple[str, ...]:
+        """The bmlicap.train --set items of this size (over the small preset)."""
+        out = [f"optim.batch_size={self.batch_size}"]
+        if self.train_points:
+            out.append(f"window.points={self.train_points}")
+        return tuple(out) + tuple(self.train_overrides)
+
+    @property
+    def steps(self) -> int:
+        return self.epochs * -(-self.samples_per_epoch // self.batch_size)
 
 
 SIZES = {
-    "full": Sizes(),
-    # Under ~10 minutes for a study on 2 busy cores, models shared across studies.
-    # 128 points a frame and a short warm-up: the most optimiser steps a few minutes allow.
-    "quick": Sizes(train_sequences=16, test_sequences=3, frames=32, points=256, minutes=4.0, seeds=2,
-                   train_per_seed=False, samples_per_epoch=64,
-                   train_overrides=("window.points=128", "optim.warmup_steps=4")),
+    "full": Sizes(epochs=20),
+    # Why these (README "What the quick numbers are"): a step of the small networks costs about
+    # 1 CPU-second at batches of 4 windows of 16 frames x 64 points (2.2 s at 8 x 64, 3 s at
+    # 8 x 128: the PointNet++ grouping dominates, not the point count), and the small LiDARCap
+    # needs a few hundred steps to beat the mean pose on held-out data. 10 epochs of 128
+    # windows: 320 steps, cosine from 1e-3 after 20 warm-up steps. A crop holds about 350
+    # measured points at the lab's 6-7 m, so 64 of them still cover the body.
+    "quick": Sizes(train_sequences=32, test_sequences=3, frames=32, points=256, minutes=4.0, seeds=2,
+                   train_per_seed=False, samples_per_epoch=128, epochs=10, batch_size=4, train_points=64,
+                   train_overrides=("optim.warmup_steps=20",)),
     # Seconds: the tests' size (a model barely trained; checks plumbing, not accuracy).
     "tiny": Sizes(train_sequences=3, test_sequences=1, frames=16, points=64, minutes=0.05, seeds=1,
-                  train_per_seed=False, samples_per_epoch=8),
+                  train_per_seed=False, samples_per_epoch=8, epochs=1, batch_size=4, train_points=64),
 }
 
 
@@ -363,7 +391,8 @@ def train_model(spec: TrainSpec, data_paths: Sequence[Path], cache: Path, log=pr
 
     ``bmlicap.train`` runs in a subprocess (one thread): its global seeding and thread settings
     stay out of this process. A run stopped part-way is resumed; ``done.json`` marks a run that
-    used its whole budget. Constant learning rate: the budget is minutes, not epochs.
+    used its whole budget. A budget of epochs follows the preset's cosine schedule; a budget of
+    minutes runs at a constant learning rate.
     """
     run = Path(cache) / "runs" / f"{ALIASES.get(spec.model, spec.model)}-{spec.key()}"
     done = run / "done.json"
@@ -375,6 +404,19 @@ def train_model(spec: TrainSpec, data_paths: Sequence[Path], cache: Path, log=pr
         if (run / name).is_file():
             return run / name
     raise RuntimeError(f"{run}: training left no checkpoint")
+
+
+def train_models(specs: dict[str, TrainSpec], data_paths: Sequence[Path], cache: Path, log=print,
+                 jobs: int | None = None) -> dict[str, Path]:
+    """{name: checkpoint} of each spec (:func:`train_model`), up to ``jobs`` trainings at once
+    (default ``STUDY_JOBS`` from the environment, else 2: each run is one thread, so two cores
+    train two models in the time of one)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    jobs = jobs or int(os.environ.get("STUDY_JOBS", "2"))
+    with ThreadPoolExecutor(max(1, min(jobs, len(specs) or 1))) as pool:
+        futures = {name: pool.submit(train_model, spec, data_paths, cache, log) for name, spec in specs.items()}
+        return {name: f.result() for name, f in futures.items()}
 
 
 def _train(spec: TrainSpec, data_paths, run: Path, done: Path, log) -> None:
@@ -391,8 +433,10 @@ def _train(spec: TrainSpec, data_paths, run: Path, done: Path, log) -> None:
     else:
         for p in data_paths:
             cmd += ["--data", str(p)]
-        for s in ("optim.schedule=none", f"samples_per_epoch={spec.samples_per_epoch}", "val_fraction=0.2",
-                  *spec.overrides):
+        # A budget of epochs is a known number of steps, so the rate can follow the preset's
+        # cosine over them; a budget of minutes has no known end, so it runs at a constant rate.
+        schedule = () if spec.epochs else ("optim.schedule=none",)
+        for s in (*schedule, f"samples_per_epoch={spec.samples_per_epoch}", "val_fraction=0.2", *spec.overrides):
             cmd += ["--set", s]
         if spec.init_encoder:
             cmd += ["--init-encoder", spec.init_encoder]
@@ -628,9 +672,9 @@ class Context:
         out = {}
         for m in self.models:
             spec = TrainSpec(m, (train.key(),), tseed, self.sizes.minutes, self.sizes.samples_per_epoch, init_encoder,
-                             self.sizes.train_overrides)
-            out[(m + tag) if tag else m] = train_model(spec, [path], self.cache, self.log)
-        return out
+                             self.sizes.overrides(), epochs=self.sizes.epochs)
+            out[(m + tag) if tag else m] = spec
+        return train_models(out, [path], self.cache, self.log)
 
 
 def add_common_args(p: argparse.ArgumentParser, study: str) -> None:
@@ -642,7 +686,9 @@ def add_common_args(p: argparse.ArgumentParser, study: str) -> None:
                    help="models to train when no --ckpt is given (comma list; default lidarcap,base and "
                         "bmlicap where bmlicap.train knows it)")
     p.add_argument("--seeds", type=int, default=None, help="number of seeds (default: the size's)")
-    p.add_argument("--minutes", type=float, default=None, help="training budget per model, minutes")
+    p.add_argument("--minutes", type=float, default=None,
+                   help="training budget per model in minutes, in place of the size's epochs (quick 10 x 128 "
+                        "windows, full 20 x 256): a minute budget gives fewer steps on a busier machine")
     p.add_argument("--out", default=f"results/{study}", help=f"output folder (default results/{study})")
     p.add_argument("--cache", default="runs/study-cache", help="cache of data, runs and cells (shared by studies)")
     p.add_argument("--data-only", action="store_true", help="only make every level's data (warm the cache), then stop")
@@ -659,7 +705,7 @@ def context_from_args(args, study: str) -> Context:
     if args.minutes is not None:
         if not args.minutes > 0:
             raise ValueError(f"--minutes is {args.minutes}, expected a positive training budget")
-        sizes = dataclasses.replace(sizes, minutes=args.minutes)
+        sizes = dataclasses.replace(sizes, minutes=args.minutes, epochs=0)
     ckpts = parse_ckpts(args.ckpt)
     models = parse_models(args.models or ",".join(default_models()))
     out = Path(args.out)

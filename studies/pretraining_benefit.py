@@ -44,9 +44,10 @@ PRETRAIN_SCENES = ("lab", "street")
 TARGET_SCENES = ("crowd", "slope")
 # (pretrain epochs, fine-tune epochs, windows per fine-tune epoch, pool sequences per target
 # scene, default fractions) per size. bmlicap.train holds out a sequence of each file for
-# validation: a subset has at least 2. Quick is two fine-tune epochs of 32 windows (8 steps):
-# what a few minutes per run give on 2 busy cores, a check of the machinery more than a result.
-BUDGETS = {"full": (10, 20, 256, 40, FRACTIONS), "quick": (2, 2, 32, 20, (10.0, 100.0)),
+# validation: a subset has at least 2. Quick fine-tunes 6 epochs of 64 windows (96 steps at
+# the quick batch of 4, a third of what the other studies' quick models get): few enough that
+# the scratch arm is short of data and steps, which is where pretraining should show.
+BUDGETS = {"full": (10, 20, 256, 40, FRACTIONS), "quick": (4, 6, 64, 20, (10.0, 100.0)),
            "tiny": (1, 1, 8, 2, FRACTIONS)}
 
 
@@ -154,7 +155,7 @@ def run(args) -> dict:
         else:
             pre = [ctx.data(ctx.base_spec(scene=s, sequences=ctx.sizes.train_sequences, seed=common.TRAIN_SEED))
                    for s in PRETRAIN_SCENES]
-            enc = None if ctx.data_only else pretrain(ctx, pre, tseed, pre_epochs, ctx.sizes.points)
+            enc = None if ctx.data_only else pretrain(ctx, pre, tseed, pre_epochs, ctx.sizes.window_points)
         if real is None:
             pools = [ctx.base_spec(scene=s, sequences=pool_n, seed=common.TRAIN_SEED + 1, occluders=1.0)
                      for s in TARGET_SCENES]
@@ -176,10 +177,11 @@ def run(args) -> dict:
                 data_keys = (str(Path(args.real).resolve()), f"{f:g}%")
             if ctx.data_only:
                 continue
-            for arm, init in (("pretrained", str(enc)), ("scratch", "")):
-                spec = common.TrainSpec(model, data_keys, tseed, ctx.sizes.minutes, ft_samples,
-                                        init_encoder=init, overrides=ctx.sizes.train_overrides, epochs=ft_epochs)
-                ckpt = common.train_model(spec, paths, ctx.cache, ctx.log)
+            runs = {arm: common.TrainSpec(model, data_keys, tseed, ctx.sizes.minutes, ft_samples, init_encoder=init,
+                                          overrides=ctx.sizes.overrides(), epochs=ft_epochs)
+                    for arm, init in (("pretrained", str(enc)), ("scratch", ""))}
+            ckpts = common.train_models(runs, paths, ctx.cache, ctx.log)  # both arms at once
+            for arm, ckpt in ckpts.items():
                 key = {"test": test_key, "ckpt": str(ckpt), "mtime": ckpt.stat().st_mtime, "seed": seed}
 
                 def compute():

@@ -22,6 +22,12 @@ Command line::
 
     python -m studies.ik_overfit --data /tmp/lab/dataset.h5 --steps 120 [--every 20]
         [--seed 0] [--set net.ik.joint_embedding=0 ...] [--out result.json]
+    python -m studies.ik_overfit --ckpt runs/x/best.pt --data TEST.h5 [--out result.json]
+
+``--ckpt``: no training; a trained checkpoint of any model (eval mode, as saved) is scored on
+``--data``'s non-overlapping windows with the same figures (PA-MPJPE of the model, its regressed
+joints and the trivial baseline of the checkpoint's mean pose; the left/right gaps), so a model
+trained elsewhere (a study's) can be checked to articulate before its curves are trusted.
 
 ``--set`` takes ``bmlicap.train`` configuration overrides (over the small preset).
 """
@@ -166,7 +172,48 @@ class Probe:
         return res
 
 
+@torch.no_grad()
+def checkpoint_score(ckpt_path, data_path, seed: int = 0, body=None, batch_size: int = 8) -> dict:
+    """:meth:`Probe.score`'s figures for a trained checkpoint on ``data_path`` (non-overlapping
+    windows, the checkpoint's window), the left/right gaps averaged over the windows."""
+    from bmlicap.evaluate import load_model
+    from simlidar.body import load_body
+
+    body = body if body is not None else load_body()
+    net, cfg, ckpt = load_model(ckpt_path)
+    ds = bdata.WindowDataset(bdata.read(data_path), replace(cfg.window, stride=None), augment=None, seed=seed)
+    if len(ds) == 0:
+        raise ValueError(f"--data {data_path}: no window of {cfg.window.frames} frames")
+    mpose = ckpt["mean_pose"].float()
+    acc = {k: [] for k in ("model_pa", "regressed_pa", "trivial_pa")}
+    Rp, Rt = [], []
+    for a in range(0, len(ds), batch_size):
+        b = bdata.collate([ds.window(i) for i in range(a, min(a + batch_size, len(ds)))])
+        out = net(b["points"])
+        gt = b["joints"]
+        acc["model_pa"].append(pa_mpjpe(model_joints(out, b["betas"], body), gt).reshape(-1))
+        acc["regressed_pa"].append(pa_mpjpe(out.joints.float(), gt).reshape(-1))
+        acc["trivial_pa"].append(pa_mpjpe(trivial_joints(mpose, b["betas"], b["points"], b["mask"], body),
+                                          gt).reshape(-1))
+        Rp.append(out.rotmats.float())
+        Rt.append(axis_angle_to_matrix(b["pose"]))
+    res = {k: float(torch.cat([torch.as_tensor(x) for x in v]).mean()) for k, v in acc.items()}
+    return {"model": cfg.model, "windows": len(ds), **res,
+            "lr_gap_pred": _lr_gap(torch.cat(Rp)), "lr_gap_true": _lr_gap(torch.cat(Rt))}
+
+
 def run(args) -> dict:
+    if args.ckpt:
+        res = checkpoint_score(args.ckpt, args.data, args.seed)
+        print(f"{res['model']} on {res['windows']} windows: PA model {res['model_pa']:.1f}  regressed "
+              f"{res['regressed_pa']:.1f}  trivial {res['trivial_pa']:.1f}  |L-R| hips "
+              f"{res['lr_gap_pred']['hips']:.2f}/{res['lr_gap_true']['hips']:.2f} elbows "
+              f"{res['lr_gap_pred']['elbows']:.2f}/{res['lr_gap_true']['elbows']:.2f} (predicted/true)")
+        if args.out:
+            from simlidar.atomic import atomic_path
+            with atomic_path(args.out) as tmp:
+                tmp.write_text(json.dumps({"ckpt": str(args.ckpt), "data": args.data, **res}, indent=1) + "\n")
+        return res
     if args.steps < 1 or args.every < 1:
         raise ValueError(f"--steps {args.steps} and --every {args.every} must be >= 1")
     cfg = overfit_config(args.overrides)
@@ -221,6 +268,7 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--out", default=None, help="JSON file for the curve and figures")
+    p.add_argument("--ckpt", default=None, help="score this trained checkpoint on --data instead of training")
     from bmlicap.cli import run_command
     return run_command(p, run, argv)
 

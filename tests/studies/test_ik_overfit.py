@@ -69,3 +69,39 @@ def test_bad_input_is_one_line(tmp_path):
                        env=_env(), capture_output=True, text=True)
     assert r.returncode == 2 and r.stderr.startswith("error:") and len(r.stderr.strip().splitlines()) == 1
     assert "none.h5" in r.stderr and not (tmp_path / "overfit.json").exists()
+
+
+def test_ckpt_mode_scores_a_trained_checkpoint_as_bmlicap_evaluate_does(tmp_path):
+    """``--ckpt``: no training; its PA-MPJPE of the model and of the trivial baseline are
+    bmlicap.evaluate's on the same windows, and the true left/right gaps are those of the file's poses."""
+    import numpy as np
+
+    from bmlicap import data as bdata, metrics, train
+    from bmlicap.evaluate import TRIVIAL, load_model, predict
+    from bmlicap.rotation6d import axis_angle_to_matrix
+    from studies.ik_overfit import PAIRS
+    from tiny_data import TINY, write_tiny_dataset
+    import torch
+
+    data = write_tiny_dataset(tmp_path / "tiny.h5", sequences=3, frames=8)
+    assert train.main(["--data", str(data), "--out", str(tmp_path / "run"), "--epochs", "1", "--quiet"] + TINY) == 0
+    ckpt = tmp_path / "run" / "last.pt"
+    out = tmp_path / "score.json"
+    r = subprocess.run([sys.executable, "-m", "studies.ik_overfit", "--ckpt", str(ckpt), "--data", str(data),
+                        "--out", str(out)], env=_env(), capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "PA model" in r.stdout and "steps" not in json.loads(out.read_text())  # nothing trained
+    got = json.loads(out.read_text())
+
+    net, cfg, ck = load_model(ckpt)
+    from dataclasses import replace
+    ws = bdata.WindowDataset(bdata.read(data), replace(cfg.window, stride=None), augment=None, seed=0)
+    res = predict(net, cfg, ck, ws, with_pve=False)
+    assert got["windows"] == len(ws)
+    assert got["model_pa"] == pytest.approx(metrics.evaluate(res[cfg.model]["joints"], res["gt"])["pa_mpjpe"], rel=1e-4)
+    assert got["trivial_pa"] == pytest.approx(metrics.evaluate(res[TRIVIAL]["joints"], res["gt"])["pa_mpjpe"], rel=1e-4)
+    pose = np.stack([ws.window(i).pose for i in range(len(ws))])
+    R = axis_angle_to_matrix(torch.from_numpy(pose))
+    for k, (a, b) in PAIRS.items():
+        gap = np.linalg.norm((R[..., a, :, :] - R[..., b, :, :]).reshape(*R.shape[:-3], 9).numpy(), axis=-1).mean()
+        assert got["lr_gap_true"][k] == pytest.approx(float(gap), rel=1e-5)

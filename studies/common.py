@@ -6,8 +6,8 @@ pretraining). This module holds the parts that are the same for all of them:
 Models
     ``--ckpt NAME=PATH`` (repeatable) scores trained checkpoints (any model ``bmlicap.train``
     knows; the checkpoint must be a ``train`` one). Without ``--ckpt`` the study trains the
-    models named by ``--models`` itself (``bmlicap.train`` in a subprocess, a bounded number of
-    minutes each) on a training set generated from fixed seeds. Runs live in a cache folder
+    models named by ``--models`` itself (``bmlicap.train`` in subprocesses, two at a time, for
+    the size's number of epochs) on a training set generated from fixed seeds. Runs live in a cache folder
     (``--cache``, default ``runs/study-cache``) keyed by a hash of what made them (model, data
     configuration, seed, budget), so every study that trains on the same data reuses them.
 Data
@@ -120,7 +120,7 @@ SIZES = {
     # needs a few hundred steps to beat the mean pose on held-out data. 10 epochs of 128
     # windows: 320 steps, cosine from 1e-3 after 20 warm-up steps. A crop holds about 350
     # measured points at the lab's 6-7 m, so 64 of them still cover the body.
-    "quick": Sizes(train_sequences=32, test_sequences=3, frames=32, points=256, minutes=4.0, seeds=2,
+    "quick": Sizes(train_sequences=16, test_sequences=3, frames=32, points=256, minutes=4.0, seeds=2,
                    train_per_seed=False, samples_per_epoch=128, epochs=10, batch_size=4, train_points=64,
                    train_overrides=("optim.warmup_steps=20",)),
     # Seconds: the tests' size (a model barely trained; checks plumbing, not accuracy).

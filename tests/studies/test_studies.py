@@ -340,3 +340,17 @@ def test_folder_lock_takes_over_a_dead_holder_and_waits_for_a_live_one(tmp_path)
     with common.folder_lock(tmp_path, lambda: True, log=lambda *a: None) as todo:
         assert todo is False
     assert (tmp_path / ".lock").exists()  # not ours to remove
+
+
+def test_quick_budget_is_a_number_of_steps_unless_minutes_are_given():
+    from bmlicap.configs import override
+    from bmlicap.train import preset
+
+    q = common.SIZES["quick"]
+    assert q.steps == q.epochs * -(-q.samples_per_epoch // q.batch_size) == 320
+    cfg = override(preset("lidarcap", "small"), list(q.overrides()))
+    assert (cfg.optim.batch_size, cfg.window.points, cfg.optim.schedule) == (4, 64, "cosine")
+    ctx = common.context_from_args(occlusion_sweep.parser().parse_args(["--quick"]), "x")
+    assert ctx.sizes.epochs == 10
+    ctx = common.context_from_args(occlusion_sweep.parser().parse_args(["--quick", "--minutes", "3"]), "x")
+    assert (ctx.sizes.epochs, ctx.sizes.minutes) == (0, 3.0)  # a minute budget replaces the epochs

@@ -711,9 +711,8 @@ class Capture:
         near = np.unique(np.concatenate([r for r in person_rays if len(r)]))
         near = near[np.isin(near, rays, assume_unique=True)]
         groups = []
-        # (a ray a hair below a slice's edge from float32 rounding counts as on it, as in
-        # sector_of)
-        slot = np.floor(time_offset[near].astype(np.float64) / slice_s + 1e-5).astype(np.int64)
+        # A ray a hair below a slice's edge (float32 rounding) counts as on it, as in sector_of.
+        slot = np.floor(time_offset[near].astype(np.float64) / slice_s + _BOUNDARY_SLACK).astype(np.int64)
         for q in np.unique(slot):
             rays_g = near[slot == q]
             needed = [k for k in range(n_act)

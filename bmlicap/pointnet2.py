@@ -18,15 +18,17 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import NamedTuple, Sequence
 
+import numpy as np
 import torch
 import torch.nn as nn
+import torch.nn.functional as F
 
 from bmlicap.norm import check_norm, norm2d
 
 __all__ = [
     "farthest_point_sample", "farthest_point_sample_naive", "BallQuery", "ball_query",
     "ball_query_naive", "gather_points", "SAConfig", "PointNet2Config", "SetAbstraction",
-    "GlobalSetAbstraction", "PointNet2Encoder",
+    "GlobalSetAbstraction", "PointNet2Encoder", "apply_shared_mlp",
 ]
 
 
@@ -57,18 +59,54 @@ def farthest_point_sample(xyz: torch.Tensor, npoint: int, start: torch.Tensor | 
     B, N, _ = xyz.shape
     if not 1 <= npoint <= N:
         raise ValueError(f"npoint is {npoint}, expected 1 <= npoint <= N = {N}")
-    idx = torch.empty(B, npoint, dtype=torch.long, device=xyz.device)
     far = (torch.zeros(B, dtype=torch.long, device=xyz.device) if start is None
            else start.to(device=xyz.device, dtype=torch.long))
     if far.shape != (B,) or bool(((far < 0) | (far >= N)).any()):
         raise ValueError(f"start has shape {tuple(far.shape)} or values outside [0, {N}); expected (B,) = ({B},)")
+    if xyz.device.type == "cpu":
+        return torch.from_numpy(_fps_numpy(xyz.detach().numpy(), npoint, far.numpy()))
+    return _fps_torch(xyz, npoint, far)
+
+
+def _fps_torch(xyz: torch.Tensor, npoint: int, far: torch.Tensor) -> torch.Tensor:
+    """The accelerator route of :func:`farthest_point_sample`; ``far`` (B,) the first picks."""
+    B, N, _ = xyz.shape
+    idx = torch.empty(B, npoint, dtype=torch.long, device=xyz.device)
+    coords = [xyz[..., c].contiguous() for c in range(3)]  # (B, N) each
     dist = torch.full((B, N), float("inf"), dtype=xyz.dtype, device=xyz.device)
-    batch = torch.arange(B, device=xyz.device)
     for i in range(npoint):
         idx[:, i] = far
-        centre = xyz[batch, far]  # (B, 3)
-        dist = torch.minimum(dist, ((xyz - centre[:, None]) ** 2).sum(-1))  # (B, N)
+        dist = torch.minimum(dist, _squared_distance_to(coords, lambda c: c.gather(1, far[:, None])))
         far = dist.argmax(-1)  # first maximum: ties go to the lowest index
+    return idx
+
+
+def _squared_distance_to(coords, pick):
+    """(x - x_c)^2 + (y - y_c)^2 + (z - z_c)^2 in that order, for (B, N) coordinate arrays and the
+    centre's coordinates ``pick(c)`` (B, 1). One summation order for the torch and numpy routes, so
+    they pick the same indices bit for bit."""
+    d = None
+    for c in coords:
+        e = c - pick(c)
+        e = e * e
+        d = e if d is None else d + e
+    return d
+
+
+def _fps_numpy(xyz: np.ndarray, npoint: int, start: np.ndarray) -> np.ndarray:
+    """The CPU route of :func:`farthest_point_sample`: the same arithmetic in numpy, whose per-call
+    cost is a few microseconds where torch's is tens; the loop runs ``npoint`` small steps, so the
+    dispatch is the whole cost (3-4x faster at the small configuration's 16 x 256 points)."""
+    B, N, _ = xyz.shape
+    coords = [np.ascontiguousarray(xyz[..., c]) for c in range(3)]  # (B, N) each
+    rows = np.arange(B)
+    idx = np.empty((B, npoint), np.int64)
+    dist = np.full((B, N), np.inf, xyz.dtype)
+    far = start.astype(np.int64)
+    for i in range(npoint):
+        idx[:, i] = far
+        np.minimum(dist, _squared_distance_to(coords, lambda c: c[rows, far][:, None]), out=dist)
+        far = dist.argmax(-1)  # first maximum, as torch's
     return idx
 
 
@@ -220,11 +258,35 @@ class PointNet2Config:
 
 def _shared_mlp(channels: Sequence[int], norm: str = "batch") -> nn.Sequential:
     """1x1 convolutions with a norm layer (``bmlicap.norm``) and ReLU, shared by every point (and
-    neighbour). GroupNorm normalises each cloud (each frame) over its own points."""
+    neighbour). GroupNorm normalises each cloud (each frame) over its own points. Run it with
+    :func:`apply_shared_mlp`, not as a module."""
     layers: list[nn.Module] = []
     for c_in, c_out in zip(channels[:-1], channels[1:]):
         layers += [nn.Conv2d(c_in, c_out, 1, bias=False), norm2d(norm, c_out), nn.ReLU(inplace=True)]
     return nn.Sequential(*layers)
+
+
+def apply_shared_mlp(mlp: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """A :func:`_shared_mlp` on channels-last input: (B, S, K, C_in) -> (B, S, K, C_out).
+
+    The same function as ``mlp(x.permute(0, 3, 1, 2)).permute(0, 2, 3, 1)`` (a test holds it to
+    float tolerance, in train and eval mode, gradients too), computed faster on the CPU: a 1x1
+    convolution is a matrix product over the last axis; channels last, the max-pool over the K
+    neighbours that follows reduces over a middle axis, which is 20x faster than over the last
+    axis of a channels-last NCHW tensor (what mkldnn's convolution returns for a permuted input);
+    the norm layers read the permuted view, which is NCHW in channels-last memory; and in eval mode
+    a BatchNorm is folded into the product's weights and bias.
+    """
+    mods = list(mlp)
+    for conv, norm in zip(mods[0::3], mods[1::3]):
+        w = conv.weight.flatten(1)  # (C_out, C_in)
+        if isinstance(norm, nn.BatchNorm2d) and not norm.training and norm.running_var is not None:
+            scale = norm.weight * torch.rsqrt(norm.running_var + norm.eps)
+            x = F.linear(x, w * scale[:, None], norm.bias - norm.running_mean * scale)
+        else:
+            x = norm(F.linear(x, w).permute(0, 3, 1, 2)).permute(0, 2, 3, 1)
+        x = x.relu_()  # in place: a fresh buffer per layer costs page faults as large as the ReLU
+    return x
 
 
 class SetAbstraction(nn.Module):
@@ -245,8 +307,7 @@ class SetAbstraction(nn.Module):
         grouped = gather_points(xyz, nb) - centres[:, :, None]  # (B, S, K, 3) relative
         if feats is not None:
             grouped = torch.cat((grouped, gather_points(feats, nb)), -1)  # (B, S, K, 3+C)
-        x = self.mlp(grouped.permute(0, 3, 1, 2))  # (B, C', S, K)
-        return centres, x.amax(-1).transpose(1, 2)  # (B, S, C')
+        return centres, apply_shared_mlp(self.mlp, grouped).amax(2)  # (B, S, C')
 
 
 class GlobalSetAbstraction(nn.Module):
@@ -259,8 +320,7 @@ class GlobalSetAbstraction(nn.Module):
     def forward(self, xyz: torch.Tensor, feats: torch.Tensor | None) -> torch.Tensor:
         """xyz (B, N, 3), feats (B, N, C) or None -> (B, C')."""
         x = xyz if feats is None else torch.cat((xyz, feats), -1)  # (B, N, 3+C)
-        x = self.mlp(x.transpose(1, 2)[..., None])  # (B, C', N, 1)
-        return x.amax((-2, -1))
+        return apply_shared_mlp(self.mlp, x[:, :, None]).amax((1, 2))  # (B, C')
 
 
 class PointNet2Encoder(nn.Module):

@@ -101,8 +101,9 @@ def test_cli_hdf5_batch_stream_and_meshes(run):
             assert str(d["ckpt"]) == ckpt and '"window"' in str(d["config"])
         assert str(b["mode"]) == "batch" and str(s["mode"]) == "stream" and int(b["window"]) == 4
         # the last frame of the first full window (batch windows 0-3, 4-7, 5-8) is the same in both
+        # (float32 at 9 m: the two routes batch their matrix products differently, a few ulps apart)
         for t in (3, 8):
-            np.testing.assert_allclose(b["joints"][t], s["joints"][t], atol=2e-5)
+            np.testing.assert_allclose(b["joints"][t], s["joints"][t], rtol=1e-5, atol=2e-5)
         meshes = sorted((root / "b" / f"{seq}_meshes").glob("*.ply"))
         assert len(meshes) == 9 and not list((root / "b" / f"{seq}_meshes").glob(".*"))
         from simlidar.body import load_body

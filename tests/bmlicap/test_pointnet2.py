@@ -108,3 +108,43 @@ def test_ops_on_cuda_match_cpu(gen):
     enc = pn.PointNet2Encoder().eval()
     with torch.no_grad():
         torch.testing.assert_close(enc.cuda()(xyz.cuda()).cpu(), enc.cpu()(xyz), atol=1e-4, rtol=1e-4)
+
+
+def test_fps_numpy_and_torch_routes_pick_the_same_points(gen):
+    """The CPU route (numpy) and the accelerator route (torch) share their arithmetic; run both on
+    the CPU, with duplicated points so that ties occur, from given starts."""
+    for B, N, S in ((3, 50, 20), (8, 200, 64), (1, 7, 7)):
+        xyz = torch.randn(B, N, 3, generator=gen)
+        xyz[:, N // 2:] = xyz[:, : N - N // 2].clone()  # points repeated: equal distances, ties
+        start = torch.randint(0, N, (B,), generator=gen)
+        a = pn._fps_numpy(xyz.numpy(), S, start.numpy())
+        b = pn._fps_torch(xyz, S, start)
+        assert (torch.from_numpy(a) == b).all()
+        assert (pn.farthest_point_sample(xyz, S, start) == b).all()
+
+
+@pytest.mark.parametrize("norm", ["batch", "group", "layer"])
+def test_channels_last_shared_mlp_is_the_module_stack(gen, norm):
+    """apply_shared_mlp against running the Sequential itself on NCHW input: outputs, the input's
+    and the weights' gradients, and BatchNorm's running statistics, in train then eval mode (where
+    a BatchNorm is folded into the product)."""
+    import copy
+
+    torch.manual_seed(0)
+    fast = pn._shared_mlp((5, 16, 8), norm)
+    slow = copy.deepcopy(fast)
+    for mode in ("train", "eval"):
+        fast.train(mode == "train"), slow.train(mode == "train")
+        x = torch.randn(2, 6, 4, 5, generator=gen, requires_grad=True)
+        xs = x.detach().clone().requires_grad_(True)
+        got = pn.apply_shared_mlp(fast, x)
+        want = slow(xs.permute(0, 3, 1, 2)).permute(0, 2, 3, 1)
+        assert got.shape == (2, 6, 4, 8)
+        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
+        w = torch.randn(got.shape, generator=gen)
+        (got * w).sum().backward(), (want * w).sum().backward()
+        torch.testing.assert_close(x.grad, xs.grad, rtol=1e-4, atol=1e-5)
+        for p, q in zip(fast.parameters(), slow.parameters()):
+            torch.testing.assert_close(p.grad, q.grad, rtol=1e-4, atol=1e-5)
+        for a, b in zip(fast.buffers(), slow.buffers()):
+            torch.testing.assert_close(a, b)

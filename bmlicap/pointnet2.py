@@ -270,23 +270,23 @@ def apply_shared_mlp(mlp: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
     """A :func:`_shared_mlp` on channels-last input: (B, S, K, C_in) -> (B, S, K, C_out).
 
     The same function as ``mlp(x.permute(0, 3, 1, 2)).permute(0, 2, 3, 1)`` (a test holds it to
-    float tolerance, in train and eval mode, gradients too), computed faster on the CPU: a 1x1
-    convolution is a matrix product over the last axis; channels last, the max-pool over the K
-    neighbours that follows reduces over a middle axis, which is 20x faster than over the last
-    axis of a channels-last NCHW tensor (what mkldnn's convolution returns for a permuted input);
-    the norm layers read the permuted view, which is NCHW in channels-last memory; and in eval mode
-    a BatchNorm is folded into the product's weights and bias.
+    float tolerance, in train and eval mode, gradients too), computed faster on the CPU. The
+    permuted view is NCHW in channels-last memory, which mkldnn's convolutions and the norm layers
+    keep; so the result comes back as a contiguous (B, S, K, C) and the max-pool over the K
+    neighbours that follows reduces over a middle axis, 20x faster than over the last axis of a
+    channels-last NCHW tensor. In eval mode a BatchNorm is folded into the convolution.
     """
+    x = x.permute(0, 3, 1, 2)  # (B, C_in, S, K), channels-last memory
     mods = list(mlp)
     for conv, norm in zip(mods[0::3], mods[1::3]):
-        w = conv.weight.flatten(1)  # (C_out, C_in)
         if isinstance(norm, nn.BatchNorm2d) and not norm.training and norm.running_var is not None:
             scale = norm.weight * torch.rsqrt(norm.running_var + norm.eps)
-            x = F.linear(x, w * scale[:, None], norm.bias - norm.running_mean * scale)
+            x = F.conv2d(x, conv.weight * scale[:, None, None, None], norm.bias - norm.running_mean * scale)
         else:
-            x = norm(F.linear(x, w).permute(0, 3, 1, 2)).permute(0, 2, 3, 1)
-        x = x.relu_()  # in place: a fresh buffer per layer costs page faults as large as the ReLU
-    return x
+            x = norm(conv(x))
+        # In place when nothing is recorded (a fresh buffer costs page faults as large as the ReLU).
+        x = F.relu(x) if torch.is_grad_enabled() else x.relu_()
+    return x.permute(0, 2, 3, 1)
 
 
 class SetAbstraction(nn.Module):

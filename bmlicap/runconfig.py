@@ -45,6 +45,8 @@ class OptimConfig:
         ``plateau_patience`` epochs without a relative improvement of ``plateau_threshold``,
         never below ``min_lr``)
     clip_grad : maximum global gradient norm (0: off); amp : mixed precision on CUDA
+    shared_lr : the learning rate of the parts every model of the registry shares, the PointNet++
+        encoder and the ST-GCN IK (0: ``lr``); the rest (the temporal model) keeps ``lr``
     """
     lr: float = 1e-4
     weight_decay: float = 1e-4
@@ -62,6 +64,7 @@ class OptimConfig:
     plateau_patience: int = 1
     plateau_threshold: float = 0.01
     min_lr: float = 0.0
+    shared_lr: float = 0.0
 
     def __post_init__(self):
         if self.optimizer not in OPTIMIZERS:
@@ -72,6 +75,8 @@ class OptimConfig:
             raise ValueError(f"optim.batch_size {self.batch_size} and optim.epochs {self.epochs} must be >= 1")
         if not self.lr > 0:
             raise ValueError(f"optim.lr is {self.lr}, expected > 0")
+        if not self.shared_lr >= 0:
+            raise ValueError(f"optim.shared_lr is {self.shared_lr}, expected > 0 (or 0: lr)")
 
 
 @dataclass(frozen=True)
@@ -143,7 +148,8 @@ def preset(model: str = "lidarcap", size: str = "small") -> TrainConfig:
     200 epochs; AdamW in place of Adam). small: 16 frames of 256 points, windows every 4 frames,
     batch 8, lr 1e-3, 30 epochs, sized for 2 CPU cores. lidarcap, livehps: the protocols of
     those papers' code (``bmlicap.configs.presets``), laid over paper. bmlicap: the same small training
-    as the baselines; paper and paper32 (32-frame windows) as section 4.1 (AdamW, lr 2.5e-4, 50 epochs).
+    as the baselines, but its temporal model at lr 3e-4; paper and paper32 (32-frame windows) as section 4.1 (AdamW,
+    lr 2.5e-4, 50 epochs).
     """
     if size in PROTOCOLS:
         base, raw = protocol(size, LiDARCapConfig)
@@ -153,8 +159,14 @@ def preset(model: str = "lidarcap", size: str = "small") -> TrainConfig:
     if model == "bmlicap":
         loss = BMLiCapLossConfig()
         if size == "small":
+            # The temporal model at 3e-4, the encoder and IK at the baselines' 1e-3. With everything at
+            # 1e-3 the small TMT's validation error fell for two epochs, then jumped above the trivial
+            # pose's for good (the studies' quick runs of 2026-12-18); with everything at 3e-4 the IK
+            # lagged (benchmark quick data, 80 steps: validation 277 mm, Accel 170 after the IK
+            # against 32 before it); split, 263 mm (1e-3 for all: 266). The paper trains at 2.5e-4.
             return TrainConfig(model=model, size=size, net=net, window=bdata.WindowConfig(16, 4, 256), loss=loss,
-                               optim=OptimConfig(lr=1e-3, weight_decay=1e-4, batch_size=8, epochs=30, warmup_steps=20))
+                               optim=OptimConfig(lr=3e-4, shared_lr=1e-3, weight_decay=1e-4, batch_size=8, epochs=30,
+                                                 warmup_steps=20))
         return TrainConfig(model=model, size=size, net=net, window=bdata.WindowConfig(net.frames, None, 512),
                            loss=loss, optim=OptimConfig(lr=2.5e-4, weight_decay=1e-4, batch_size=8, epochs=50))
     if size == "paper":

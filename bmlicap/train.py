@@ -399,6 +399,17 @@ class _Progress:
         return {key: v / max(self.count, 1) for key, v in self.sums.items()}
 
 
+def parameter_groups(net: torch.nn.Module, o) -> list[dict]:
+    """The optimiser's parameter groups: the temporal model at ``o.lr`` first (the rate logged), then,
+    when ``o.shared_lr`` is set, the encoder and the IK at it, so that the parts all models share
+    can train at one rate while a transformer needs a lower one."""
+    if not o.shared_lr:
+        return [{"params": list(net.parameters())}]
+    shared = {id(p) for part in ("encoder", "ik") for p in getattr(net, part).parameters()}
+    own = [p for p in net.parameters() if id(p) not in shared]
+    return [{"params": own}, {"params": [p for p in net.parameters() if id(p) in shared], "lr": o.shared_lr}]
+
+
 class _Trainer:
     """One run, in the stages :func:`run` calls in order: plan, process, data, model, restore,
     folder, then the epochs (train, validate and save, decide whether to stop)."""
@@ -451,7 +462,7 @@ class _Trainer:
             _load_encoder(self.net, self.p.init_encoder, self.enc_ckpt)
             self.log(f"encoder initialised from {self.p.init_encoder}")
         Opt = torch.optim.Adam if o.optimizer == "adam" else torch.optim.AdamW
-        self.opt = Opt(self.net.parameters(), lr=o.lr, weight_decay=o.weight_decay)
+        self.opt = Opt(parameter_groups(self.net, o), lr=o.lr, weight_decay=o.weight_decay)
         self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, _schedule(o, self.steps_per_epoch))
         # LiDARCap steps ReduceLROnPlateau once an epoch on the training loss; the per-step
         # LambdaLR is then never stepped, so the two never fight over the rate

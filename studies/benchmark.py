@@ -93,8 +93,8 @@ class Profile:
 
 PROFILES = {
     "quick": Profile("quick", sequences={"train": 8, "val": 2, "test": 3}, frames=32, points=256, seeds=(0, 1),
-                     epochs=5, pretrain_epochs=2, pretrained_seeds=1, pretrain_points=128,
-                     overrides=("window.points=128",)),
+                     epochs=4, pretrain_epochs=2, pretrained_seeds=1, pretrain_points=64,
+                     overrides=("window.points=64", "optim.batch_size=4")),
     "full": Profile("full", sequences={"train": 60, "val": 8, "test": 16}, frames=48, points=512, seeds=(0, 1, 2),
                     epochs=30, pretrain_epochs=10, pretrained_seeds=3),
     # for the test: a few seconds per run on files the caller provides
@@ -483,8 +483,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="tables and figure (default results/benchmark/<mode>)")
     p.add_argument("--runs", default=None, help="comma-separated run names or prefixes (default: all)")
     p.add_argument("--threads", type=int, default=1, help="torch threads per child process (default 1)")
-    p.add_argument("--jobs", type=int, default=1,
-                   help="runs (and data splits) made at once, each a child process of --threads threads (default 1)")
+    p.add_argument("--jobs", type=int, default=2,
+                   help="runs (and data splits) made at once, each a child process of --threads threads "
+                        "(default 2: the 2 cores the quick mode is sized for)")
     p.add_argument("--epochs", type=int, default=None,
                    help="training epochs instead of the mode's (a larger budget; default folders get -e<N>)")
     p.add_argument("--list", action="store_true", help="list the runs and whether they are done, then stop")

@@ -139,3 +139,31 @@ def test_resume_refuses_another_world_size(straight, monkeypatch, capsys):
     assert train.main(["--out", str(straight), "--resume", "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "WORLD_SIZE" in err, err
+
+
+@pytest.mark.parametrize("model", ["lidarcap", "bmlicap"])
+def test_shared_lr_moves_the_shared_parts_at_their_own_rate(model):
+    """optim.shared_lr: the encoder and the IK in a group of their own, every parameter once; with
+    the temporal model's rate ~0, one AdamW step moves only the shared parts."""
+    from bmlicap.models import build_model
+
+    net = build_model(train.preset(model).net)
+    o = override(train.preset(model).optim, ["lr=1e-12", "shared_lr=1e-2", "weight_decay=0"])
+    groups = train.parameter_groups(net, o)
+    assert [len(g["params"]) for g in groups][0] > 0 and groups[1]["lr"] == 1e-2
+    ids = [id(p) for g in groups for p in g["params"]]
+    assert sorted(ids) == sorted(id(p) for p in net.parameters())  # every parameter, once
+    shared = {id(p) for part in (net.encoder, net.ik) for p in part.parameters()}
+    assert {id(p) for p in groups[1]["params"]} == shared
+    before = {n: p.detach().clone() for n, p in net.named_parameters()}
+    opt = torch.optim.AdamW(groups, lr=o.lr, weight_decay=0)
+    for p in net.parameters():
+        p.grad = torch.ones_like(p)
+    opt.step()
+    for n, p in net.named_parameters():
+        moved = float((p.detach() - before[n]).abs().max())
+        if id(p) in shared:
+            assert moved == pytest.approx(1e-2, rel=1e-3), n
+        else:
+            assert moved < 1e-9, n
+    assert len(train.parameter_groups(net, override(o, ["shared_lr=0"]))) == 1  # 0: one rate for all

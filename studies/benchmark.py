@@ -1,8 +1,8 @@
 """The BMLiCap benchmark: LiDARCap, Base (LiDARCap with a transformer) and BMLiCap on one fixed
 simlidar benchmark, with the paper's ablations (Tables 2, 3 and 4) at the small size.
 
-    python studies/benchmark.py --mode quick --jobs 2   # about 85 CPU-minutes: 45 minutes on 2 free cores
-    python studies/benchmark.py --mode full             # a few hours
+    python studies/benchmark.py --mode quick            # 20 runs of 80 steps, two at a time: under 20 minutes on 2 cores
+    python studies/benchmark.py --mode full             # 25 runs of 432 steps: about 4 hours on 2 cores
     python studies/benchmark.py --list                  # the runs of a mode, and which are done
     python studies/benchmark.py --runs main/bmlicap/s0,t4/ms   # a subset (comma separated, or prefixes)
     python studies/benchmark.py --jobs 2                # two runs at once (each one thread: 2 cores)
@@ -95,8 +95,10 @@ PROFILES = {
     "quick": Profile("quick", sequences={"train": 8, "val": 2, "test": 3}, frames=32, points=256, seeds=(0, 1),
                      epochs=4, pretrain_epochs=2, pretrained_seeds=1, pretrain_points=64,
                      overrides=("window.points=64", "optim.batch_size=4")),
-    "full": Profile("full", sequences={"train": 60, "val": 8, "test": 16}, frames=48, points=512, seeds=(0, 1, 2),
-                    epochs=30, pretrain_epochs=10, pretrained_seeds=3),
+    # 25 runs of 432 steps at 8 x 128 points (about 2.5 CPU-seconds a step): about 4 hours on 2 cores
+    "full": Profile("full", sequences={"train": 24, "val": 4, "test": 8}, frames=48, points=256, seeds=(0, 1, 2),
+                    epochs=8, pretrain_epochs=5, pretrained_seeds=3, pretrain_points=128,
+                    overrides=("window.points=128",)),
     # for the test: a few seconds per run on files the caller provides
     "tiny": Profile("tiny", sequences={"train": 1, "val": 1, "test": 1}, frames=12, points=32, seeds=(0,), epochs=1,
                     pretrain_epochs=1, pretrained_seeds=1, pretrain_points=32, T=8,
@@ -347,9 +349,10 @@ TITLES = {"main": "Main comparison (test split, best validation checkpoint; mean
           "t4": "Table 4: components (ms multi-level tokens, ml motion loss, bm block mask, mma aggregator; seed {s0})"}
 
 
-def to_markdown(p: Profile, tables: dict, command: str, missing: list[str], logs: dict | None = None) -> str:
+def to_markdown(p: Profile, tables: dict, command: str, missing: list[str], logs: dict | None = None,
+                wall: str | None = None) -> str:
     lines = [f"# BMLiCap benchmark ({p.name} mode)", "",
-             f"Made by `{command}`.", "",
+             f"Made by `{command}`." + (f" {wall}" if wall else ""), "",
              f"Data: simlidar `street` + `crowd`, realistic effects; per scene {p.sequences['train']} train / "
              f"{p.sequences['val']} val / {p.sequences['test']} test sequences of {p.frames} frames (seed "
              f"{p.data_seed}). Training: small configurations, {p.epochs} epochs, seeds {list(p.seeds)}, overrides "
@@ -452,12 +455,17 @@ def draw_curves(p: Profile, runs: list[Run], work: pathlib.Path, path: pathlib.P
     plt.close(fig)
 
 
-def write_results(p: Profile, runs: list[Run], work: pathlib.Path, out: pathlib.Path, command: str) -> str:
+def write_results(p: Profile, runs: list[Run], work: pathlib.Path, out: pathlib.Path, command: str,
+                  wall: str | None = None) -> str:
+    """The tables, CSV, config.json and figures of every finished run; ``wall``: a sentence on the
+    invocation's wall time, for its last write."""
+    from studies.common import versions
+
     rows, tables = collect(p, runs, work)
     missing = [r.name for r in runs if not (work / p.runs_dir / r.name / "eval" / "metrics.csv").is_file()]
     logs = {r.name: read_log(work / p.runs_dir / r.name / "log.csv") for r in runs
             if (work / p.runs_dir / r.name / "eval" / "metrics.csv").is_file()}
-    md = to_markdown(p, tables, command, missing, {k: v for k, v in logs.items() if v})
+    md = to_markdown(p, tables, command, missing, {k: v for k, v in logs.items() if v}, wall)
     out.mkdir(parents=True, exist_ok=True)
     with atomic_path(out / "results.md") as tmp:
         tmp.write_text(md)
@@ -468,7 +476,8 @@ def write_results(p: Profile, runs: list[Run], work: pathlib.Path, out: pathlib.
             w.writerows(rows)
     with atomic_path(out / "config.json") as tmp:
         tmp.write_text(json.dumps({"profile": asdict(p), "runs": [asdict(r) for r in runs], "command": command,
-                                   "work": str(work), "missing": missing}, indent=2) + "\n")
+                                   "work": str(work), "missing": missing, "wall": wall,
+                                   "versions": versions()}, indent=2) + "\n")
     draw(tables, out / "errors.png", f"BMLiCap benchmark, {p.name} mode (test split)")
     draw_curves(p, runs, work, out / "curves.png", f"BMLiCap benchmark, {p.name} mode: learning curves")
     return md
@@ -554,7 +563,10 @@ def main(argv=None) -> int:
             print(f"error: {e}", file=sys.stderr)
         write_results(prof, everything, work, out, command)
         return 1
-    md = write_results(prof, everything, work, out, command)
+    wall = (f"This invocation: {len(runs)} runs, {args.jobs} at a time, {(time.monotonic() - t0) / 60:.1f} min of "
+            f"wall time (data and pretraining included), finished {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} "
+            f"on {os.cpu_count()} CPUs.")
+    md = write_results(prof, everything, work, out, command, wall)
     print(md)
     print(f"{len(runs)} runs in {(time.monotonic() - t0) / 60:.1f} min; wrote {out / 'results.md'}, results.csv, "
           "errors.png, curves.png", flush=True)

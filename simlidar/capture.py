@@ -42,7 +42,8 @@ from simlidar import rotations as rot
 from simlidar.body import Body
 from simlidar.effects.config import check_number
 from simlidar.labels import Semantic
-from simlidar.raycast import EmbreeMesh, Mesh, MovingMesh, RoiSelector, StaticHitCache, angular_box, cast
+from simlidar.raycast import (EmbreeMesh, Mesh, MovingMesh, RoiSelector, StaticHitCache, angular_box, cast,
+                              cones_near_boxes)
 # Placement lives with scenario sampling; re-exported here, where callers first found it.
 from simlidar.scenario import Actor, facing_yaw, transform_smpl  # noqa: F401
 from simlidar.scene import Scene
@@ -261,6 +262,7 @@ class Capture:
         self.torch_threads = torch_threads
         self.reuse_static_hits = bool(reuse_static_hits)
         self._still_cache = None  # (key, StaticHitCache) of a still sensor's rays
+        self._still_beams = None  # (key, _BeamCache) of a still sensor's static-only beams
         self._sweep_rays = None  # (key, (R, S, 3) world sub-ray directions) of a still sensor
         self._vis_sample = None
         # Seconds spent per stage, summed over frames (the generator reports the shares).
@@ -344,7 +346,7 @@ class Capture:
         states = self._step_scene(sweep, sensor_pose, roi_only)
         cast = self._cast_sweep(sweep, bodies, states, sub_rng, roi_only, roi_actors, visibility_actors)
         tic = time.perf_counter()
-        beams = self._combine(cast.pieces)
+        beams = _merge_beams(([self._combine(cast.pieces)] if cast.pieces or not cast.cached else []) + cast.cached)
         scan = self._measure(sweep, beams, effect_rng, cast.rays_cast, states.stamp_pose)
         scan.people = self._truth(bodies.pose_w[:, sweep.n_sec], bodies.trans_w[:, sweep.n_sec],
                                   *states.stamp_pose, bodies.verts_stamp, bodies.joints[:, sweep.n_sec], truth)
@@ -525,14 +527,29 @@ class Capture:
         self._tick("posing", tic)
         for gi, (rays_g, t_g, needed) in enumerate(groups):
             tic = time.perf_counter()
-            o_cast, d_cast = self._rays_of(rays_g, sweep, pose, states.ego, draws, states.still)
+            n_sub = self.effects.divergence.sub_rays
             movers = self._movers_at(rays_g, sweep, dyn, states.mover_tracks)
+            if not states.still:
+                o_cast, d_c = self._rays_of(rays_g, sweep, pose, states.ego, draws)
             tic = self._tick("casting", tic)
             verts_s = [verts_all[gi, k] for k in needed]
             people = [EmbreeMesh(self._person_mesh(k, v), deforming=True) for k, v in zip(needed, verts_s)]
             self.builds += len(people)
             tic = self._tick("building", tic)
-            hits = self._cast(rays_g, sweep, states, o_cast, d_cast, movers + people)
+            rays_c, movers_c = rays_g, movers
+            if states.still:
+                # A beam whose cone meets no mover's or person's box returns what the static
+                # scene alone gives it, the same every sweep: its combined return is kept
+                # (exact: the cast, the combining and the labels are per beam).
+                near = cones_near_boxes(pose[1], sweep.pattern.directions[rays_g].astype(np.float64) @ pose[0].T,
+                                        max(self._divergence()) / 2, [t.world_bounds() for t in movers + people])
+                if not near.all():
+                    out.cached.append(self._static_beams(rays_g[~near], sweep, pose, draws, states))
+                    rows = (np.flatnonzero(near)[:, None] * n_sub + np.arange(n_sub)).ravel()
+                    rays_c = rays_g[near]
+                    movers_c = [m.take(rows) if m.per_ray else m for m in movers]
+                o_cast, d_c = self._rays_of(rays_c, sweep, pose, states.ego, draws, True)
+            hits = self._cast(rays_c, sweep, states, o_cast, d_c, movers_c + people) if len(rays_c) else None
             for k in visibility_actors:
                 if look[k] == s and gi == main:
                     if k in needed:
@@ -543,8 +560,25 @@ class Capture:
                         others = people + [mesh_k]
                     out.seen[k] = self._visibility(v_k, mesh_k, others, pose[1], dyn)
             self._tick("casting", tic)
-            out.rays_cast += len(d_cast)
-            out.pieces.append(_Piece.of(rays_g, hits, self.effects.divergence.sub_rays))
+            out.rays_cast += len(rays_g) * n_sub  # the beams kept from earlier sweeps count as cast
+            if hits is not None:
+                out.pieces.append(_Piece.of(rays_c, hits, n_sub))
+
+    def _static_beams(self, rays, sweep: "_Sweep", pose, draws: "_SubRayDraws", states: "_SceneStates") -> "_Beams":
+        """The combined returns (one a beam) of rays (K,) against the static scene alone, from a
+        still sensor: made once per ray and kept (their sub-rays through the static-hit cache,
+        then _combine, as any cast's), so a later sweep takes them as they are."""
+        key = (id(sweep.pattern.directions), pose[0].tobytes(), pose[1].tobytes(), self._divergence(),
+               self.effects.divergence, self.effects.intensity, self.sensor.max_range)
+        if self._still_beams is None or self._still_beams[0] != key:
+            self._still_beams = (key, _BeamCache(sweep.pattern.n_rays))
+        store = self._still_beams[1]
+        fresh = rays[~store.known[rays]]
+        if len(fresh):
+            o_f, d_f = self._rays_of(fresh, sweep, pose, None, draws, states.still)
+            store.put(self._combine([_Piece.of(fresh, self._cast(fresh, sweep, states, o_f, d_f, []),
+                                               self.effects.divergence.sub_rays)]))
+        return store.get(rays)
 
     def _cast(self, rays_g, sweep: "_Sweep", states: "_SceneStates", origins, directions, dynamic):
         """cast() of a group's sub-rays against the scene; from a still sensor through the
@@ -916,6 +950,7 @@ _ID_KEYS = ("instance", "semantic", "part", "triangle")
 @dataclass
 class _SweepHits:
     pieces: list = field(default_factory=list)  # _Piece per cast, in casting order
+    cached: list = field(default_factory=list)  # _Beams kept from earlier sweeps (a still sensor's)
     seen: dict = field(default_factory=dict)  # actor -> (visible share, (24,) per part)
     rays_cast: int = 0
 
@@ -930,6 +965,56 @@ class _Beams:
     coverage: np.ndarray | None  # (N,) beam energy share of the return (sub-rays) or None
     mixed: np.ndarray  # (N,) bool
     ids: dict  # incidence, reflectivity and _ID_KEYS, (N,) each
+
+
+class _BeamCache:
+    """Combined returns of a sweep's rays, kept by ray index (a still sensor's static-only
+    beams); ``put`` a _Beams, ``get`` those of rays (K,) back, every field as it was put."""
+
+    def __init__(self, n_rays: int):
+        self.known = np.zeros(n_rays, bool)
+        self.fields: dict | None = None
+        self.served = 0  # beams handed back, over all sweeps
+
+    def put(self, beams: "_Beams") -> None:
+        flat = _beam_fields(beams)
+        if self.fields is None:
+            self.fields = {k: (None if v is None else np.zeros((len(self.known),) + v.shape[1:], v.dtype))
+                           for k, v in flat.items()}
+        for k, v in flat.items():
+            if v is not None:
+                self.fields[k][beams.rays] = v
+        self.known[beams.rays] = True
+
+    def get(self, rays) -> "_Beams":
+        rays = np.asarray(rays, np.intp)
+        self.served += len(rays)
+        return _beams_of(rays, {k: None if v is None else v[rays] for k, v in self.fields.items()})
+
+
+def _beam_fields(beams: "_Beams") -> dict:
+    """A _Beams' per-beam arrays by name (ids under "id:" names), coverage None when it is."""
+    flat = {"range": beams.range, "label_range": beams.label_range, "coverage": beams.coverage,
+            "mixed": beams.mixed}
+    flat.update((f"id:{k}", v) for k, v in beams.ids.items())
+    return flat
+
+
+def _beams_of(rays, flat: dict) -> "_Beams":
+    return _Beams(rays, flat["range"], flat["label_range"], flat["coverage"], flat["mixed"],
+                  {k[3:]: v for k, v in flat.items() if k.startswith("id:")})
+
+
+def _merge_beams(parts: list) -> "_Beams":
+    """One _Beams in ray order from several (1 or more; the beams combined this sweep and those
+    kept from earlier ones), each beam's values as they came: what one combine of all gives."""
+    if len(parts) == 1:
+        return parts[0]
+    rays = np.concatenate([b.rays for b in parts])
+    order = np.argsort(rays, kind="stable")
+    flats = [_beam_fields(b) for b in parts]
+    joined = {k: None if flats[0][k] is None else np.concatenate([f[k] for f in flats])[order] for k in flats[0]}
+    return _beams_of(rays[order], joined)
 
 
 class _SubRayDraws:

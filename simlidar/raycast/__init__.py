@@ -15,7 +15,8 @@ keeps working):
 - ``static_hits``: :class:`StaticHitCache`, a still sensor's static-scene hits cast once and
   reused across sweeps, with the same result as a full cast.
 - ``roi``: :func:`angular_box` and :class:`RoiSelector`, the rays of a sensor's fixed direction
-  set that point into target boxes (people's AABBs) plus a margin; the capture casts those.
+  set that point into target boxes (people's AABBs) plus a margin; the capture casts those;
+  :func:`cones_near_boxes`, the beams whose divergence cone may meet a box.
 - ``embree_direct``: Embree 4 driven through ctypes for meshes rebuilt every frame (people),
   a low-quality BVH built in 2-3 ms.
 
@@ -29,8 +30,8 @@ from simlidar.raycast.casting import Hits, cast
 # (_build_embree: tests and benchmarks/raycast_bench.py time and compare its two routes)
 from simlidar.raycast.mesh import DEFAULT_MATERIAL, EmbreeMesh, Mesh, _build_embree  # noqa: F401
 from simlidar.raycast.moving import MovingMesh
-from simlidar.raycast.roi import RoiSelector, angular_box
+from simlidar.raycast.roi import RoiSelector, angular_box, cones_near_boxes
 from simlidar.raycast.static_hits import StaticHitCache
 
 __all__ = ["DEFAULT_MATERIAL", "EmbreeMesh", "Hits", "Mesh", "MovingMesh", "RoiSelector", "StaticHitCache",
-           "angular_box", "cast"]
+           "angular_box", "cast", "cones_near_boxes"]

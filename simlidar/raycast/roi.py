@@ -116,3 +116,48 @@ class RoiSelector:
         if not picked:
             return np.zeros(0, np.int64)
         return np.unique(np.concatenate(picked)).astype(np.int64)
+
+
+# Slack (radians) on a cone's half-angle: the sub-rays' float32 rounding (about 1e-7 rad)
+# and the float64 test's own, with room to spare.
+_CONE_SLACK = 1e-6
+
+
+def cones_near_boxes(origin, directions, half_angle: float, boxes) -> np.ndarray:
+    """Which beams (cones of ``half_angle`` around each direction) may meet any box.
+
+    A beam is flagged when its cone meets a box's circumscribed sphere: a ray from the origin
+    meets a sphere of radius rho at distance D > rho exactly when its angle to the centre is
+    at most asin(rho / D), and every ray of the cone lies within ``half_angle`` of its axis,
+    so an unflagged beam has no ray that can enter any box (a superset test, never a miss).
+
+    origin : (3,) float, metres, world; directions : (K, 3) float, world, the beams' axes
+    (unit to float32 rounding); half_angle : radians >= 0; boxes : (B, 2, 3) or list of
+    (2, 3) world AABBs. returns (K,) bool
+    """
+    d = np.asarray(directions, dtype=np.float64)
+    if d.ndim != 2 or d.shape[1] != 3:
+        raise ValueError(f"directions must be (K, 3), got {d.shape}")
+    if not half_angle >= 0:
+        raise ValueError(f"half_angle must be >= 0, got {half_angle}")
+    out = np.zeros(len(d), bool)
+    o = np.asarray(origin, dtype=np.float64)
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 2, 3)
+    if not len(d) or not len(boxes):
+        return out
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    for lo, hi in boxes:
+        if not np.all(lo <= hi):
+            continue  # an empty mesh's box (inf, -inf): nothing to meet
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            return np.ones(len(d), bool)
+        v = 0.5 * (lo + hi) - o
+        dist = float(np.linalg.norm(v))
+        rho = 0.5 * float(np.linalg.norm(hi - lo))
+        if dist <= rho * (1.0 + 1e-9) + 1e-9:
+            return np.ones(len(d), bool)  # the origin is inside a sphere: every beam may
+        limit = np.arcsin(rho / dist) + half_angle + _CONE_SLACK
+        if limit >= np.pi:
+            return np.ones(len(d), bool)
+        out |= d @ (v / dist) >= np.cos(limit)
+    return out

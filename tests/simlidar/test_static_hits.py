@@ -58,21 +58,34 @@ def test_cached_casts_equal_full_casts(street):
     assert_same_hits(cache.cast(np.arange(n), turned, car), cast(o, turned, 120.0, static, car))
 
 
-def test_a_still_sensor_captures_the_same_with_and_without_the_cache(body, street):
+@pytest.mark.parametrize("preset", ["realistic", "clean"])
+def test_a_still_sensor_captures_the_same_with_and_without_the_cache(body, street, preset):
+    # The pedestrians on their paths, and a subject crossing 3.5 m in front of the tripod, so that many
+    # beams' cones meet a person's box (cast) and the rest take the kept static-only beams.
     rng = np.random.default_rng(0)
-    actors = [Actor(motions.make("walk", rng, fps=30.0, duration=2.0, speed=1.3), person_instance(i + 1),
-                    path=p) for i, p in enumerate(street.people_paths)]
+    walk = motions.make("walk", rng, fps=30.0, duration=6.0, speed=1.4, heading=np.pi / 2, start=(-7.5, -3.0))
+    lift = walk.trans.copy()
+    lift[:, 2] += np.nan_to_num(street.ground_height(lift[:, 0], lift[:, 1]))
+    actors = [Actor(walk.replace(trans=lift), 1)] + [
+        Actor(motions.make("walk", rng, fps=30.0, duration=2.0, speed=1.3), person_instance(i + 2), path=p)
+        for i, p in enumerate(street.people_paths)]
 
     def frames(reuse):
         cap = Capture(street, get_sensor("ouster-os1-64", "512x10"), body, actors,
-                      effects=fx.effects_preset("realistic"), mount="lidar_tripod", start_time=5.3,
+                      effects=fx.effects_preset(preset), mount="lidar_tripod", start_time=5.3,
                       reuse_static_hits=reuse)
-        out = [cap.capture(k, np.random.default_rng(k)) for k in range(2)]
+        out = [cap.capture(k, np.random.default_rng(k)) for k in range(3)]
         return out, cap
 
     (a, cap_a), (b, _) = frames(True), frames(False)
     assert cap_a._still_cache[1].reused > 0
+    kept = cap_a._still_beams[1]
+    # Later sweeps take most beams as kept; people's beams are cast every sweep.
+    assert kept.served > 2 * 0.8 * cap_a.sensor.points_per_frame
+    assert kept.served < 3 * cap_a.sensor.points_per_frame
+    assert all((s.instance == 1).sum() > 100 for s in a)
     for sa, sb in zip(a, b):
+        assert sa.rays_cast == sb.rays_cast
         for f in sa.POINT_FIELDS:
             x, y = getattr(sa, f), getattr(sb, f)
             assert x.dtype == y.dtype and np.array_equal(x, y), f

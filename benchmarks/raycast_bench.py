@@ -123,7 +123,8 @@ def main(argv=None):
 
     # 5. Frames per second of the real capture: full OS1-128 sweeps of the street with the
     # subject walking, the scene's pedestrians walking their paths and the car driving past,
-    # people re-posed per frame (one sector: a frozen sweep, clean effects).
+    # people re-posed per frame: clean effects (one sector, a frozen sweep), then realistic
+    # (the goal: 9 sectors, person slices, 5 sub-rays a beam, signal noise, detection).
     from simlidar import effects as fx, motions
     from simlidar.body import load_body
     from simlidar.capture import Actor, Capture
@@ -139,18 +140,22 @@ def main(argv=None):
     actors = [Actor(walk.replace(trans=lift), 1)] + [
         Actor(motions.make("walk", rng, fps=30.0, duration=args.frames / 10 + 1, speed=1.3), person_instance(i + 1),
               path=path) for i, path in enumerate(scene.people_paths)]
-    cap = Capture(scene, get_sensor("ouster-os1-128"), body_model, actors, effects=fx.effects_preset("clean"),
-                  mount="lidar_tripod", start_time=3.0)
-    cap.capture(0, np.random.default_rng(0))
-    frame_times = []
-    for k in range(args.frames):
-        t0 = time.perf_counter()
-        scan = cap.capture(k, np.random.default_rng(k), truth_actors=[0])
-        frame_times.append(time.perf_counter() - t0)
-    ft = float(np.median(frame_times))
-    print(f"street full OS1-128 frames (capture, {len(actors)} people, car moving): {1 / ft:.1f} frames/s "
-          f"({ft * 1e3:.1f} ms a frame; {len(scan)} points, {int((scan.instance == 1).sum())} on the subject; "
-          f"stages {', '.join(f'{k} {1e3 * v / (args.frames + 1):.1f} ms' for k, v in cap.timing.items())})")
+    fps = {}
+    for preset in ("clean", "realistic"):
+        cap = Capture(scene, get_sensor("ouster-os1-128"), body_model, actors, effects=fx.effects_preset(preset),
+                      mount="lidar_tripod", start_time=3.0)
+        cap.capture(0, np.random.default_rng(0))  # the first sweep fills the still sensor's caches
+        cap.timing = dict.fromkeys(cap.timing, 0.0)
+        frame_times = []
+        for k in range(args.frames):
+            t0 = time.perf_counter()
+            scan = cap.capture(k, np.random.default_rng(k), truth_actors=[0])
+            frame_times.append(time.perf_counter() - t0)
+        ft = float(np.median(frame_times))
+        fps[preset] = 1 / ft
+        print(f"street full OS1-128 frames, {preset} (capture, {len(actors)} people, car moving): {1 / ft:.1f} "
+              f"frames/s ({ft * 1e3:.1f} ms a frame; {len(scan)} points, {int((scan.instance == 1).sum())} on the "
+              f"subject; stages {', '.join(f'{k} {1e3 * v / args.frames:.1f} ms' for k, v in cap.timing.items())})")
 
     print("ratios (median of alternated pairs):")
     print(f"  pipeline / raw run(), 1 thread each (speed, target >= 0.8): {r_p1:.2f}")
@@ -158,7 +163,8 @@ def main(argv=None):
     print(f"  two threads / one (target >= 1.7): {r_threads:.2f}")
     print(f"  body build, plain / object-index route: {r_build:.2f}")
     print(f"  body build, embreex object-index route / Embree directly: {r_direct:.2f}")
-    print(f"  full-sweep capture frames/s (target >= 20): {1 / ft:.1f}")
+    print(f"  full-sweep capture frames/s, clean: {fps['clean']:.1f}; realistic (target >= 20): "
+          f"{fps['realistic']:.1f}")
     print(f"  ROI / full sweep, subject 10 m away (speed, target >= 10): {r_roi:.1f}")
 
 

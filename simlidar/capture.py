@@ -524,11 +524,20 @@ class Capture:
         main = int(np.argmin([abs(g[1] - t_s) if g[2] else np.inf for g in groups])) if groups else -1
         tic = time.perf_counter()
         verts_all = self._skin_groups(s, t_s, groups, bodies)
-        self._tick("posing", tic)
+        tic = self._tick("posing", tic)
+        n_sub = self.effects.divergence.sub_rays
+        # The movers at every firing time of the sector, once; each cast takes its rays' poses
+        # (a pose depends on its own time alone, so the same numbers as posing them per cast).
+        movers_s = self._movers_at(rays, sweep, dyn, states.mover_tracks)
+        self._tick("casting", tic)
         for gi, (rays_g, t_g, needed) in enumerate(groups):
             tic = time.perf_counter()
-            n_sub = self.effects.divergence.sub_rays
-            movers = self._movers_at(rays_g, sweep, dyn, states.mover_tracks)
+            if len(groups) == 1:
+                movers = movers_s
+            else:
+                at = np.searchsorted(rays, rays_g)  # rays is ascending and holds every group's
+                rows = (at[:, None] * n_sub + np.arange(n_sub)).ravel()
+                movers = [m.take(rows) if m.per_ray else m for m in movers_s]
             if not states.still:
                 o_cast, d_c = self._rays_of(rays_g, sweep, pose, states.ego, draws)
             tic = self._tick("casting", tic)

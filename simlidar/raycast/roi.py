@@ -126,10 +126,12 @@ _CONE_SLACK = 1e-6
 def cones_near_boxes(origin, directions, half_angle: float, boxes) -> np.ndarray:
     """Which beams (cones of ``half_angle`` around each direction) may meet any box.
 
-    A beam is flagged when its cone meets a box's circumscribed sphere: a ray from the origin
-    meets a sphere of radius rho at distance D > rho exactly when its angle to the centre is
-    at most asin(rho / D), and every ray of the cone lies within ``half_angle`` of its axis,
-    so an unflagged beam has no ray that can enter any box (a superset test, never a miss).
+    A beam is flagged when its cone meets both a box's circumscribed sphere and its angular
+    box (:func:`angular_box`), each of which holds every direction into the box: a ray from
+    the origin meets a sphere of radius rho at distance D > rho exactly when its angle to the
+    centre is at most asin(rho / D); a cone of half-angle a around an axis at elevation e
+    spans e +- a in elevation and +- asin(sin a / cos e) in azimuth. So an unflagged beam has
+    no ray that can enter any box (a superset test, never a miss).
 
     origin : (3,) float, metres, world; directions : (K, 3) float, world, the beams' axes
     (unit to float32 rounding); half_angle : radians >= 0; boxes : (B, 2, 3) or list of
@@ -159,5 +161,23 @@ def cones_near_boxes(origin, directions, half_angle: float, boxes) -> np.ndarray
         limit = np.arcsin(rho / dist) + half_angle + _CONE_SLACK
         if limit >= np.pi:
             return np.ones(len(d), bool)
-        out |= d @ (v / dist) >= np.cos(limit)
+        cand = np.flatnonzero(~out & (d @ (v / dist) >= np.cos(limit)))
+        if len(cand):
+            out[cand[_cone_meets_angular_box(o, d[cand], half_angle, np.stack([lo, hi]))]] = True
     return out
+
+
+def _cone_meets_angular_box(origin, d, half_angle: float, box) -> np.ndarray:
+    """(K,) bool: whether the cone of half_angle around each unit axis d (K, 3) may meet the
+    directions into box, judged by its azimuth and elevation intervals (padded by _CONE_SLACK)."""
+    c, half, el_lo, el_hi = angular_box(origin, box)
+    az, el = _azimuth_elevation(d)
+    a = half_angle + _CONE_SLACK
+    ok = (el >= el_lo - a) & (el <= el_hi + a)
+    if half < np.pi:
+        # A cap reaching a pole spans every azimuth; otherwise asin(sin a / cos e).
+        reach = np.abs(el) + a
+        span = np.where(reach < np.pi / 2,
+                        np.arcsin(np.minimum(np.sin(a) / np.maximum(np.cos(el), 1e-300), 1.0)), np.pi)
+        ok &= np.abs(_wrap(az - c)) <= half + span + _CONE_SLACK
+    return ok

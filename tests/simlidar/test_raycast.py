@@ -276,19 +276,21 @@ def test_cones_near_boxes_flag_every_beam_a_sub_ray_of_which_enters_a_box():
     origin = np.array([0.5, -1.0, 1.2])
     axes = rng.normal(size=(4000, 3))
     axes /= np.linalg.norm(axes, axis=1, keepdims=True)
-    alpha = np.radians(0.5)
-    # 32 sub-rays on the cone's rim (at alpha) and its axis, ring pattern, circular beam.
-    subs = subray_directions(axes, 2 * alpha, 33).astype(np.float64)  # (K, 33, 3)
-    reached = 0
-    for trial in range(20):
+    reached = tighter = 0
+    for trial in range(24):
+        # 32 sub-rays on the cone's rim (at alpha) and its axis, ring pattern, circular beam;
+        # a wide cone every other trial, where the azimuth span grows toward the poles.
+        alpha = np.radians(0.5 if trial % 2 else 8.0)
+        subs = subray_directions(axes, 2 * alpha, 33).astype(np.float64)  # (K, 33, 3)
         centre = origin + rng.normal(size=3) * rng.uniform(1, 20)
         half = rng.uniform(0.05, 1.5, size=3)
         box = np.stack([centre - half, centre + half])
         flag = cones_near_boxes(origin, axes, alpha, [box])
         enters = (_slab_enter(origin, subs.reshape(-1, 3), box[0], box[1]) < np.inf).reshape(len(axes), -1)
         assert not (enters.any(axis=1) & ~flag).any()  # a superset: no beam that reaches the box left out
-        # Exactly the cones that meet the box's circumscribed sphere, from the angle worked out
-        # another way (atan2 of cross and dot); beams within 1e-5 rad of the edge are not judged.
+        # Only cones that meet the box's circumscribed sphere (its angle worked out another way,
+        # atan2 of cross and dot; beams within 1e-5 rad of the edge not judged), and fewer than
+        # all of those where the box's angular extent is narrower than the sphere's.
         reached += int(enters.any(axis=1).sum())
         v, rho = centre - origin, float(np.linalg.norm(half))
         if np.linalg.norm(v) <= rho:
@@ -297,8 +299,10 @@ def test_cones_near_boxes_flag_every_beam_a_sub_ray_of_which_enters_a_box():
         angle = np.arctan2(np.linalg.norm(np.cross(axes, v), axis=1), axes @ v)
         limit = np.arcsin(rho / np.linalg.norm(v)) + alpha
         clear = np.abs(angle - limit) > 1e-5
-        assert np.array_equal(flag[clear], (angle <= limit)[clear])
-    assert reached > 100
+        sphere = angle <= limit
+        assert not (flag & ~sphere & clear).any()
+        tighter += int((sphere & ~flag).sum())
+    assert reached > 100 and tighter > 100
     inside = np.stack([origin - 1, origin + 1])
     assert cones_near_boxes(origin, axes, alpha, [inside]).all()
     empty = np.stack([np.full(3, np.inf), np.full(3, -np.inf)])  # an empty mesh's box

@@ -346,7 +346,8 @@ class Capture:
         states = self._step_scene(sweep, sensor_pose, roi_only)
         cast = self._cast_sweep(sweep, bodies, states, sub_rng, roi_only, roi_actors, visibility_actors)
         tic = time.perf_counter()
-        beams = _merge_beams(([self._combine(cast.pieces)] if cast.pieces or not cast.cached else []) + cast.cached)
+        combined = [self._combine(cast.pieces)] if cast.pieces or not cast.cached else []
+        beams = self._still_beams[1].merged(np.concatenate(cast.cached), combined) if cast.cached else combined[0]
         scan = self._measure(sweep, beams, effect_rng, cast.rays_cast, states.stamp_pose)
         scan.people = self._truth(bodies.pose_w[:, sweep.n_sec], bodies.trans_w[:, sweep.n_sec],
                                   *states.stamp_pose, bodies.verts_stamp, bodies.joints[:, sweep.n_sec], truth)
@@ -573,10 +574,11 @@ class Capture:
             if hits is not None:
                 out.pieces.append(_Piece.of(rays_c, hits, n_sub))
 
-    def _static_beams(self, rays, sweep: "_Sweep", pose, draws: "_SubRayDraws", states: "_SceneStates") -> "_Beams":
-        """The combined returns (one a beam) of rays (K,) against the static scene alone, from a
-        still sensor: made once per ray and kept (their sub-rays through the static-hit cache,
-        then _combine, as any cast's), so a later sweep takes them as they are."""
+    def _static_beams(self, rays, sweep: "_Sweep", pose, draws: "_SubRayDraws", states: "_SceneStates"):
+        """rays (K,), their combined returns (one a beam) against the static scene alone kept
+        in ``self._still_beams`` for a still sensor: made once per ray (their sub-rays through
+        the static-hit cache, then _combine, as any cast's), so a later sweep takes them as
+        they are."""
         key = (id(sweep.pattern.directions), pose[0].tobytes(), pose[1].tobytes(), self._divergence(),
                self.effects.divergence, self.effects.intensity, self.sensor.max_range)
         if self._still_beams is None or self._still_beams[0] != key:
@@ -587,7 +589,7 @@ class Capture:
             o_f, d_f = self._rays_of(fresh, sweep, pose, None, draws, states.still)
             store.put(self._combine([_Piece.of(fresh, self._cast(fresh, sweep, states, o_f, d_f, []),
                                                self.effects.divergence.sub_rays)]))
-        return store.get(rays)
+        return rays
 
     def _cast(self, rays_g, sweep: "_Sweep", states: "_SceneStates", origins, directions, dynamic):
         """cast() of a group's sub-rays against the scene; from a still sensor through the
@@ -959,7 +961,7 @@ _ID_KEYS = ("instance", "semantic", "part", "triangle")
 @dataclass
 class _SweepHits:
     pieces: list = field(default_factory=list)  # _Piece per cast, in casting order
-    cached: list = field(default_factory=list)  # _Beams kept from earlier sweeps (a still sensor's)
+    cached: list = field(default_factory=list)  # rays (K,) whose beams are kept (a still sensor's)
     seen: dict = field(default_factory=dict)  # actor -> (visible share, (24,) per part)
     rays_cast: int = 0
 
@@ -999,6 +1001,20 @@ class _BeamCache:
         rays = np.asarray(rays, np.intp)
         self.served += len(rays)
         return _beams_of(rays, {k: None if v is None else v[rays] for k, v in self.fields.items()})
+
+    def merged(self, kept, combined: list) -> "_Beams":
+        """One _Beams in ray order: the kept beams of rays ``kept`` (K,) and those ``combined``
+        this sweep (a list of _Beams). A full sweep (every ray once) starts from a copy of the
+        store and writes the combined ones over it, sparing a sort and a gather a field."""
+        if len(kept) + sum(len(b.rays) for b in combined) != len(self.known):
+            return _merge_beams(combined + [self.get(kept)])
+        self.served += len(kept)
+        flat = {k: None if v is None else v.copy() for k, v in self.fields.items()}
+        for b in combined:
+            for k, v in _beam_fields(b).items():
+                if v is not None:
+                    flat[k][b.rays] = v
+        return _beams_of(np.arange(len(self.known)), flat)
 
 
 def _beam_fields(beams: "_Beams") -> dict:

@@ -263,6 +263,7 @@ class Capture:
         self.reuse_static_hits = bool(reuse_static_hits)
         self._still_cache = None  # (key, StaticHitCache) of a still sensor's rays
         self._still_beams = None  # (key, _BeamCache) of a still sensor's static-only beams
+        self._axes = None  # (key, (R, 3) world beam axes) of a still sensor
         self._sweep_rays = None  # (key, (R, S, 3) world sub-ray directions) of a still sensor
         self._vis_sample = None
         # Seconds spent per stage, summed over frames (the generator reports the shares).
@@ -551,8 +552,8 @@ class Capture:
                 # A beam whose cone meets no mover's or person's box returns what the static
                 # scene alone gives it, the same every sweep: its combined return is kept
                 # (exact: the cast, the combining and the labels are per beam).
-                near = cones_near_boxes(pose[1], sweep.pattern.directions[rays_g].astype(np.float64) @ pose[0].T,
-                                        max(self._divergence()) / 2, [t.world_bounds() for t in movers + people])
+                near = cones_near_boxes(pose[1], self._beam_axes(sweep, pose)[rays_g], max(self._divergence()) / 2,
+                                        [t.world_bounds() for t in movers + people], unit=True)
                 if not near.all():
                     out.cached.append(self._static_beams(rays_g[~near], sweep, pose, draws, states))
                     rows = (np.flatnonzero(near)[:, None] * n_sub + np.arange(n_sub)).ravel()
@@ -573,6 +574,14 @@ class Capture:
             out.rays_cast += len(rays_g) * n_sub  # the beams kept from earlier sweeps count as cast
             if hits is not None:
                 out.pieces.append(_Piece.of(rays_c, hits, n_sub))
+
+    def _beam_axes(self, sweep: "_Sweep", pose) -> np.ndarray:
+        """(R, 3) float64 unit world axes of a still sensor's beams, made once per pose."""
+        key = (id(sweep.pattern.directions), pose[0].tobytes())
+        if self._axes is None or self._axes[0] != key:
+            d = sweep.pattern.directions.astype(np.float64) @ pose[0].T
+            self._axes = (key, d / np.linalg.norm(d, axis=1, keepdims=True))
+        return self._axes[1]
 
     def _static_beams(self, rays, sweep: "_Sweep", pose, draws: "_SubRayDraws", states: "_SceneStates"):
         """rays (K,), their combined returns (one a beam) against the static scene alone kept

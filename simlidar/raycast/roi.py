@@ -123,7 +123,7 @@ class RoiSelector:
 _CONE_SLACK = 1e-6
 
 
-def cones_near_boxes(origin, directions, half_angle: float, boxes) -> np.ndarray:
+def cones_near_boxes(origin, directions, half_angle: float, boxes, unit: bool = False) -> np.ndarray:
     """Which beams (cones of ``half_angle`` around each direction) may meet any box.
 
     A beam is flagged when its cone meets both a box's circumscribed sphere and its angular
@@ -134,8 +134,9 @@ def cones_near_boxes(origin, directions, half_angle: float, boxes) -> np.ndarray
     no ray that can enter any box (a superset test, never a miss).
 
     origin : (3,) float, metres, world; directions : (K, 3) float, world, the beams' axes
-    (unit to float32 rounding); half_angle : radians >= 0; boxes : (B, 2, 3) or list of
-    (2, 3) world AABBs. returns (K,) bool
+    (unit to float32 rounding; ``unit``: already unit in float64, not normalised again);
+    half_angle : radians >= 0; boxes : (B, 2, 3) or list of (2, 3) world AABBs.
+    returns (K,) bool
     """
     d = np.asarray(directions, dtype=np.float64)
     if d.ndim != 2 or d.shape[1] != 3:
@@ -147,7 +148,8 @@ def cones_near_boxes(origin, directions, half_angle: float, boxes) -> np.ndarray
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 2, 3)
     if not len(d) or not len(boxes):
         return out
-    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    if not unit:
+        d = d / np.linalg.norm(d, axis=1, keepdims=True)
     for lo, hi in boxes:
         if not np.all(lo <= hi):
             continue  # an empty mesh's box (inf, -inf): nothing to meet

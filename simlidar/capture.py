@@ -475,9 +475,11 @@ class Capture:
             roi_boxes = [angular_box(o_s, np.stack([bodies.lo[k, s], bodies.hi[k, s]])) for k in chosen]
         for k in range(n_act):
             box = np.stack([bodies.lo[k, s], bodies.hi[k, s]])
-            if roi_only and k not in chosen and not any(_overlap(b, angular_box(o_s, box)) for b in roi_boxes):
-                person_rays.append(np.zeros(0, np.int64))  # nowhere near the region of interest
-                continue
+            if roi_only and k not in chosen:
+                a_k = angular_box(o_s, box)  # once, not once per box of the region of interest
+                if not any(_overlap(b, a_k) for b in roi_boxes):
+                    person_rays.append(np.zeros(0, np.int64))  # nowhere near the region of interest
+                    continue
             idx = selector.select(o_s, box, margin=max(divergence) / 2 + _ANGLE_MARGIN, rotation=r_s)
             person_rays.append(idx[sweep.sector[idx] == s])
         if roi_only:

@@ -258,6 +258,7 @@ class Capture:
         self._tri_part = body.part_labels[faces[:, 0]].astype(np.int16)
         self._tri_material = np.where(np.isin(self._tri_part, SKIN_PARTS), 0, 1).astype(np.int16)
         self._selector_cache = (None, None, None)
+        self._sector_selectors = (None, None)  # (key, [(rays (K,), RoiSelector) a sector])
         self.visibility_samples = int(visibility_samples)
         self.torch_threads = torch_threads
         self.reuse_static_hits = bool(reuse_static_hits)
@@ -297,6 +298,21 @@ class Capture:
         if self._selector_cache[0] != key:
             self._selector_cache = (key, RoiSelector(pattern.directions), pattern.directions)
         return self._selector_cache[1]
+
+    def _sector_selector(self, sweep: "_Sweep", s: int) -> tuple[np.ndarray, RoiSelector]:
+        """Sector s's rays (K,) ascending and a selector of their directions, made once per
+        pattern and sector count: a person's box is looked up among the sector's rays only
+        (the same rays as selecting among all and keeping the sector's; the test is per ray)."""
+        p = sweep.pattern
+        key = (p.directions, p.time_offset, sweep.period, sweep.n_sec)
+        old = self._sector_selectors[0]
+        if old is None or not (old[0] is key[0] and old[1] is key[1] and old[2:] == key[2:]):
+            per = []
+            for q in range(sweep.n_sec):
+                rays = np.flatnonzero(sweep.sector == q)
+                per.append((rays, RoiSelector(p.directions[rays])))
+            self._sector_selectors = (key, per)
+        return self._sector_selectors[1][s]
 
     def _person_mesh(self, k: int, vertices) -> Mesh:
         return Mesh.person(vertices, self._faces, self.actors[k].instance, self._tri_part,
@@ -480,8 +496,9 @@ class Capture:
                 if not any(_overlap(b, a_k) for b in roi_boxes):
                     person_rays.append(np.zeros(0, np.int64))  # nowhere near the region of interest
                     continue
-            idx = selector.select(o_s, box, margin=max(divergence) / 2 + _ANGLE_MARGIN, rotation=r_s)
-            person_rays.append(idx[sweep.sector[idx] == s])
+            rays_s, sel_s = self._sector_selector(sweep, s)
+            idx = sel_s.select(o_s, box, margin=max(divergence) / 2 + _ANGLE_MARGIN, rotation=r_s)
+            person_rays.append(rays_s[idx])
         if roi_only:
             rays = np.unique(np.concatenate([person_rays[k] for k in chosen] + [np.zeros(0, np.int64)]))
             person_rays = [np.intersect1d(r, rays, assume_unique=True) for r in person_rays]

@@ -17,7 +17,8 @@ sector is a frozen frame at mid-sweep). ``Capture._capture`` runs five named ste
    slices of them with the people posed at each slice's time (one skinning batch), one cast
    per slice against the static scene, the movers and the people (the nearest hit wins;
    from a still sensor the static hits are reused across sweeps,
-   simlidar.raycast.static_hits); each actor's visible share;
+   simlidar.raycast.static_hits, and so are the combined returns of the beams no mover or
+   person can reach); each actor's visible share;
 5. ``_combine`` and ``_measure``: the sub-rays combined into one return per beam, then noise,
    dropout and intensity (``effects.apply_point_effects``); the truth, then clutter.
 
@@ -226,8 +227,9 @@ class Capture:
     torch_threads : torch's intra-op threads while capturing (restored after each frame);
         None leaves torch alone
     reuse_static_hits : a still sensor casts the static scene once per ray and reuses the
-        hits in later full sweeps (simlidar.raycast.static_hits; the output is the same bit
-        for bit)
+        hits in later full sweeps (simlidar.raycast.static_hits), and keeps the combined
+        return of every beam whose divergence cone meets no mover's or person's box
+        (simlidar.raycast.cones_near_boxes); the output is the same bit for bit
     """
 
     def __init__(self, scene: Scene, sensor: Sensor, body: Body, actors, betas=None,

@@ -17,7 +17,8 @@ sector is a frozen frame at mid-sweep). ``Capture._capture`` runs five named ste
    slices of them with the people posed at each slice's time (one skinning batch), one cast
    per slice against the static scene, the movers and the people (the nearest hit wins;
    from a still sensor the static hits are reused across sweeps,
-   simlidar.raycast.static_hits); each actor's visible share;
+   simlidar.raycast.static_hits, and so are the combined returns of the beams no mover or
+   person can reach); each actor's visible share;
 5. ``_combine`` and ``_measure``: the sub-rays combined into one return per beam, then noise,
    dropout and intensity (``effects.apply_point_effects``); the truth, then clutter.
 
@@ -42,7 +43,8 @@ from simlidar import rotations as rot
 from simlidar.body import Body
 from simlidar.effects.config import check_number
 from simlidar.labels import Semantic
-from simlidar.raycast import EmbreeMesh, Mesh, MovingMesh, RoiSelector, StaticHitCache, angular_box, cast
+from simlidar.raycast import (EmbreeMesh, Mesh, MovingMesh, RoiSelector, StaticHitCache, angular_box, cast,
+                              cones_near_boxes)
 # Placement lives with scenario sampling; re-exported here, where callers first found it.
 from simlidar.scenario import Actor, facing_yaw, transform_smpl  # noqa: F401
 from simlidar.scene import Scene
@@ -225,8 +227,9 @@ class Capture:
     torch_threads : torch's intra-op threads while capturing (restored after each frame);
         None leaves torch alone
     reuse_static_hits : a still sensor casts the static scene once per ray and reuses the
-        hits in later full sweeps (simlidar.raycast.static_hits; the output is the same bit
-        for bit)
+        hits in later full sweeps (simlidar.raycast.static_hits), and keeps the combined
+        return of every beam whose divergence cone meets no mover's or person's box
+        (simlidar.raycast.cones_near_boxes); the output is the same bit for bit
     """
 
     def __init__(self, scene: Scene, sensor: Sensor, body: Body, actors, betas=None,
@@ -257,10 +260,13 @@ class Capture:
         self._tri_part = body.part_labels[faces[:, 0]].astype(np.int16)
         self._tri_material = np.where(np.isin(self._tri_part, SKIN_PARTS), 0, 1).astype(np.int16)
         self._selector_cache = (None, None, None)
+        self._sector_selectors = (None, None)  # (key, [(rays (K,), RoiSelector) a sector])
         self.visibility_samples = int(visibility_samples)
         self.torch_threads = torch_threads
         self.reuse_static_hits = bool(reuse_static_hits)
         self._still_cache = None  # (key, StaticHitCache) of a still sensor's rays
+        self._still_beams = None  # (key, _BeamCache) of a still sensor's static-only beams
+        self._axes = None  # (key, (R, 3) world beam axes) of a still sensor
         self._sweep_rays = None  # (key, (R, S, 3) world sub-ray directions) of a still sensor
         self._vis_sample = None
         # Seconds spent per stage, summed over frames (the generator reports the shares).
@@ -294,6 +300,21 @@ class Capture:
         if self._selector_cache[0] != key:
             self._selector_cache = (key, RoiSelector(pattern.directions), pattern.directions)
         return self._selector_cache[1]
+
+    def _sector_selector(self, sweep: "_Sweep", s: int) -> tuple[np.ndarray, RoiSelector]:
+        """Sector s's rays (K,) ascending and a selector of their directions, made once per
+        pattern and sector count: a person's box is looked up among the sector's rays only
+        (the same rays as selecting among all and keeping the sector's; the test is per ray)."""
+        p = sweep.pattern
+        key = (p.directions, p.time_offset, sweep.period, sweep.n_sec)
+        old = self._sector_selectors[0]
+        if old is None or not (old[0] is key[0] and old[1] is key[1] and old[2:] == key[2:]):
+            per = []
+            for q in range(sweep.n_sec):
+                rays = np.flatnonzero(sweep.sector == q)
+                per.append((rays, RoiSelector(p.directions[rays])))
+            self._sector_selectors = (key, per)
+        return self._sector_selectors[1][s]
 
     def _person_mesh(self, k: int, vertices) -> Mesh:
         return Mesh.person(vertices, self._faces, self.actors[k].instance, self._tri_part,
@@ -344,7 +365,8 @@ class Capture:
         states = self._step_scene(sweep, sensor_pose, roi_only)
         cast = self._cast_sweep(sweep, bodies, states, sub_rng, roi_only, roi_actors, visibility_actors)
         tic = time.perf_counter()
-        beams = self._combine(cast.pieces)
+        combined = [self._combine(cast.pieces)] if cast.pieces or not cast.cached else []
+        beams = self._still_beams[1].merged(np.concatenate(cast.cached), combined) if cast.cached else combined[0]
         scan = self._measure(sweep, beams, effect_rng, cast.rays_cast, states.stamp_pose)
         scan.people = self._truth(bodies.pose_w[:, sweep.n_sec], bodies.trans_w[:, sweep.n_sec],
                                   *states.stamp_pose, bodies.verts_stamp, bodies.joints[:, sweep.n_sec], truth)
@@ -471,11 +493,14 @@ class Capture:
             roi_boxes = [angular_box(o_s, np.stack([bodies.lo[k, s], bodies.hi[k, s]])) for k in chosen]
         for k in range(n_act):
             box = np.stack([bodies.lo[k, s], bodies.hi[k, s]])
-            if roi_only and k not in chosen and not any(_overlap(b, angular_box(o_s, box)) for b in roi_boxes):
-                person_rays.append(np.zeros(0, np.int64))  # nowhere near the region of interest
-                continue
-            idx = selector.select(o_s, box, margin=max(divergence) / 2 + _ANGLE_MARGIN, rotation=r_s)
-            person_rays.append(idx[sweep.sector[idx] == s])
+            if roi_only and k not in chosen:
+                a_k = angular_box(o_s, box)  # once, not once per box of the region of interest
+                if not any(_overlap(b, a_k) for b in roi_boxes):
+                    person_rays.append(np.zeros(0, np.int64))  # nowhere near the region of interest
+                    continue
+            rays_s, sel_s = self._sector_selector(sweep, s)
+            idx = sel_s.select(o_s, box, margin=max(divergence) / 2 + _ANGLE_MARGIN, rotation=r_s)
+            person_rays.append(rays_s[idx])
         if roi_only:
             rays = np.unique(np.concatenate([person_rays[k] for k in chosen] + [np.zeros(0, np.int64)]))
             person_rays = [np.intersect1d(r, rays, assume_unique=True) for r in person_rays]
@@ -522,17 +547,41 @@ class Capture:
         main = int(np.argmin([abs(g[1] - t_s) if g[2] else np.inf for g in groups])) if groups else -1
         tic = time.perf_counter()
         verts_all = self._skin_groups(s, t_s, groups, bodies)
-        self._tick("posing", tic)
+        tic = self._tick("posing", tic)
+        n_sub = self.effects.divergence.sub_rays
+        # The movers at every firing time of the sector, once; each cast takes its rays' poses
+        # (a pose depends on its own time alone, so the same numbers as posing them per cast).
+        movers_s = self._movers_at(rays, sweep, dyn, states.mover_tracks)
+        self._tick("casting", tic)
         for gi, (rays_g, t_g, needed) in enumerate(groups):
             tic = time.perf_counter()
-            o_cast, d_cast = self._rays_of(rays_g, sweep, pose, states.ego, draws, states.still)
-            movers = self._movers_at(rays_g, sweep, dyn, states.mover_tracks)
+            if len(groups) == 1:
+                movers = movers_s
+            else:
+                at = np.searchsorted(rays, rays_g)  # rays is ascending and holds every group's
+                rows = (at[:, None] * n_sub + np.arange(n_sub)).ravel()
+                movers = [m.take(rows) if m.per_ray else m for m in movers_s]
+            if not states.still:
+                o_cast, d_c = self._rays_of(rays_g, sweep, pose, states.ego, draws)
             tic = self._tick("casting", tic)
             verts_s = [verts_all[gi, k] for k in needed]
             people = [EmbreeMesh(self._person_mesh(k, v), deforming=True) for k, v in zip(needed, verts_s)]
             self.builds += len(people)
             tic = self._tick("building", tic)
-            hits = self._cast(rays_g, sweep, states, o_cast, d_cast, movers + people)
+            rays_c, movers_c = rays_g, movers
+            if states.still:
+                # A beam whose cone meets no mover's or person's box returns what the static
+                # scene alone gives it, the same every sweep: its combined return is kept
+                # (exact: the cast, the combining and the labels are per beam).
+                near = cones_near_boxes(pose[1], self._beam_axes(sweep, pose)[rays_g], max(self._divergence()) / 2,
+                                        [t.world_bounds() for t in movers + people], unit=True)
+                if not near.all():
+                    out.cached.append(self._static_beams(rays_g[~near], sweep, pose, draws, states))
+                    rows = (np.flatnonzero(near)[:, None] * n_sub + np.arange(n_sub)).ravel()
+                    rays_c = rays_g[near]
+                    movers_c = [m.take(rows) if m.per_ray else m for m in movers]
+                o_cast, d_c = self._rays_of(rays_c, sweep, pose, states.ego, draws, True)
+            hits = self._cast(rays_c, sweep, states, o_cast, d_c, movers_c + people) if len(rays_c) else None
             for k in visibility_actors:
                 if look[k] == s and gi == main:
                     if k in needed:
@@ -543,8 +592,34 @@ class Capture:
                         others = people + [mesh_k]
                     out.seen[k] = self._visibility(v_k, mesh_k, others, pose[1], dyn)
             self._tick("casting", tic)
-            out.rays_cast += len(d_cast)
-            out.pieces.append(_Piece.of(rays_g, hits, self.effects.divergence.sub_rays))
+            out.rays_cast += len(rays_g) * n_sub  # the beams kept from earlier sweeps count as cast
+            if hits is not None:
+                out.pieces.append(_Piece.of(rays_c, hits, n_sub))
+
+    def _beam_axes(self, sweep: "_Sweep", pose) -> np.ndarray:
+        """(R, 3) float64 unit world axes of a still sensor's beams, made once per pose."""
+        key = (id(sweep.pattern.directions), pose[0].tobytes())
+        if self._axes is None or self._axes[0] != key:
+            d = sweep.pattern.directions.astype(np.float64) @ pose[0].T
+            self._axes = (key, d / np.linalg.norm(d, axis=1, keepdims=True))
+        return self._axes[1]
+
+    def _static_beams(self, rays, sweep: "_Sweep", pose, draws: "_SubRayDraws", states: "_SceneStates"):
+        """rays (K,), their combined returns (one a beam) against the static scene alone kept
+        in ``self._still_beams`` for a still sensor: made once per ray (their sub-rays through
+        the static-hit cache, then _combine, as any cast's), so a later sweep takes them as
+        they are."""
+        key = (id(sweep.pattern.directions), pose[0].tobytes(), pose[1].tobytes(), self._divergence(),
+               self.effects.divergence, self.effects.intensity, self.sensor.max_range)
+        if self._still_beams is None or self._still_beams[0] != key:
+            self._still_beams = (key, _BeamCache(sweep.pattern.n_rays))
+        store = self._still_beams[1]
+        fresh = rays[~store.known[rays]]
+        if len(fresh):
+            o_f, d_f = self._rays_of(fresh, sweep, pose, None, draws, states.still)
+            store.put(self._combine([_Piece.of(fresh, self._cast(fresh, sweep, states, o_f, d_f, []),
+                                               self.effects.divergence.sub_rays)]))
+        return rays
 
     def _cast(self, rays_g, sweep: "_Sweep", states: "_SceneStates", origins, directions, dynamic):
         """cast() of a group's sub-rays against the scene; from a still sensor through the
@@ -916,6 +991,7 @@ _ID_KEYS = ("instance", "semantic", "part", "triangle")
 @dataclass
 class _SweepHits:
     pieces: list = field(default_factory=list)  # _Piece per cast, in casting order
+    cached: list = field(default_factory=list)  # rays (K,) whose beams are kept (a still sensor's)
     seen: dict = field(default_factory=dict)  # actor -> (visible share, (24,) per part)
     rays_cast: int = 0
 
@@ -930,6 +1006,70 @@ class _Beams:
     coverage: np.ndarray | None  # (N,) beam energy share of the return (sub-rays) or None
     mixed: np.ndarray  # (N,) bool
     ids: dict  # incidence, reflectivity and _ID_KEYS, (N,) each
+
+
+class _BeamCache:
+    """Combined returns of a sweep's rays, kept by ray index (a still sensor's static-only
+    beams); ``put`` a _Beams, ``get`` those of rays (K,) back, every field as it was put."""
+
+    def __init__(self, n_rays: int):
+        self.known = np.zeros(n_rays, bool)
+        self.fields: dict | None = None
+        self.served = 0  # beams handed back, over all sweeps
+
+    def put(self, beams: "_Beams") -> None:
+        flat = _beam_fields(beams)
+        if self.fields is None:
+            self.fields = {k: (None if v is None else np.zeros((len(self.known),) + v.shape[1:], v.dtype))
+                           for k, v in flat.items()}
+        for k, v in flat.items():
+            if v is not None:
+                self.fields[k][beams.rays] = v
+        self.known[beams.rays] = True
+
+    def get(self, rays) -> "_Beams":
+        rays = np.asarray(rays, np.intp)
+        self.served += len(rays)
+        return _beams_of(rays, {k: None if v is None else v[rays] for k, v in self.fields.items()})
+
+    def merged(self, kept, combined: list) -> "_Beams":
+        """One _Beams in ray order: the kept beams of rays ``kept`` (K,) and those ``combined``
+        this sweep (a list of _Beams). A full sweep (every ray once) starts from a copy of the
+        store and writes the combined ones over it, sparing a sort and a gather a field."""
+        if len(kept) + sum(len(b.rays) for b in combined) != len(self.known):
+            return _merge_beams(combined + [self.get(kept)])
+        self.served += len(kept)
+        flat = {k: None if v is None else v.copy() for k, v in self.fields.items()}
+        for b in combined:
+            for k, v in _beam_fields(b).items():
+                if v is not None:
+                    flat[k][b.rays] = v
+        return _beams_of(np.arange(len(self.known)), flat)
+
+
+def _beam_fields(beams: "_Beams") -> dict:
+    """A _Beams' per-beam arrays by name (ids under "id:" names), coverage None when it is."""
+    flat = {"range": beams.range, "label_range": beams.label_range, "coverage": beams.coverage,
+            "mixed": beams.mixed}
+    flat.update((f"id:{k}", v) for k, v in beams.ids.items())
+    return flat
+
+
+def _beams_of(rays, flat: dict) -> "_Beams":
+    return _Beams(rays, flat["range"], flat["label_range"], flat["coverage"], flat["mixed"],
+                  {k[3:]: v for k, v in flat.items() if k.startswith("id:")})
+
+
+def _merge_beams(parts: list) -> "_Beams":
+    """One _Beams in ray order from several (1 or more; the beams combined this sweep and those
+    kept from earlier ones), each beam's values as they came: what one combine of all gives."""
+    if len(parts) == 1:
+        return parts[0]
+    rays = np.concatenate([b.rays for b in parts])
+    order = np.argsort(rays, kind="stable")
+    flats = [_beam_fields(b) for b in parts]
+    joined = {k: None if flats[0][k] is None else np.concatenate([f[k] for f in flats])[order] for k in flats[0]}
+    return _beams_of(rays[order], joined)
 
 
 class _SubRayDraws:

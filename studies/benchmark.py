@@ -170,8 +170,15 @@ def select(runs: list[Run], spec: str | None) -> list[Run]:
 
 # ----------------------------------------------------------------------------- steps
 
+# glibc serves allocations over its mmap threshold (at most 32 MB by default) with fresh mappings and
+# hands them back on free, so every training step faulted its activations in again: 0.15 s of system
+# time a step of 4 x 64 points (93k page faults), a fifth of the step. Served from the heap and not
+# trimmed, the same step takes 0.004 s of system time (2.9k faults); the memory stays with the process.
+MALLOC_ENV = {"MALLOC_MMAP_THRESHOLD_": str(4 << 30), "MALLOC_TRIM_THRESHOLD_": str(4 << 30)}
+
+
 def _env(threads: int) -> dict:
-    env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
+    env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads), **MALLOC_ENV)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + [x for x in env.get("PYTHONPATH", "").split(os.pathsep) if x])
     return env
 

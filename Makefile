@@ -8,6 +8,12 @@ STAMP := $(VENV)/.installed
 # The CPU build that lies on disk on our machines; an unpinned torch would pull a CUDA build.
 TORCH_SPEC ?= torch==2.13.0
 
+# glibc gives allocations over its mmap threshold (32 MB at most by default) back to the system on
+# free, so each CPU training step faulted its activations in again: a fifth of a step was system
+# time. Served from the heap and never trimmed, they stay (studies/benchmark.py sets the same).
+export MALLOC_MMAP_THRESHOLD_ ?= 4294967296
+export MALLOC_TRIM_THRESHOLD_ ?= 4294967296
+
 .PHONY: setup run test test-fast bench study-repr
 
 $(PY):

@@ -124,7 +124,7 @@ def test_pretrain_for_bmlicap_then_init_encoder(tiny, tmp_path, capsys):
     enc = torch.load(pre / "encoder.pt", weights_only=True)["encoder"]
     run = tmp_path / "run"
     assert train.main(["--data", str(tiny), "--out", str(run), "--epochs", "1", "--quiet", "--init-encoder",
-                       str(pre / "encoder.pt")] + TINY + ["--set", "optim.lr=1e-12"]) == 0
+                       str(pre / "encoder.pt")] + TINY + ["--set", "optim.lr=1e-12", "--set", "optim.shared_lr=0"]) == 0
     assert "encoder initialised" in capsys.readouterr().out
     got = _weights(run / "last.pt")
     for k, v in enc.items():  # a vanishing learning rate keeps the loaded weights (BatchNorm statistics move)

@@ -95,17 +95,19 @@ class Sizes:
     epochs: int = 0
     batch_size: int = 8
     train_points: int = 0
+    model_overrides: tuple[tuple[str, tuple[str, ...]], ...] = ()  # (model, --set items) of one model only
 
     @property
     def window_points(self) -> int:
         return self.train_points or 256
 
-    def overrides(self) -> tuple[str, ...]:
-        """The bmlicap.train --set items of this size (over the small preset)."""
+    def overrides(self, model: str = "") -> tuple[str, ...]:
+        """The bmlicap.train --set items of this size (over the small preset), with ``model``'s own."""
         out = [f"optim.batch_size={self.batch_size}"]
         if self.train_points:
             out.append(f"window.points={self.train_points}")
-        return tuple(out) + tuple(self.train_overrides)
+        own = dict(self.model_overrides).get(ALIASES.get(model, model), ())
+        return tuple(out) + tuple(self.train_overrides) + tuple(own)
 
     @property
     def steps(self) -> int:
@@ -119,10 +121,13 @@ SIZES = {
     # 8 x 128: the PointNet++ grouping dominates, not the point count), and the small LiDARCap
     # needs a few hundred steps to beat the mean pose on held-out data. 10 epochs of 128
     # windows: 320 steps, cosine from 1e-3 after 20 warm-up steps. A crop holds about 350
-    # measured points at the lab's 6-7 m, so 64 of them still cover the body.
+    # measured points at the lab's 6-7 m, so 64 of them still cover the body. BMLiCap peaks at
+    # 3e-4: at 1e-3 its validation error rose from 222 mm at epoch 2 to 300 and stayed there
+    # (README "What the quick numbers are": validation curves only, never the test sets).
     "quick": Sizes(train_sequences=16, test_sequences=3, frames=32, points=256, minutes=4.0, seeds=2,
                    train_per_seed=False, samples_per_epoch=128, epochs=10, batch_size=4, train_points=64,
-                   train_overrides=("optim.warmup_steps=20",)),
+                   train_overrides=("optim.warmup_steps=20",),
+                   model_overrides=(("bmlicap", ("optim.lr=3e-4",)),)),
     # Seconds: the tests' size (a model barely trained; checks plumbing, not accuracy).
     "tiny": Sizes(train_sequences=3, test_sequences=1, frames=16, points=64, minutes=0.05, seeds=1,
                   train_per_seed=False, samples_per_epoch=8, epochs=1, batch_size=4, train_points=64),
@@ -409,11 +414,11 @@ def train_model(spec: TrainSpec, data_paths: Sequence[Path], cache: Path, log=pr
 def train_models(specs: dict[str, TrainSpec], data_paths: Sequence[Path], cache: Path, log=print,
                  jobs: int | None = None) -> dict[str, Path]:
     """{name: checkpoint} of each spec (:func:`train_model`), up to ``jobs`` trainings at once
-    (default ``STUDY_JOBS`` from the environment, else 2: each run is one thread, so two cores
-    train two models in the time of one)."""
+    (default ``STUDY_JOBS`` from the environment, else all of them: each run is one thread, and
+    three runs on two cores end together in 1.5 runs' time, where two then one take two)."""
     from concurrent.futures import ThreadPoolExecutor
 
-    jobs = jobs or int(os.environ.get("STUDY_JOBS", "2"))
+    jobs = jobs or int(os.environ.get("STUDY_JOBS", "0")) or len(specs)
     with ThreadPoolExecutor(max(1, min(jobs, len(specs) or 1))) as pool:
         futures = {name: pool.submit(train_model, spec, data_paths, cache, log) for name, spec in specs.items()}
         return {name: f.result() for name, f in futures.items()}
@@ -636,9 +641,34 @@ class Context:
     args: dict
     data_only: bool = False
     t0: float = field(default_factory=time.perf_counter)
+    ahead: bool = False  # with data_only: train the models in the background while the data are made
+    _ahead: object = field(default=None, init=False, repr=False)
+    _ahead_error: list = field(default_factory=list, init=False, repr=False)
 
     def log(self, msg: str) -> None:
         print(f"[{time.perf_counter() - self.t0:7.1f}s] {msg}", flush=True)
+
+    def _train_ahead(self) -> None:
+        """Start training every seed's models in a thread (the trainings are subprocesses), so the
+        test data are made on the cores the trainings leave; :meth:`join_ahead` waits for them."""
+        import threading
+        real = dataclasses.replace(self, data_only=False, ahead=False)
+
+        def work():
+            try:
+                for seed in self.seeds:
+                    real.model_paths(seed)
+            except BaseException as e:  # re-raised in the main thread by join_ahead
+                self._ahead_error.append(e)
+
+        self._ahead = threading.Thread(target=work, name="train-ahead", daemon=True)
+        self._ahead.start()
+
+    def join_ahead(self) -> None:
+        if self._ahead is not None:
+            self._ahead.join()
+            if self._ahead_error:
+                raise self._ahead_error[0]
 
     def base_spec(self, **generate) -> DataSpec:
         """The data every study starts from (the training set's settings); override fields."""
@@ -656,6 +686,10 @@ class Context:
         return self.base_spec(seed=TEST_SEED + seed, **generate)
 
     def data(self, spec: DataSpec) -> Path:
+        # The first data a study asks for comes after all its input is checked: bad input has
+        # stopped the study before any training starts.
+        if self.ahead and self._ahead is None and not self.ckpts:
+            self._train_ahead()
         return make_dataset(spec, self.cache, self.log)
 
     def model_paths(self, seed: int, train: DataSpec | None = None, init_encoder: str = "",
@@ -672,7 +706,7 @@ class Context:
         out = {}
         for m in self.models:
             spec = TrainSpec(m, (train.key(),), tseed, self.sizes.minutes, self.sizes.samples_per_epoch, init_encoder,
-                             self.sizes.overrides(), epochs=self.sizes.epochs)
+                             self.sizes.overrides(m), epochs=self.sizes.epochs)
             out[(m + tag) if tag else m] = spec
         return train_models(out, [path], self.cache, self.log)
 
@@ -712,8 +746,9 @@ def context_from_args(args, study: str) -> Context:
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: is a file, expected a folder")
     args_d = {k: v for k, v in vars(args).items()}
+    ahead = bool(args_d.pop("train_ahead", False))
     return Context(study, sizes, tuple(range(sizes.seeds)), out, Path(args.cache), models, ckpts,
-                   dict(args_d, size=size), data_only=bool(getattr(args, "data_only", False)))
+                   dict(args_d, size=size), data_only=bool(getattr(args, "data_only", False)) or ahead, ahead=ahead)
 
 
 def parse_levels(text: str | None, default: Sequence[float], name: str, lo: float, hi: float,
@@ -857,7 +892,11 @@ def seed_note(ctx: Context) -> str:
 
 def stop_if_data_only(ctx: Context) -> None:
     if ctx.data_only:
-        ctx.log("--data-only: stopping before scoring")
+        if ctx.ahead:
+            ctx.log("every level's data made; waiting for the trainings")
+            ctx.join_ahead()
+        else:
+            ctx.log("--data-only: stopping before scoring")
         raise DataOnly()
 
 
@@ -891,10 +930,20 @@ def long_rows(base: dict, values: dict[str, float]) -> list[dict]:
     return [{**base, "metric": k, "value": float(v)} for k, v in values.items()]
 
 
-def main(parser: argparse.ArgumentParser, run: Callable, argv=None) -> int:
-    """Parse, run; a ValueError is one line ``error: ...`` on stderr and exit 2."""
+def main(parser: argparse.ArgumentParser, run: Callable, argv=None, train_ahead: bool = True) -> int:
+    """Parse, run; a ValueError is one line ``error: ...`` on stderr and exit 2.
+
+    When the study trains its models (no ``--ckpt``, no ``--data-only``) and ``train_ahead``, it
+    runs twice: a first pass makes every level's data while the models train in the background,
+    then the real pass scores them (the data, runs and cells all cached: nothing is made twice).
+    """
     args = parser.parse_args(argv)
     try:
+        if train_ahead and not args.ckpt and not args.data_only:
+            try:
+                run(argparse.Namespace(**vars(args), train_ahead=True))
+            except DataOnly:
+                pass
         run(args)
     except DataOnly:
         print("--data-only: every level's data is in the cache", flush=True)

@@ -1,7 +1,7 @@
 """Noise study: each model's error against range noise, point dropout and clutter, each swept alone.
 
     python studies/noise_study.py --quick
-    python studies/noise_study.py --sigma 0,1,3,6,10 --dropout 0,0.15,0.3,0.5 --clutter 0,0.5,1
+    python studies/noise_study.py --sigma 0,1,3,10,20,40 --dropout 0,0.15,0.5,0.85,0.9 --clutter 0,0.5,1
 
 Three sweeps over the same test sequences, each from the clean sensor (every effect off, as
 ``simlidar.effects.effects_preset("clean")``) with one effect turned up, past the ``heavy`` preset:
@@ -29,8 +29,12 @@ from studies import common  # noqa: E402
 STUDY = "noise_study"
 SWEEPS = {
     # name: (default levels, quick levels, (lo, hi), x label, heavy preset's level)
-    "sigma": ((0, 1, 3, 6, 10), (0, 3, 10), (0, 50), "range noise (x datasheet sigma)", 3.0),
-    "dropout": ((0, 0.05, 0.15, 0.3, 0.5), (0, 0.15, 0.5), (0, 0.95), "dropout rate (share of returns lost)", 0.15),
+    # Past the heavy preset far enough to hurt: a window samples 64 of a crop's points (quick), so
+    # dropout must leave fewer than that (0.85-0.9 of about 380) before the models see fewer
+    # points, and the range noise must reach tens of cm (30x the datasheet's) to smear the silhouette.
+    "sigma": ((0, 1, 3, 10, 20, 40), (0, 3, 10, 30), (0, 50), "range noise (x datasheet sigma)", 3.0),
+    "dropout": ((0, 0.05, 0.15, 0.3, 0.5, 0.7, 0.85, 0.9), (0, 0.15, 0.5, 0.75, 0.9), (0, 0.95),
+                "dropout rate (share of returns lost)", 0.15),
     "clutter": ((0, 0.25, 0.5, 1.0), (0, 0.5, 1.0), (0, 1), "clutter probability per frame", 0.5),
 }
 

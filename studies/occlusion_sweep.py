@@ -19,9 +19,11 @@ Every level holds the same subjects, motions, paths and noise draws (the same ru
 the wall changes. Scored per level overall, per body part (torso, head, arms, legs), and per
 visibility bin of each joint's own measured visible share (``joint_visibility``), so the error of
 hidden joints is seen apart from that of visible ones. The models trained on the plain lab scene.
-Crowd density as well: the crowd scene with 0, 50 and 100 % of its pedestrian paths walked by
-passers-by (the subject's motion and the noise draws the same at every level), scored the same
-way against the measured visible share relative to the empty scene.
+Crowd density as well: the crowd scene with 0, 6, 12 and 24 passers-by walking lanes across the
+line of sight 2-4 m in front of the subject (its own paths cross it too rarely: they hid at most
+4 % of the body), a level's people those of the level below plus more, the subject's motion and
+the noise draws the same at every level; scored the same way against the measured visible share
+relative to the empty scene.
 
 Writes results/occlusion_sweep/: occlusion_sweep.csv, table.md, config.json, frame_loss.png,
 physical_occlusion.png (overall: a panel for the wall, one for the crowd), physical_parts.png (per part), physical_visibility.png (bins).
@@ -51,7 +53,14 @@ PLACEHOLDER_SHARE = 0.9
 WALL_HEIGHTS = (0.0, 1.0, 1.13, 1.27, 1.4)
 WALL_RADIUS = 3.5  # m from the sensor
 SUBJECT_DISTANCE = (6.5, 7.5)
-CROWD = (0.0, 0.5, 1.0)  # shares of the crowd scene's pedestrian paths walked
+# Passers-by walking lanes across the sensor-subject line of sight in the crowd scene (its
+# sensor on the mast 2.5 m up at (0, -12), the subject within 1.5 m of the origin): lane k
+# crosses x = -1.6..1.6 m at y from -2.0 (k = 0) to -3.8 m, 2-4 m in front of the subject, where
+# a 1.7 m tall walker hides the subject below the shoulders from the mast. A level walks the
+# first n lanes, so a level's people are the lower level's plus more (the same draws).
+CROWD_LANES = tuple((0.9 + 0.1 * (k % 6), 1.6 if k % 2 else -1.6, -2.0 - 1.8 * k / 23,
+                     -1.6 if k % 2 else 1.6, -2.0 - 1.8 * k / 23 + 0.2 * (k % 3 - 1)) for k in range(24))
+CROWD = (0, 6, 12, 24)  # passers-by (lanes walked); measured: about 100, 76, 58, 35 % visible
 
 
 # ----------------------------------------------------------------------------- frame loss
@@ -134,6 +143,25 @@ def wall_scene(height: float, folder: Path, base: str = "lab", radius: float = W
     return path
 
 
+def crowd_scene(n: int, folder: Path, base: str = "crowd") -> Path:
+    """An MJCF file: scene ``base`` with its pedestrian paths replaced by the first ``n`` lanes of
+    :data:`CROWD_LANES` (walked there and back at their speed, m/s). Written into ``folder``."""
+    from simlidar.scene import SCENES_DIR
+
+    if not 0 <= n <= len(CROWD_LANES):
+        raise ValueError(f"crowd of {n} passers-by, expected 0..{len(CROWD_LANES)}")
+    text = re.sub(r'\s*<numeric name="person_[^"]*" data="[^"]*"/>', "", (SCENES_DIR / f"{base}.xml").read_text())
+    lanes = "".join(f'\n    <numeric name="person_{k:02d}" data="{v:g}  {x0:.3f} {y0:.3f}   {x1:.3f} {y1:.3f}"/>'
+                    for k, (v, x0, y0, x1, y1) in enumerate(CROWD_LANES[:n]))
+    text = text.replace("<custom>", "<custom>" + lanes, 1)
+    text = text.replace('file="', f'file="{SCENES_DIR}/')  # assets stay reachable
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{base}_lanes_{n}.xml"
+    if not path.is_file() or path.read_text() != text:
+        path.write_text(text)
+    return path
+
+
 # ----------------------------------------------------------------------------- the study
 
 def frame_loss_cells(ctx: common.Context, cells: common.Cells, ratios, rows: list) -> None:
@@ -180,9 +208,9 @@ def frame_loss_cells(ctx: common.Context, cells: common.Cells, ratios, rows: lis
 
 
 def physical_cells(ctx: common.Context, cells: common.Cells, heights, crowd, rows: list) -> None:
-    """Rows of the wall levels (``heights``, m) and of the crowd levels (``crowd``: the share of
-    the crowd scene's pedestrian paths walked), ``level`` the measured visible share of the body
-    in % of the first level's."""
+    """Rows of the wall levels (``heights``, m) and of the crowd levels (``crowd``: passers-by
+    crossing the line of sight, :func:`crowd_scene`), ``level`` the measured visible share of the
+    body in % of the first level's."""
     from simlidar.body import load_body
     body = load_body()
     scenes = ctx.cache / "scenes"
@@ -195,8 +223,8 @@ def physical_cells(ctx: common.Context, cells: common.Cells, heights, crowd, row
                                          mount="lidar_tripod")
                     fields = {"wall_height_m": v}
                 else:
-                    spec = ctx.test_spec(seed, scene="crowd", occluders=float(v))
-                    fields = {"crowd_share": v}
+                    spec = ctx.test_spec(seed, scene=str(crowd_scene(int(v), scenes)), occluders=1.0)
+                    fields = {"crowd_people": int(v)}
                 got = common.evaluate_level(ctx, cells, spec, seed, {"part": "physical", "mode": mode, **fields,
                                                                       "level_index": k}, body=body)
                 if not got:  # --data-only
@@ -257,10 +285,10 @@ def table(rows: list, ctx: common.Context, ratios, heights) -> str:
                                      col_fmt=lambda c: f"{c:g} %"))
     cr = physical_level_rows(rows, "crowd")
     if cr:
-        shares = {r["level"]: r["crowd_share"] for r in cr}
+        people = {r["level"]: r["crowd_people"] for r in cr}
         out.append("\n## Physical occlusion (crowd): against the measured visible share of the body (% of an "
-                   "empty crowd scene)\n\nShare of the crowd's paths walked: "
-                   + ", ".join(f"{v:g} % at {shares[v]:g}" for v in sorted(shares, reverse=True)) + ".\n")
+                   "empty crowd scene)\n\nPassers-by crossing the line of sight 2-4 m in front of the subject: "
+                   + ", ".join(f"{v:g} % with {people[v]}" for v in sorted(people, reverse=True)) + ".\n")
         for metric in ("mpjpe", "pa_mpjpe", "accel", "points"):
             out.append(f"\n### {common.METRIC_LABELS[metric]}\n\n")
             out.append(common.markdown_table(common.data_rows(cr) if metric == "points" else cr, "model", "level",
@@ -321,9 +349,11 @@ def plots(rows: list, ctx: common.Context) -> list[str]:
 def run(args) -> dict:
     ratios = tuple(r / 100 for r in common.parse_levels(args.loss, [100 * r for r in LOSS_RATIOS], "loss", 0, 90))
     heights = common.parse_levels(args.walls, WALL_HEIGHTS, "walls", 0, 3.0)
-    crowd = common.parse_levels(args.crowd, CROWD, "crowd", 0, 1.0) if args.crowd != "" else ()
+    crowd = common.parse_levels(args.crowd, CROWD, "crowd", 0, len(CROWD_LANES)) if args.crowd != "" else ()
+    if any(v != int(v) for v in crowd):
+        raise ValueError(f"--crowd {args.crowd}: expected whole numbers of passers-by")
     if crowd and crowd[0] != 0:
-        raise ValueError(f"--crowd: the first share is {crowd[0]:g}, expected 0 (the empty scene, the reference)")
+        raise ValueError(f"--crowd: the first count is {crowd[0]:g}, expected 0 (the empty scene, the reference)")
     if heights[0] != 0:
         raise ValueError(f"--walls: the first height is {heights[0]:g}, expected 0 (the unoccluded reference)")
     ctx = common.context_from_args(args, STUDY)
@@ -339,7 +369,8 @@ def run(args) -> dict:
     md = table(rows, ctx, ratios, heights)
     common.write_results(ctx, rows, {"loss_ratios": ratios, "wall_heights_m": heights,
                                      "placeholder_share": PLACEHOLDER_SHARE, "wall_radius_m": WALL_RADIUS,
-                                     "subject_distance_m": SUBJECT_DISTANCE, "crowd_shares": crowd}, md)
+                                     "subject_distance_m": SUBJECT_DISTANCE, "crowd_people": crowd,
+                                     "crowd_lanes": CROWD_LANES}, md)
     pngs = plots(rows, ctx)
     ctx.log(f"wrote {ctx.out}/{STUDY}.csv, table.md, config.json, {', '.join(pngs)}")
     print(md)
@@ -351,8 +382,8 @@ def parser() -> argparse.ArgumentParser:
     common.add_common_args(p, STUDY)
     p.add_argument("--loss", default=None, help="frame-loss levels in %% (default 0,10,20,30,40,50; each < 90)")
     p.add_argument("--walls", default=None, help="wall heights in m, the first 0 (default 0,1,1.13,1.27,1.4)")
-    p.add_argument("--crowd", default=None, help="shares of the crowd scene's paths walked by passers-by, the "
-                                                 "first 0 (default 0,0.5,1; empty: none)")
+    p.add_argument("--crowd", default=None, help="passers-by crossing the line of sight in the crowd scene, the "
+                                                 f"first 0 (default 0,6,12,24; at most {len(CROWD_LANES)}; empty: none)")
     p.add_argument("--skip-frame-loss", action="store_true")
     p.add_argument("--skip-physical", action="store_true")
     return p

@@ -178,22 +178,28 @@ def run(args) -> dict:
             if ctx.data_only:
                 continue
             runs = {arm: common.TrainSpec(model, data_keys, tseed, ctx.sizes.minutes, ft_samples, init_encoder=init,
-                                          overrides=ctx.sizes.overrides(), epochs=ft_epochs)
+                                          overrides=ctx.sizes.overrides(model), epochs=ft_epochs)
                     for arm, init in (("pretrained", str(enc)), ("scratch", ""))}
             ckpts = common.train_models(runs, paths, ctx.cache, ctx.log)  # both arms at once
             for arm, ckpt in ckpts.items():
-                key = {"test": test_key, "ckpt": str(ckpt), "mtime": ckpt.stat().st_mtime, "seed": seed}
+                # The trivial baseline (the fine-tuning set's mean pose at the point centroid) is
+                # the same for both arms: scored once, with the scratch arm.
+                trivial = arm == "scratch"
+                # the fraction is part of the key: two fractions may give one data set (tiny sizes)
+                key = {"test": test_key, "ckpt": str(ckpt), "mtime": ckpt.stat().st_mtime, "seed": seed,
+                       "trivial": trivial, "level": f}
 
                 def compute():
                     m = common.load_model(arm, ckpt)
                     ws = common.cut_windows(test_seqs, m.window, seed)
                     res = common.predict(m, ws, body)
-                    return common.long_rows({"model": arm, "level": f, "seed": seed, "mode": "finetune",
-                                             "finetune_sequences": sum(len(common.read_sequences(p)) for p in paths)},
-                                            common.score(res[arm], res["gt"]))
+                    nseq = sum(len(common.read_sequences(p)) for p in paths)
+                    return [r for method in ((arm, common.TRIVIAL_NAME) if trivial else (arm,))
+                            for r in common.long_rows({"model": method, "level": f, "seed": seed, "mode": "finetune",
+                                                       "finetune_sequences": nseq}, common.score(res[method], res["gt"]))]
 
                 got, cached = cells.run(key, compute)
-                mp = next(r["value"] for r in got if r["metric"] == "mpjpe")
+                mp = next(r["value"] for r in got if r["metric"] == "mpjpe" and r["model"] == arm)
                 ctx.log(f"  {f:g} % {arm} seed {seed}: MPJPE {mp:.0f} mm" + (" (cached)" if cached else ""))
                 rows += got
     common.stop_if_data_only(ctx)
@@ -210,6 +216,7 @@ def run(args) -> dict:
           + (f"Fine-tuned and tested on {args.real}." if real else
              f"Pretrained on {' + '.join(PRETRAIN_SCENES)}; fine-tuned ({ft_epochs} epochs x "
              f"{ft_samples} windows, both arms) and tested on {' + '.join(TARGET_SCENES)}.")
+          + f" `{common.TRIVIAL_NAME}` is the fine-tuning set's mean pose at the point centroid."
           + " Errors in mm (Accel mm/frame^2) against the share of the fine-tuning set used (%).\n"]
     for metric in common.METRICS:
         md.append(f"\n## {common.METRIC_LABELS[metric]}\n\n")
@@ -253,7 +260,8 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    return common.main(parser(), run, argv)
+    # Its trainings need the pretrained encoder first: no background training of shared models.
+    return common.main(parser(), run, argv, train_ahead=False)
 
 
 if __name__ == "__main__":

@@ -78,6 +78,22 @@ def test_wall_scene_places_boxes_on_the_arc(tmp_path):
         assert pos[0] < o[0]  # in front of the sensor (it faces -x)
 
 
+def test_crowd_lanes_cross_the_line_of_sight_and_nest(tmp_path):
+    from simlidar.scene import load_scene
+    s0, s6, s12 = (load_scene(str(occlusion_sweep.crowd_scene(n, tmp_path))) for n in (0, 6, 12))
+    assert (len(s0.people_paths), len(s6.people_paths), len(s12.people_paths)) == (0, 6, 12)
+    for a, b in zip(s6.people_paths, s12.people_paths):  # a level's people are the level below's plus more
+        assert a.name == b.name and np.array_equal(a.waypoints, b.waypoints) and a.speed == b.speed
+    _, sensor = s12.sensor_pose("lidar_mast")
+    lo, hi = s12.subject_region
+    for path in s12.people_paths:
+        (x0, y0, _), (x1, y1, _) = path.waypoints
+        assert x0 * x1 < 0 and min(abs(x0), abs(x1)) > 1.0  # across x = 0, the sensor-subject line
+        assert sensor[1] < min(y0, y1) and max(y0, y1) < lo[1]  # between the sensor and the subject region
+    with pytest.raises(ValueError, match="passers-by"):
+        occlusion_sweep.crowd_scene(len(occlusion_sweep.CROWD_LANES) + 1, tmp_path)
+
+
 def test_visibility_bins_worked_example():
     err = np.zeros((1, 1, 24))
     vis = np.zeros((1, 1, 24))
@@ -208,7 +224,9 @@ BAD_INPUT = [
     (occlusion_sweep, ["--models", "pointnet"], "--models: pointnet unknown"),
     (occlusion_sweep, ["--loss", "0,95"], "--loss: level 95 out of range"),
     (occlusion_sweep, ["--walls", "1,2"], "--walls: the first height is 1"),
-    (occlusion_sweep, ["--crowd", "0.5,1"], "--crowd: the first share is 0.5"),
+    (occlusion_sweep, ["--crowd", "6,12"], "--crowd: the first count is 6"),
+    (occlusion_sweep, ["--crowd", "0,2.5"], "--crowd 0,2.5: expected whole numbers"),
+    (occlusion_sweep, ["--crowd", "0,25"], "--crowd: level 25 out of range"),
     (speed_study, ["--speeds", "9"], "--speeds: level 9 out of range"),
     (noise_study, ["--dropout", "1.5"], "--dropout: level 1.5 out of range"),
     (distance_study, ["--sensors", "sonar"], "--sensors: sonar unknown"),
@@ -275,7 +293,7 @@ def assert_outputs(out: Path, study: str, pngs):
 @pytest.mark.slow
 def test_occlusion_sweep_end_to_end_and_resume(tmp_path, shared):
     out = tmp_path / "occ"
-    args = ["--size", "tiny", "--models", "lidarcap", "--loss", "0,50", "--walls", "0,1.27", "--crowd", "0,1",
+    args = ["--size", "tiny", "--models", "lidarcap", "--loss", "0,50", "--walls", "0,1.27", "--crowd", "0,6",
             "--out", str(out), "--cache", str(shared)]
     r = run_script("occlusion_sweep.py", *args)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -292,7 +310,7 @@ def test_occlusion_sweep_end_to_end_and_resume(tmp_path, shared):
     levels = {float(x["wall_height_m"]): float(x["level"]) for x in ph}
     assert levels[0.0] == 100.0
     crowd = [x for x in rows if x["part"] == "physical" and x["mode"] == "crowd" and x["metric"] == "visible_share"]
-    assert {float(x["crowd_share"]) for x in crowd} == {0.0, 1.0}
+    assert {int(x["crowd_people"]) for x in crowd} == {0, 6}
     again = run_script("occlusion_sweep.py", *args)
     assert again.returncode == 0 and "(cached)" in again.stdout and "training lidarcap" not in again.stdout
     assert read_csv(out / "occlusion_sweep.csv") == rows
@@ -326,7 +344,9 @@ def test_pretraining_benefit_end_to_end(tmp_path, shared):
                    "--cache", str(shared), "--out", str(tmp_path / "p"))
     assert r.returncode == 0, r.stderr[-2000:]
     rows = assert_outputs(tmp_path / "p", "pretraining_benefit", ["pretraining.png", "gain.png"])
-    assert {x["model"] for x in rows} == {"pretrained", "scratch", "gain (scratch - pretrained)"}
+    assert {x["model"] for x in rows} == {"pretrained", "scratch", "trivial", "gain (scratch - pretrained)"}
+    # one trivial row per fraction and metric (scored with the scratch arm only)
+    assert sorted(float(x["level"]) for x in rows if x["model"] == "trivial" and x["metric"] == "mpjpe") == [50.0, 100.0]
     assert "no gain" in (tmp_path / "p" / "table.md").read_text()  # one seed: never a gain
 
 
@@ -348,8 +368,12 @@ def test_quick_budget_is_a_number_of_steps_unless_minutes_are_given():
 
     q = common.SIZES["quick"]
     assert q.steps == q.epochs * -(-q.samples_per_epoch // q.batch_size) == 320
-    cfg = override(preset("lidarcap", "small"), list(q.overrides()))
-    assert (cfg.optim.batch_size, cfg.window.points, cfg.optim.schedule) == (4, 64, "cosine")
+    cfg = override(preset("lidarcap", "small"), list(q.overrides("lidarcap")))
+    assert (cfg.optim.batch_size, cfg.window.points, cfg.optim.schedule, cfg.optim.lr) == (4, 64, "cosine", 1e-3)
+    # BMLiCap's own peak rate (its validation curve at 1e-3 rose after epoch 2); the rest shared
+    bm = override(preset("bmlicap", "small"), list(q.overrides("bmlicap")))
+    assert (bm.optim.batch_size, bm.window.points, bm.optim.warmup_steps, bm.optim.lr) == (4, 64, 20, 3e-4)
+    assert q.overrides("base") == q.overrides("lidarcap-transformer") == q.overrides("lidarcap")
     ctx = common.context_from_args(occlusion_sweep.parser().parse_args(["--quick"]), "x")
     assert ctx.sizes.epochs == 10
     ctx = common.context_from_args(occlusion_sweep.parser().parse_args(["--quick", "--minutes", "3"]), "x")

@@ -249,7 +249,8 @@ def physical_level_rows(rows: list, mode: str = "wall") -> list:
 
 
 def table(rows: list, ctx: common.Context, ratios, heights) -> str:
-    fl = [r for r in rows if r.get("part") == "frame_loss"]
+    # by level: random's 0 % (a copy of continuous's, appended last) comes first in its table too
+    fl = sorted((r for r in rows if r.get("part") == "frame_loss"), key=lambda r: r["level"])
     ph = physical_level_rows(rows)
     out = ["# Occlusion sweep\n\n",
            f"Size **{ctx.args['size']}**, seeds {list(ctx.seeds)} (mean ± std over seeds; {common.seed_note(ctx)}), models: "

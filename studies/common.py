@@ -653,6 +653,8 @@ class Context:
         test data are made on the cores the trainings leave; :meth:`join_ahead` waits for them."""
         import threading
         real = dataclasses.replace(self, data_only=False, ahead=False)
+        # The training set first, here: two threads making data would share one interpreter lock.
+        real.data(real.train_spec())
 
         def work():
             try:

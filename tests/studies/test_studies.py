@@ -297,6 +297,9 @@ def test_occlusion_sweep_end_to_end_and_resume(tmp_path, shared):
             "--out", str(out), "--cache", str(shared)]
     r = run_script("occlusion_sweep.py", *args)
     assert r.returncode == 0, r.stderr[-2000:]
+    # the test data were made while the model trained (a first pass), then scored
+    made, scored = r.stdout.index("waiting for the trainings"), r.stdout.index("frame loss seed 0")
+    assert r.stdout.index("training lidarcap") < made < scored
     rows = assert_outputs(out, "occlusion_sweep", ["frame_loss.png", "physical_occlusion.png",
                                                    "physical_parts.png", "physical_visibility.png"])
     fl = [x for x in rows if x["part"] == "frame_loss" and x["metric"] == "mpjpe"]

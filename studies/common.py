@@ -6,10 +6,12 @@ pretraining). This module holds the parts that are the same for all of them:
 Models
     ``--ckpt NAME=PATH`` (repeatable) scores trained checkpoints (any model ``bmlicap.train``
     knows; the checkpoint must be a ``train`` one). Without ``--ckpt`` the study trains the
-    models named by ``--models`` itself (``bmlicap.train`` in subprocesses, two at a time, for
-    the size's number of epochs) on a training set generated from fixed seeds. Runs live in a cache folder
-    (``--cache``, default ``runs/study-cache``) keyed by a hash of what made them (model, data
-    configuration, seed, budget), so every study that trains on the same data reuses them.
+    models named by ``--models`` itself (``bmlicap.train`` in subprocesses, all at once, for
+    the size's number of epochs, with the size's per-model overrides) on a training set generated
+    from fixed seeds, while a first pass of the study makes its test data (:func:`main`). Runs
+    live in a cache folder (``--cache``, default ``runs/study-cache``) keyed by a hash of what
+    made them (model, data configuration, seed, budget), so every study that trains on the same
+    data reuses them.
 Data
     :class:`DataSpec`: a ``simlidar.generate.GenerateConfig`` plus optional overrides of the
     sensor effects (``{"noise": {"scale": 2.0}}``); made through the generator's Python API into

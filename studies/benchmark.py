@@ -60,6 +60,7 @@ if str(ROOT) not in sys.path:  # run as a script from anywhere: the repository's
     sys.path.insert(0, str(ROOT))
 
 from simlidar.atomic import atomic_path  # noqa: E402
+from studies.common import MALLOC_ENV, versions  # noqa: E402
 
 SCENES = ("street", "crowd")
 SPLITS = ("train", "val", "test")
@@ -169,13 +170,6 @@ def select(runs: list[Run], spec: str | None) -> list[Run]:
 
 
 # ----------------------------------------------------------------------------- steps
-
-# glibc serves allocations over its mmap threshold (at most 32 MB by default) with fresh mappings and
-# hands them back on free, so every training step faulted its activations in again: 0.15 s of system
-# time a step of 4 x 64 points (93k page faults), a fifth of the step. Served from the heap and not
-# trimmed, the same step takes 0.004 s of system time (2.9k faults); the memory stays with the process.
-MALLOC_ENV = {"MALLOC_MMAP_THRESHOLD_": str(4 << 30), "MALLOC_TRIM_THRESHOLD_": str(4 << 30)}
-
 
 def _env(threads: int) -> dict:
     env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads), **MALLOC_ENV)
@@ -466,8 +460,6 @@ def write_results(p: Profile, runs: list[Run], work: pathlib.Path, out: pathlib.
                   wall: str | None = None) -> str:
     """The tables, CSV, config.json and figures of every finished run; ``wall``: a sentence on the
     invocation's wall time, for its last write."""
-    from studies.common import versions
-
     rows, tables = collect(p, runs, work)
     missing = [r.name for r in runs if not (work / p.runs_dir / r.name / "eval" / "metrics.csv").is_file()]
     logs = {r.name: read_log(work / p.runs_dir / r.name / "log.csv") for r in runs

@@ -486,27 +486,32 @@ class Capture:
         """A sector's rays to cast (K,) and, per actor, those of them that point at it."""
         n_act = len(self.actors)
         r_s, o_s = pose
-        divergence = self._divergence()
-        person_rays = []
-        chosen = range(n_act) if roi_actors is None else roi_actors
-        if roi_only:
-            roi_boxes = [angular_box(o_s, np.stack([bodies.lo[k, s], bodies.hi[k, s]])) for k in chosen]
+        margin = max(self._divergence()) / 2 + _ANGLE_MARGIN
+        rays_s, sel_s = self._sector_selector(sweep, s)
+        chosen = list(range(n_act) if roi_actors is None else roi_actors)
+
+        def box_of(k):
+            return np.stack([bodies.lo[k, s], bodies.hi[k, s]])
+
+        def pointing_at(k):
+            return rays_s[sel_s.select(o_s, box_of(k), margin=margin, rotation=r_s)]
+
+        if not roi_only:
+            return np.flatnonzero(sweep.sector == s), [pointing_at(k) for k in range(n_act)]
+        # The region of interest first: most sectors of a sweep hold none of it, and then
+        # nobody else's rays are looked for (they would all be dropped below).
+        person_rays = dict((k, pointing_at(k)) for k in chosen)
+        rays = np.unique(np.concatenate(list(person_rays.values()) + [np.zeros(0, np.int64)]))
+        if len(rays) == 0:
+            return rays, [np.zeros(0, np.int64)] * n_act
+        roi_boxes = [angular_box(o_s, box_of(k)) for k in chosen]
         for k in range(n_act):
-            box = np.stack([bodies.lo[k, s], bodies.hi[k, s]])
-            if roi_only and k not in chosen:
-                a_k = angular_box(o_s, box)  # once, not once per box of the region of interest
-                if not any(_overlap(b, a_k) for b in roi_boxes):
-                    person_rays.append(np.zeros(0, np.int64))  # nowhere near the region of interest
-                    continue
-            rays_s, sel_s = self._sector_selector(sweep, s)
-            idx = sel_s.select(o_s, box, margin=max(divergence) / 2 + _ANGLE_MARGIN, rotation=r_s)
-            person_rays.append(rays_s[idx])
-        if roi_only:
-            rays = np.unique(np.concatenate([person_rays[k] for k in chosen] + [np.zeros(0, np.int64)]))
-            person_rays = [np.intersect1d(r, rays, assume_unique=True) for r in person_rays]
-        else:
-            rays = np.flatnonzero(sweep.sector == s)
-        return rays, person_rays
+            if k in person_rays:
+                continue
+            a_k = angular_box(o_s, box_of(k))  # once, not once per box of the region of interest
+            person_rays[k] = (pointing_at(k) if any(_overlap(b, a_k) for b in roi_boxes)
+                              else np.zeros(0, np.int64))  # nowhere near the region of interest
+        return rays, [np.intersect1d(person_rays[k], rays, assume_unique=True) for k in range(n_act)]
 
     def _skin_groups(self, s: int, t_s: float, groups, bodies: "_Bodies") -> dict:
         """(group, actor) -> vertices (V, 3) world of every person a sector's casts need, in

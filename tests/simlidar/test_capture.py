@@ -98,6 +98,37 @@ def test_region_of_interest_equals_full_sweep(body, street, effects):
         np.testing.assert_array_equal(a[k], b[k])
 
 
+def test_region_of_the_subject_alone_equals_full_sweep_with_people_around(body, street):
+    """roi_actors=[0], as the generator casts: a passer-by half in front of the subject is still
+    hit, one beside the sensor is not looked for, and every ray cast returns what the full
+    sweep returns for it."""
+    street.step_to(0.0)
+    r, o = street.sensor_pose("lidar_tripod")
+    centre = street.subject_region.mean(0)
+    between = o[:2] + 0.5 * (centre - o[:2]) + 0.3 * r[:2, 1]
+    aside = o[:2] + 4.0 * r[:2, 1]
+    actors = [Actor(_standing(body, centre), 1), Actor(_standing(body, between, velocity=(0.5, 0.3)), 2),
+              Actor(_standing(body, aside), 3)]
+    cap = Capture(street, get_sensor("ouster-os1-128"), body, actors, effects=fx.effects_preset("realistic"),
+                  mount="lidar_tripod")
+    full = cap.capture(0, np.random.default_rng(0))
+    roi = cap.capture(0, np.random.default_rng(0), roi_only=True, roi_actors=[0])
+    assert roi.rays_cast < full.rays_cast / 20
+
+    def rows(s, m):
+        k = np.lexsort((s.range[m], s.column[m], s.ring[m]))
+        return {f: getattr(s, f)[m][k] for f in ("ring", "column", "points", "instance", "intensity")}
+
+    cast_beams = set(zip(roi.ring.tolist(), roi.column.tolist()))
+    in_roi = np.array([(a, b) in cast_beams for a, b in zip(full.ring.tolist(), full.column.tolist())], bool)
+    a, b = rows(full, in_roi & (full.semantic != Semantic.CLUTTER)), rows(roi, roi.semantic != Semantic.CLUTTER)
+    for f in a:
+        np.testing.assert_array_equal(a[f], b[f], err_msg=f)
+    assert (full.instance == 1).sum() > 30 and np.all(in_roi[full.instance == 1])
+    assert (b["instance"] == 2).sum() > 10, "the passer-by in front is hit in the region"
+    assert (full.instance == 3).sum() > 30 and not (b["instance"] == 3).any()
+
+
 def test_distortion_smears_a_moving_subject_and_not_a_still_one(body, street):
     still = _subject_capture(body, street, "clean")
     still_sec = Capture(still.scene, still.sensor, body, still.actors,

@@ -45,6 +45,7 @@ from simlidar.effects.config import check_number
 from simlidar.labels import Semantic
 from simlidar.raycast import (EmbreeMesh, Mesh, MovingMesh, RoiSelector, StaticHitCache, angular_box, cast,
                               cones_near_boxes)
+from simlidar.raycast.mesh import column_bounds
 # Placement lives with scenario sampling; re-exported here, where callers first found it.
 from simlidar.scenario import Actor, facing_yaw, transform_smpl  # noqa: F401
 from simlidar.scene import Scene
@@ -889,7 +890,7 @@ class Capture:
             j = (joints_P243[k] - o_gt) @ r_gt
             out.append(PersonTruth(self.actors[k].instance, self.betas[k].copy(), pose[0].astype(np.float32),
                                    trans[0].astype(np.float32), j.astype(np.float32),
-                                   np.stack([v.min(0), v.max(0)]).astype(np.float32)))
+                                   column_bounds(v).astype(np.float32)))
         return out
 
 

@@ -190,6 +190,15 @@ def _build_embree(vertices: np.ndarray, faces: np.ndarray, fast: bool = True, de
     return scene
 
 
+def column_bounds(points) -> np.ndarray:
+    """(2, C): the min and max of each column of points (N, C), as ``min(0)`` and ``max(0)``
+    give them (the same numbers). One column at a time: numpy reduces axis 0 of an (N, 3)
+    array 3 elements per inner loop, 0.68 ms for a body's 13.7k vertices against 0.04 ms."""
+    p = np.asarray(points)
+    return np.array([[p[:, c].min() for c in range(p.shape[1])],
+                     [p[:, c].max() for c in range(p.shape[1])]], dtype=p.dtype)
+
+
 def _unit_normals(vertices, faces) -> np.ndarray:
     """(F, 3) float32 unit normals of triangles (zero-area ones get a zero vector)."""
     tri = vertices[faces]
@@ -229,7 +238,7 @@ class EmbreeMesh:
             _built = (None, {}, np.full(3, np.inf), np.full(3, -np.inf))
         elif _built is None:
             _built = (_build_embree(mesh.vertices, mesh.faces, deforming=deforming),
-                      {}, mesh.vertices.min(axis=0), mesh.vertices.max(axis=0))
+                      {}, *column_bounds(mesh.vertices))
         self._built = _built
         self.scene, self._normal_cache, self.lo, self.hi = _built
 

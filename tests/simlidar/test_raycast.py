@@ -378,3 +378,16 @@ def test_the_sphere_precull_keeps_every_ray_the_slab_test_keeps():
         got = _near_box(o, d32, lo, hi, best)
         assert np.isin(want, got).all()
         assert len(got) < 4000  # it does cull
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_column_bounds_are_numpys_min_and_max(dtype):
+    from simlidar.raycast.mesh import column_bounds
+    rng = np.random.default_rng(5)
+    v = rng.normal(0, 3, (13718, 3)).astype(dtype)
+    b = column_bounds(v)
+    assert b.dtype == v.dtype and b.shape == (2, 3)
+    np.testing.assert_array_equal(b, np.stack([v.min(0), v.max(0)]))
+    v[7, 1] = np.nan  # a NaN wins in both, as min(0) and max(0) give it
+    np.testing.assert_array_equal(column_bounds(v), np.stack([v.min(0), v.max(0)]))
+    np.testing.assert_array_equal(column_bounds(v[:, :2]), np.stack([v[:, :2].min(0), v[:, :2].max(0)]))

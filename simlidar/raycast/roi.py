@@ -53,6 +53,10 @@ def angular_box(origin, box, margin: float = 0.0):
         float(el_hi + margin)
 
 
+# A box's 8 corners as (min or max) choices per axis: row k of (2, 3) box[_CORNERS[k], [0, 1, 2]].
+_CORNERS = np.stack(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij"), -1).reshape(-1, 3)
+
+
 class RoiSelector:
     """Picks the rays of a fixed direction set that point into target boxes.
 
@@ -92,8 +96,7 @@ class RoiSelector:
         origin = np.asarray(origin, dtype=np.float64)
         if rotation is not None:
             r = np.asarray(rotation, dtype=np.float64)
-            corners = np.stack(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij"), -1).reshape(-1, 3)
-            local = (boxes[:, corners, [0, 1, 2]] - origin) @ r  # (B, 8, 3) in the sensor frame
+            local = (boxes[:, _CORNERS, [0, 1, 2]] - origin) @ r  # (B, 8, 3) in the sensor frame
             boxes = np.stack([local.min(1), local.max(1)], axis=1)
             origin = np.zeros(3)
         picked = []
@@ -115,6 +118,8 @@ class RoiSelector:
             picked.append(cand[(el >= el_lo) & (el <= el_hi)])
         if not picked:
             return np.zeros(0, np.int64)
+        if len(picked) == 1:  # one box: its rays are distinct already (a slice of a permutation)
+            return np.sort(picked[0]).astype(np.int64)
         return np.unique(np.concatenate(picked)).astype(np.int64)
 
 

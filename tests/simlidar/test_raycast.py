@@ -7,6 +7,7 @@ import trimesh
 from simlidar.labels import GEOM_INSTANCE_OFFSET, NO_HIT, SUBJECT, Semantic
 from simlidar.raycast import EmbreeMesh, Mesh, RoiSelector, _build_embree, angular_box, cast
 from simlidar.scene import Scene, geom_triangles, load_scene
+from simlidar.rotations import rot_z
 
 PRIMITIVES = """
 <mujoco>
@@ -391,3 +392,20 @@ def test_column_bounds_are_numpys_min_and_max(dtype):
     v[7, 1] = np.nan  # a NaN wins in both, as min(0) and max(0) give it
     np.testing.assert_array_equal(column_bounds(v), np.stack([v.min(0), v.max(0)]))
     np.testing.assert_array_equal(column_bounds(v[:, :2]), np.stack([v[:, :2].min(0), v[:, :2].max(0)]))
+
+
+def test_roi_one_box_gives_what_the_many_box_path_gives():
+    """select() sorts a single box's rays instead of np.unique: the same rays, ascending."""
+    dirs = sweep()
+    selector = RoiSelector(dirs)
+    boxes = [np.array([[-8.0, -0.5, -1.0], [-7.0, 0.5, 1.0]]),  # straddles azimuth +-pi
+             np.array([[-3.0, -3.0, 0.5], [3.0, 3.0, 1.0]]),    # around the origin: every azimuth
+             np.array([[2.0, 5.0, -1.5], [2.6, 5.5, 0.3]])]
+    rotation = rot_z(0.4)
+    for box in boxes:
+        for rot in (None, rotation):
+            one = selector.select(np.array([0.1, -0.2, 0.0]), box, margin=np.radians(0.3), rotation=rot)
+            two = selector.select(np.array([0.1, -0.2, 0.0]), np.stack([box, box]), margin=np.radians(0.3),
+                                  rotation=rot)
+            assert len(one) > 10 and one.dtype == np.int64 and np.all(np.diff(one) > 0)
+            np.testing.assert_array_equal(one, two)

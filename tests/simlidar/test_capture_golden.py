@@ -49,8 +49,12 @@ GOLDEN = {
 }
 
 
-# The platform the hashes above were made on (print it with the regeneration command).
-GOLDEN_PLATFORM = "x86_64|AMD EPYC|avx+avx2+fma+sse4_2|numpy=2.4.6,torch=2.13.0+cpu,embreex=4.4.0.post1,mujoco=4.1.0"
+# The platforms the hashes above were made or re-checked on (print one with the regeneration
+# command). mujoco is unpinned, so a fresh machine may get a newer one: 4.2.0 gave the same hashes.
+GOLDEN_PLATFORMS = (
+    "x86_64|AMD EPYC|avx+avx2+fma+sse4_2|numpy=2.4.6,torch=2.13.0+cpu,embreex=4.4.0.post1,mujoco=4.1.0",
+    "x86_64|AMD EPYC|avx+avx2+fma+sse4_2|numpy=2.4.6,torch=2.13.0+cpu,embreex=4.4.0.post1,mujoco=4.2.0",
+)
 
 
 def platform_key() -> str:
@@ -98,8 +102,8 @@ def digest(name: str, body) -> str:
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_capture_is_bit_identical_to_its_golden(name, body):
     here = platform_key()
-    if here != GOLDEN_PLATFORM:
-        pytest.skip(f"golden hashes were made on {GOLDEN_PLATFORM}, this is {here}")
+    if here not in GOLDEN_PLATFORMS:
+        pytest.skip(f"golden hashes were made on {' or '.join(GOLDEN_PLATFORMS)}, this is {here}")
     if name not in GOLDEN:
         pytest.fail(f"no golden hash for {name}: run python {__file__}")
     assert digest(name, body) == GOLDEN[name]
@@ -108,6 +112,6 @@ def test_capture_is_bit_identical_to_its_golden(name, body):
 if __name__ == "__main__":
     from simlidar.body import load_body
     b = load_body()
-    print(f"GOLDEN_PLATFORM = {platform_key()!r}")
+    print(f"platform (for GOLDEN_PLATFORMS): {platform_key()!r}")
     for n in (sys.argv[1:] or sorted(CASES)):
         print(f"    {n!r}: {digest(n, b)!r},", flush=True)

@@ -367,6 +367,10 @@ class Capture:
         cast = self._cast_sweep(sweep, bodies, states, sub_rng, roi_only, roi_actors, visibility_actors)
         tic = time.perf_counter()
         combined = [self._combine(cast.pieces)] if cast.pieces or not cast.cached else []
+        if cast.cached:
+            # The kept beams carry their effects' terms: this sweep's beams join them with theirs.
+            for b in combined:
+                b.terms = self._terms(sweep, b)
         beams = self._still_beams[1].merged(np.concatenate(cast.cached), combined) if cast.cached else combined[0]
         scan = self._measure(sweep, beams, effect_rng, cast.rays_cast, states.stamp_pose)
         scan.people = self._truth(bodies.pose_w[:, sweep.n_sec], bodies.trans_w[:, sweep.n_sec],
@@ -616,15 +620,19 @@ class Capture:
         the static-hit cache, then _combine, as any cast's), so a later sweep takes them as
         they are."""
         key = (id(sweep.pattern.directions), pose[0].tobytes(), pose[1].tobytes(), self._divergence(),
-               self.effects.divergence, self.effects.intensity, self.sensor.max_range)
+               self.effects.divergence, self.effects.intensity, self.effects.noise, self.effects.dropout,
+               None if self._bias is None else self._bias.tobytes(), self.sensor.max_range)
         if self._still_beams is None or self._still_beams[0] != key:
             self._still_beams = (key, _BeamCache(sweep.pattern.n_rays))
         store = self._still_beams[1]
         fresh = rays[~store.known[rays]]
         if len(fresh):
             o_f, d_f = self._rays_of(fresh, sweep, pose, None, draws, states.still)
-            store.put(self._combine([_Piece.of(fresh, self._cast(fresh, sweep, states, o_f, d_f, []),
-                                               self.effects.divergence.sub_rays)]))
+            beams = self._combine([_Piece.of(fresh, self._cast(fresh, sweep, states, o_f, d_f, []),
+                                             self.effects.divergence.sub_rays)])
+            # Their effects' terms too: only the noise and dropout draws change between sweeps.
+            beams.terms = self._terms(sweep, beams)
+            store.put(beams)
         return rays
 
     def _cast(self, rays_g, sweep: "_Sweep", states: "_SceneStates", origins, directions, dynamic):
@@ -741,12 +749,9 @@ class Capture:
         the Scan's points, reported along the beam's direction in the sensor frame."""
         pattern = sweep.pattern
         hit = np.isfinite(beams.range)
-        eff = fx.apply_point_effects(np.where(hit, beams.range, np.inf),
-                                     np.nan_to_num(beams.ids["incidence"]).astype(np.float32),
-                                     np.nan_to_num(beams.ids["reflectivity"]).astype(np.float32),
-                                     pattern.ring[beams.rays], self.effects,
-                                     PerRayDraws(effect_rng, pattern.n_rays, beams.rays),
-                                     sensor=self.sensor, coverage=beams.coverage, bias=self._bias)
+        terms = beams.terms if beams.terms is not None else self._terms(sweep, beams)
+        eff = fx.draw_point_effects(np.where(hit, beams.range, np.inf), terms, self.effects,
+                                    PerRayDraws(effect_rng, pattern.n_rays, beams.rays), sensor=self.sensor)
         keep_c = eff.keep & hit
         keep = beams.rays[keep_c]  # indices into the pattern's rays
         r_meas = np.asarray(eff.ranges)[keep_c].astype(np.float32)
@@ -759,6 +764,15 @@ class Capture:
                     triangle=beams.ids["triangle"][keep_c],
                     label_offset=np.abs(r_meas - beams.label_range[keep_c]).astype(np.float32),
                     timestamp=sweep.stamp, sensor_rotation=r_gt, sensor_origin=o_gt, rays_cast=rays_cast)
+
+    def _terms(self, sweep: "_Sweep", beams: "_Beams") -> "fx.PointTerms":
+        """The effects' deterministic terms of beams' returns (fx.point_terms), (N,) each."""
+        hit = np.isfinite(beams.range)
+        return fx.point_terms(np.where(hit, beams.range, np.inf),
+                              np.nan_to_num(beams.ids["incidence"]).astype(np.float32),
+                              np.nan_to_num(beams.ids["reflectivity"]).astype(np.float32),
+                              sweep.pattern.ring[beams.rays], self.effects, sensor=self.sensor,
+                              coverage=beams.coverage, bias=self._bias)
 
     def _smpl_at(self, actors, t: float) -> tuple[np.ndarray, np.ndarray]:
         """World SMPL pose (K, 24, 3) and trans (K, 3) of the given actors at scene time t."""
@@ -1012,6 +1026,7 @@ class _Beams:
     coverage: np.ndarray | None  # (N,) beam energy share of the return (sub-rays) or None
     mixed: np.ndarray  # (N,) bool
     ids: dict  # incidence, reflectivity and _ID_KEYS, (N,) each
+    terms: "fx.PointTerms | None" = None  # the effects' deterministic terms, when made
 
 
 class _BeamCache:
@@ -1058,12 +1073,16 @@ def _beam_fields(beams: "_Beams") -> dict:
     flat = {"range": beams.range, "label_range": beams.label_range, "coverage": beams.coverage,
             "mixed": beams.mixed}
     flat.update((f"id:{k}", v) for k, v in beams.ids.items())
+    if beams.terms is not None:
+        flat.update((f"fx:{k}", v) for k, v in beams.terms._asdict().items())
     return flat
 
 
 def _beams_of(rays, flat: dict) -> "_Beams":
+    terms = {k[3:]: v for k, v in flat.items() if k.startswith("fx:")}
     return _Beams(rays, flat["range"], flat["label_range"], flat["coverage"], flat["mixed"],
-                  {k[3:]: v for k, v in flat.items() if k.startswith("id:")})
+                  {k[3:]: v for k, v in flat.items() if k.startswith("id:")},
+                  fx.PointTerms(**terms) if terms else None)
 
 
 def _merge_beams(parts: list) -> "_Beams":

@@ -5,7 +5,8 @@ simlidar.effects as fx`` gives them all):
 
 - ``config``: the frozen dataclass of each effect, the presets, the YAML form;
 - ``materials``: near-infrared reflectivity of surface materials;
-- ``points``: per-return noise, range gate, dropout and intensity (``apply_point_effects``);
+- ``points``: per-return noise, range gate, dropout and intensity (``apply_point_effects``: its
+  deterministic ``point_terms`` then the draws, ``draw_point_effects``);
 - ``divergence``: sub-rays over a beam's footprint and ``combine_returns`` (with its reference
   twin ``_combine_returns_reference``);
 - ``clutter``: spurious points near people.
@@ -63,8 +64,9 @@ from simlidar.effects.divergence import (CombinedReturns, _combine_returns_refer
                                          subray_directions, take_subray)
 from simlidar.effects.materials import (MATERIALS, UNKNOWN_MATERIAL, material_reflectivity,
                                         reflectivity_table)
-from simlidar.effects.points import (PointEffects, add_range_noise, apply_point_effects, compute_intensity,
-                                     detection_probability, keep_probability, range_gate, ring_bias)
+from simlidar.effects.points import (PointEffects, PointTerms, add_range_noise, apply_point_effects,
+                                     compute_intensity, detection_probability, draw_point_effects,
+                                     keep_probability, point_terms, range_gate, ring_bias)
 
 __all__ = [
     "CLUTTER_BALL", "CLUTTER_BOX", "CLUTTER_CLASS_ID", "ClutterPoints", "clutter_points", "points_in_ball",
@@ -74,8 +76,8 @@ __all__ = [
     "effects_preset", "effects_to_dict", "load_effects",
     "CombinedReturns", "combine_returns", "subray_directions", "take_subray",
     "MATERIALS", "UNKNOWN_MATERIAL", "material_reflectivity", "reflectivity_table",
-    "PointEffects", "add_range_noise", "apply_point_effects", "compute_intensity", "detection_probability",
-    "keep_probability", "range_gate", "ring_bias",
+    "PointEffects", "PointTerms", "add_range_noise", "apply_point_effects", "compute_intensity",
+    "detection_probability", "draw_point_effects", "keep_probability", "point_terms", "range_gate", "ring_bias",
 ]
 
 # Sector timing moved to the capture, which runs the sectors; the old names still resolve

@@ -162,6 +162,97 @@ class PointEffects(NamedTuple):
     intensity: np.ndarray
 
 
+class PointTerms(NamedTuple):
+    """What the effects make of a frame's returns before any random draw, (N,) each.
+
+    Every term is one return's own arithmetic (no reduction across returns), so the terms of
+    a subset of returns are those rows of the terms of all: a still sensor keeps them for its
+    beams that repeat every sweep (simlidar.capture) and only the draws are made anew.
+
+    gate : bool, the true range inside the sensor's limits
+    std : float64 metres, the noise sigma (scale included, 0 off hits); None: noise off
+    offset : float64 metres, the ring's bias; None: noise off
+    p_keep : float64, the keep probability (meaningful where ``gate``); None: dropout off
+    intensity : float32 in [0, 1], from the true range
+    """
+
+    gate: np.ndarray
+    std: "np.ndarray | None"
+    offset: "np.ndarray | None"
+    p_keep: "np.ndarray | None"
+    intensity: np.ndarray
+
+
+def point_terms(ranges: np.ndarray, incidence: np.ndarray, reflectivity: np.ndarray,
+                ring: np.ndarray, config: EffectsConfig, *, sensor: "Sensor",
+                coverage: np.ndarray | None = None, bias: np.ndarray | None = None) -> PointTerms:
+    """The deterministic part of :func:`apply_point_effects` (same arguments, no rng)."""
+    r_true = np.asarray(ranges)
+    n = r_true.shape[0]
+    for name, arr in (("incidence", incidence), ("reflectivity", reflectivity), ("ring", ring)):
+        if np.shape(arr) != (n,):
+            raise ValueError(f"{name} has shape {np.shape(arr)}: expected ({n},) like ranges")
+    ring = np.asarray(ring)
+    exponent = rs.range_exponent(sensor)
+    with np.errstate(invalid="ignore"):
+        hit = np.isfinite(r_true) & (r_true > 0)
+    d = config.dropout
+    shared = d.enabled and d.detection and d.reflectivity_exponent == 1.0 and d.incidence_exponent == 1.0
+    # One signal per return (Lambertian), shared by noise and detection (when either needs it).
+    log_s = (rs.log_signal(np.where(hit, r_true, 1.0), incidence, reflectivity, exponent, coverage)
+             if shared or (config.noise.enabled and config.noise.model == "signal") else None)
+
+    nc = config.noise
+    std = offset = None
+    if nc.enabled:
+        if bias is None:
+            bias = ring_bias(sensor.n_rings, nc.bias_sigma, nc.bias_seed)
+        offset = np.asarray(bias, dtype=np.float64)[ring]
+        if nc.model == "linear":
+            sigma = sensor.range_sigma if nc.sigma is None else nc.sigma
+            per_m = sensor.range_sigma_per_m if nc.sigma_per_m is None else nc.sigma_per_m
+            r = np.asarray(r_true, dtype=np.float64)
+            std = nc.scale * sigma + nc.scale * per_m * np.where(np.isfinite(r), r, 0.0)
+        else:
+            std = rs.range_sigma(np.where(hit, r_true, 1.0), incidence, reflectivity, sensor,
+                                 coverage, pulse_range=max(config.divergence.range_resolution, 1e-3),
+                                 log_s=log_s)
+            std = nc.scale * np.where(hit, std, 0.0)
+
+    gate = range_gate(r_true, sensor.min_range, sensor.max_range)
+    p_keep = None
+    if d.enabled:
+        # Gated-out entries (misses too) get a harmless range; they stay dropped anyway. Where
+        # the measured range is gated out too the draw cannot keep them, so gating on the true
+        # range alone gives the same p wherever it matters.
+        p_keep = keep_probability(np.where(gate, r_true, 1.0), incidence, reflectivity, d, sensor,
+                                  coverage, log_s=np.where(gate, log_s, 0.0) if shared else None)
+    intensity = compute_intensity(r_true, incidence, reflectivity, config.intensity, coverage,
+                                  range_exponent=exponent)
+    return PointTerms(gate, std, offset, p_keep, intensity)
+
+
+def draw_point_effects(ranges: np.ndarray, terms: PointTerms, config: EffectsConfig,
+                       rng: np.random.Generator, *, sensor: "Sensor") -> PointEffects:
+    """The random part of :func:`apply_point_effects`: the noise and dropout draws on ``terms``.
+
+    ranges : (N,) true metres, those the terms were made of; returns PointEffects
+    """
+    r_true = np.asarray(ranges)
+    n = r_true.shape[0]
+    noise_rng, drop_rng = rng.spawn(2)
+    if config.noise.enabled:
+        dtype = r_true.dtype if np.issubdtype(r_true.dtype, np.floating) else np.float64
+        # add_range_noise's arithmetic, in its order: r + z * std, then the bias.
+        r_meas = (add_range_noise(r_true, None, noise_rng, std=terms.std) + terms.offset).astype(dtype)
+    else:
+        r_meas = r_true
+    keep = terms.gate & range_gate(r_meas, sensor.min_range, sensor.max_range)
+    if terms.p_keep is not None:
+        keep = keep & (drop_rng.random(n) < terms.p_keep)
+    return PointEffects(r_meas, keep, terms.intensity)
+
+
 def apply_point_effects(ranges: np.ndarray, incidence: np.ndarray, reflectivity: np.ndarray,
                         ring: np.ndarray, config: EffectsConfig, rng: np.random.Generator, *,
                         sensor: "Sensor", coverage: np.ndarray | None = None,
@@ -178,52 +269,9 @@ def apply_point_effects(ranges: np.ndarray, incidence: np.ndarray, reflectivity:
 
     Noise, detection and intensity all follow from one signal per return
     (simlidar.return_signal). Noise and dropout draw from independent children of ``rng``
-    (``rng.spawn``), so switching one off does not change the other's draws.
+    (``rng.spawn``), so switching one off does not change the other's draws. It is
+    :func:`point_terms` (no randomness) then :func:`draw_point_effects` (the draws).
     """
-    r_true = np.asarray(ranges)
-    n = r_true.shape[0]
-    for name, arr in (("incidence", incidence), ("reflectivity", reflectivity), ("ring", ring)):
-        if np.shape(arr) != (n,):
-            raise ValueError(f"{name} has shape {np.shape(arr)}: expected ({n},) like ranges")
-    ring = np.asarray(ring)
-    noise_rng, drop_rng = rng.spawn(2)
-    exponent = rs.range_exponent(sensor)
-    with np.errstate(invalid="ignore"):
-        hit = np.isfinite(r_true) & (r_true > 0)
-    d = config.dropout
-    shared = d.enabled and d.detection and d.reflectivity_exponent == 1.0 and d.incidence_exponent == 1.0
-    # One signal per return (Lambertian), shared by noise and detection (when either needs it).
-    log_s = (rs.log_signal(np.where(hit, r_true, 1.0), incidence, reflectivity, exponent, coverage)
-             if shared or (config.noise.enabled and config.noise.model == "signal") else None)
-
-    nc = config.noise
-    if nc.enabled:
-        if bias is None:
-            bias = ring_bias(sensor.n_rings, nc.bias_sigma, nc.bias_seed)
-        dtype = r_true.dtype if np.issubdtype(r_true.dtype, np.floating) else np.float64
-        if nc.model == "linear":
-            sigma = sensor.range_sigma if nc.sigma is None else nc.sigma
-            per_m = sensor.range_sigma_per_m if nc.sigma_per_m is None else nc.sigma_per_m
-            r_meas = add_range_noise(r_true, ring, noise_rng, sigma=nc.scale * sigma,
-                                     sigma_per_m=nc.scale * per_m, bias=bias)
-        else:
-            std = rs.range_sigma(np.where(hit, r_true, 1.0), incidence, reflectivity, sensor,
-                                 coverage, pulse_range=max(config.divergence.range_resolution, 1e-3),
-                                 log_s=log_s)
-            r_meas = add_range_noise(r_true, ring, noise_rng, std=nc.scale * np.where(hit, std, 0.0),
-                                     bias=bias)
-        r_meas = r_meas.astype(dtype)
-    else:
-        r_meas = r_true
-
-    keep = (range_gate(r_true, sensor.min_range, sensor.max_range)
-            & range_gate(r_meas, sensor.min_range, sensor.max_range))
-    if config.dropout.enabled:
-        # Gated-out entries (misses too) get a harmless range; they stay dropped anyway.
-        p = keep_probability(np.where(keep, r_true, 1.0), incidence, reflectivity, d, sensor,
-                             coverage, log_s=np.where(keep, log_s, 0.0) if shared else None)
-        keep = keep & (drop_rng.random(n) < p)
-    intensity = compute_intensity(r_true, incidence, reflectivity, config.intensity, coverage,
-                                  range_exponent=exponent)
-    return PointEffects(r_meas, keep, intensity)
-
+    terms = point_terms(ranges, incidence, reflectivity, ring, config, sensor=sensor, coverage=coverage,
+                        bias=bias)
+    return draw_point_effects(ranges, terms, config, rng, sensor=sensor)

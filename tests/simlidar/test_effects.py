@@ -661,3 +661,55 @@ def test_combine_returns_matches_the_reference_twin(n_sub, weights_kind):
             for g, w in zip(got[:6], want[:6]):
                 assert g.shape == w.shape == (n_beams,) and g.dtype == w.dtype
                 np.testing.assert_array_equal(g, w)
+
+
+def _point_effects_twin(r_true, inc, rho, ring, config, rng, sensor, coverage=None):
+    """apply_point_effects as one pass (its form before the split into terms and draws): the
+    dropout's p made only where the true and the measured range both pass the gate."""
+    from simlidar import return_signal as rs
+    noise_rng, drop_rng = rng.spawn(2)
+    hit = np.isfinite(r_true) & (r_true > 0)
+    c = rs.range_exponent(sensor)
+    log_s = rs.log_signal(np.where(hit, r_true, 1.0), inc, rho, c, coverage)
+    nc, d = config.noise, config.dropout
+    bias = fx.ring_bias(sensor.n_rings, nc.bias_sigma, nc.bias_seed)
+    if nc.model == "linear":
+        r_meas = fx.add_range_noise(r_true, ring, noise_rng, sigma=nc.scale * sensor.range_sigma,
+                                    sigma_per_m=nc.scale * sensor.range_sigma_per_m, bias=bias)
+    else:
+        std = rs.range_sigma(np.where(hit, r_true, 1.0), inc, rho, sensor, coverage,
+                             pulse_range=config.divergence.range_resolution, log_s=log_s)
+        r_meas = fx.add_range_noise(r_true, ring, noise_rng, std=nc.scale * np.where(hit, std, 0.0), bias=bias)
+    r_meas = r_meas.astype(r_true.dtype)
+    keep = (fx.range_gate(r_true, sensor.min_range, sensor.max_range)
+            & fx.range_gate(r_meas, sensor.min_range, sensor.max_range))
+    p = keep_probability(np.where(keep, r_true, 1.0), inc, rho, d, sensor, coverage,
+                         log_s=np.where(keep, log_s, 0.0))
+    keep = keep & (drop_rng.random(len(r_true)) < p)
+    return r_meas, keep, compute_intensity(r_true, inc, rho, config.intensity, coverage, range_exponent=c)
+
+
+@pytest.mark.parametrize("config", [effects_preset("realistic"), effects_preset("heavy"),
+                                    dataclasses.replace(effects_preset("realistic"),
+                                                        noise=NoiseConfig(model="linear", scale=2.0))],
+                         ids=["realistic", "heavy", "linear"])
+def test_point_terms_of_a_subset_are_rows_of_all_and_the_draws_match_one_pass(config):
+    """What a still sensor's kept beams rely on: the terms of some returns are those rows of
+    the terms of all, bit for bit; and terms then draws equal the one-pass twin, bit for bit,
+    near the range limits (where the measured range decides the gate) included."""
+    r, inc, rho, ring = hits(6000, seed=4, far=SENSOR.max_range + 5)
+    r = r.astype(np.float64)
+    r[:20] = np.inf
+    r[20:40] = SENSOR.max_range + np.linspace(-0.05, 0.05, 20)
+    r[40:60] = SENSOR.min_range + np.linspace(-0.02, 0.02, 20)
+    cover = np.random.default_rng(5).uniform(0.2, 1.0, len(r))
+    full = fx.point_terms(r, inc, rho, ring, config, sensor=SENSOR, coverage=cover)
+    rows = np.sort(np.random.default_rng(6).choice(len(r), 700, replace=False))
+    part = fx.point_terms(r[rows], inc[rows], rho[rows], ring[rows], config, sensor=SENSOR, coverage=cover[rows])
+    for name, a, b in zip(full._fields, full, part):
+        assert np.array_equal(a[rows], b, equal_nan=True), name
+    got = fx.draw_point_effects(r, full, config, np.random.default_rng(7), sensor=SENSOR)
+    want = _point_effects_twin(r, inc, rho, ring, config, np.random.default_rng(7), SENSOR, cover)
+    assert np.array_equal(got.ranges, want[0], equal_nan=True)
+    assert np.array_equal(got.keep, want[1]) and np.array_equal(got.intensity, want[2])
+    assert 0 < got.keep.sum() < len(r)

@@ -1,4 +1,6 @@
 """The static-hit cache of a still sensor: the same hits as a full cast, bit for bit."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import trimesh
@@ -58,7 +60,16 @@ def test_cached_casts_equal_full_casts(street):
     assert_same_hits(cache.cast(np.arange(n), turned, car), cast(o, turned, 120.0, static, car))
 
 
-@pytest.mark.parametrize("preset", ["realistic", "clean"])
+def _effects(preset):
+    if preset == "jitter-1":
+        # One jittered sub-ray is the central ray (DivergenceConfig: n_sub = 1 casts it alone),
+        # so the still sensor keeps it across sweeps, as it does a ring's.
+        return replace(fx.effects_preset("realistic"),
+                       divergence=fx.DivergenceConfig(enabled=True, n_sub=1, pattern="jitter"))
+    return fx.effects_preset(preset)
+
+
+@pytest.mark.parametrize("preset", ["realistic", "clean", "jitter-1"])
 def test_a_still_sensor_captures_the_same_with_and_without_the_cache(body, street, preset):
     # The pedestrians on their paths, and a subject crossing 3.5 m in front of the tripod, so that many
     # beams' cones meet a person's box (cast) and the rest take the kept static-only beams.
@@ -72,7 +83,7 @@ def test_a_still_sensor_captures_the_same_with_and_without_the_cache(body, stree
 
     def frames(reuse):
         cap = Capture(street, get_sensor("ouster-os1-64", "512x10"), body, actors,
-                      effects=fx.effects_preset(preset), mount="lidar_tripod", start_time=5.3,
+                      effects=_effects(preset), mount="lidar_tripod", start_time=5.3,
                       reuse_static_hits=reuse)
         out = [cap.capture(k, np.random.default_rng(k)) for k in range(3)]
         return out, cap

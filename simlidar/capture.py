@@ -575,8 +575,7 @@ class Capture:
                 o_cast, d_c = self._rays_of(rays_g, sweep, pose, states.ego, draws)
             tic = self._tick("casting", tic)
             verts_s = [verts_all[gi, k] for k in needed]
-            people = [EmbreeMesh(self._person_mesh(k, v), deforming=True) for k, v in zip(needed, verts_s)]
-            self.builds += len(people)
+            people = [self._person_built(out.built, k, t_g, v) for k, v in zip(needed, verts_s)]
             tic = self._tick("building", tic)
             rays_c, movers_c = rays_g, movers
             if states.still:
@@ -598,13 +597,26 @@ class Capture:
                         v_k, mesh_k, others = verts_s[needed.index(k)], people[needed.index(k)], people
                     else:
                         v_k = self._skin([k], *self._smpl_at([k], t_g))[0]
-                        mesh_k = EmbreeMesh(self._person_mesh(k, v_k), deforming=True)
+                        mesh_k = self._person_built(out.built, k, t_g, v_k)
                         others = people + [mesh_k]
                     out.seen[k] = self._visibility(v_k, mesh_k, others, pose[1], dyn)
             self._tick("casting", tic)
             out.rays_cast += len(rays_g) * n_sub  # the beams kept from earlier sweeps count as cast
             if hits is not None:
                 out.pieces.append(_Piece.of(rays_c, hits, n_sub))
+
+    def _person_built(self, built: dict, k: int, t: float, verts) -> EmbreeMesh:
+        """Actor k's mesh at scene time t, vertices (V, 3), built into Embree: the one built
+        earlier in the sweep when its vertices are bit for bit these (a time slice that
+        straddles a sector's edge poses its people at one time in both sectors), so the
+        same mesh, not merely an equal one. ``built`` : (k, t) -> (vertices, mesh), a sweep's."""
+        old = built.get((k, t))
+        if old is not None and np.array_equal(old[0], verts):
+            return old[1]
+        mesh = EmbreeMesh(self._person_mesh(k, verts), deforming=True)
+        built[(k, t)] = (verts, mesh)
+        self.builds += 1
+        return mesh
 
     def _beam_axes(self, sweep: "_Sweep", pose) -> np.ndarray:
         """(R, 3) float64 unit world axes of a still sensor's beams, made once per pose."""
@@ -1013,6 +1025,7 @@ class _SweepHits:
     pieces: list = field(default_factory=list)  # _Piece per cast, in casting order
     cached: list = field(default_factory=list)  # rays (K,) whose beams are kept (a still sensor's)
     seen: dict = field(default_factory=dict)  # actor -> (visible share, (24,) per part)
+    built: dict = field(default_factory=dict)  # (actor, scene time) -> (vertices, EmbreeMesh)
     rays_cast: int = 0
 
 

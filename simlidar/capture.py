@@ -262,6 +262,7 @@ class Capture:
         self._tri_material = np.where(np.isin(self._tri_part, SKIN_PARTS), 0, 1).astype(np.int16)
         self._selector_cache = (None, None, None)
         self._sector_selectors = (None, None)  # (key, [(rays (K,), RoiSelector) a sector])
+        self._firing_memo = {}  # id(rays) -> (rays, offsets, their distinct offsets, sub-ray slots)
         self.visibility_samples = int(visibility_samples)
         self.torch_threads = torch_threads
         self.reuse_static_hits = bool(reuse_static_hits)
@@ -502,7 +503,7 @@ class Capture:
             return rays_s[sel_s.select(o_s, box_of(k), margin=margin, rotation=r_s)]
 
         if not roi_only:
-            return np.flatnonzero(sweep.sector == s), [pointing_at(k) for k in range(n_act)]
+            return rays_s, [pointing_at(k) for k in range(n_act)]  # rays_s: the sector's, ascending
         # The region of interest first: most sectors of a sweep hold none of it, and then
         # nobody else's rays are looked for (they would all be dropped below).
         person_rays = dict((k, pointing_at(k)) for k in chosen)
@@ -703,9 +704,7 @@ class Capture:
         if not any(t is not None for t in tracks):
             return list(movers)
         # Rays fire at a few distinct times (a column's beams together): one pose each.
-        times, slot = np.unique(sweep.t0 + sweep.pattern.time_offset[rays_g].astype(np.float64),
-                                return_inverse=True)
-        slot = np.repeat(slot, self.effects.divergence.sub_rays)
+        times, slot = self._firing_times(rays_g, sweep)
         out = []
         for m, track in zip(movers, tracks):
             if track is None:
@@ -713,6 +712,23 @@ class Capture:
             else:
                 out.append(MovingMesh(m, *track.at(times), slot))
         return out
+
+    def _firing_times(self, rays, sweep: "_Sweep") -> tuple[np.ndarray, np.ndarray]:
+        """The distinct firing times (T,) s of rays (K,) and each sub-ray's (K * S,) among them:
+        ``np.unique(t0 + offsets[rays], return_inverse=True)``, sub-rays repeated. The sort
+        is of the offsets, once per ray set (a sector's rays are the same array every sweep);
+        adding t0 keeps their order and can only merge neighbours, so a second unique of the
+        T sums gives the same times and slots."""
+        offsets, n_sub = sweep.pattern.time_offset, self.effects.divergence.sub_rays
+        memo = self._firing_memo.get(id(rays))  # the memo holds rays: its id is not reused
+        if memo is None or memo[0] is not rays or memo[1] is not offsets or memo[2] != n_sub:
+            u, inv = np.unique(offsets[rays].astype(np.float64), return_inverse=True)
+            memo = (rays, offsets, n_sub, u, np.repeat(inv, n_sub))
+            if len(self._firing_memo) >= 16:  # a region of interest's ray sets come and go
+                self._firing_memo.clear()
+            self._firing_memo[id(rays)] = memo
+        times, merged = np.unique(sweep.t0 + memo[3], return_inverse=True)
+        return times, (memo[4] if len(times) == len(memo[3]) else merged[memo[4]])
 
     def _combine(self, pieces) -> "_Beams":
         """Step 5a: one return per beam from its sub-rays, over the beams actually cast (a

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import os
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -469,22 +470,28 @@ class Capture:
         draws = _SubRayDraws(sub_rng)
         selector = self._selector(sweep.pattern)
         out = _SweepHits()
-        look = None  # actor -> the sector whose time its visibility is measured at
-        for s in sweep.order:
-            r_s, o_s = states.poses[s]
-            if look is None:
-                look = self._look_sectors(visibility_actors, bodies.lo[:, n_sec], bodies.hi[:, n_sec],
-                                          r_s, o_s, selector, sweep.sector)
-            if s == n_sec:
-                tic = time.perf_counter()
-                for k in visibility_actors:
-                    if look[k] is None:  # nobody's rays reach it: judge it at the stamp
-                        mesh = EmbreeMesh(self._person_mesh(k, bodies.verts_stamp[k]), deforming=True)
-                        out.seen[k] = self._visibility(bodies.verts_stamp[k], mesh, [mesh], o_s, states.movers[s])
-                self._tick("casting", tic)
-                continue
-            self._cast_sector(s, sweep, bodies, states, selector, draws, roi_only, roi_actors,
-                              visibility_actors, look, out)
+        r_0, o_0 = states.poses[sweep.order[0]]
+        # actor -> the sector whose time its visibility is measured at
+        look = self._look_sectors(visibility_actors, bodies.lo[:, n_sec], bodies.hi[:, n_sec], r_0, o_0,
+                                  selector, sweep.sector)
+        # Every sector's rays, slices and people first (each sector's skinning batch as ever),
+        # so that the people's BVHs build in a second thread while the sectors cast: a build
+        # releases the GIL (ctypes) and the casts' Python leaves the other core mostly idle.
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            plans = {s: self._plan_sector(s, sweep, bodies, states, selector, roi_only, roi_actors, out, pool)
+                     for s in sweep.order if s < n_sec}
+            for s in sweep.order:
+                if s == n_sec:
+                    tic = time.perf_counter()
+                    _, o_s = states.poses[s]
+                    for k in visibility_actors:
+                        if look[k] is None:  # nobody's rays reach it: judge it at the stamp
+                            mesh = EmbreeMesh(self._person_mesh(k, bodies.verts_stamp[k]), deforming=True)
+                            out.seen[k] = self._visibility(bodies.verts_stamp[k], mesh, [mesh], o_s,
+                                                           states.movers[s])
+                    self._tick("casting", tic)
+                elif plans[s] is not None:
+                    self._cast_sector(s, plans[s], sweep, states, draws, visibility_actors, look, out)
         return out
 
     def _sector_rays(self, s: int, sweep: "_Sweep", bodies: "_Bodies", pose, selector, roi_only: bool,
@@ -540,15 +547,14 @@ class Capture:
                 used[k] += 1
         return dict(zip(pairs, self._skin(ks, np.stack(pose_b), np.stack(trans_b))))
 
-    def _cast_sector(self, s: int, sweep: "_Sweep", bodies: "_Bodies", states: "_SceneStates", selector,
-                     draws: "_SubRayDraws", roi_only: bool, roi_actors, visibility_actors, look,
-                     out: "_SweepHits") -> None:
-        """One sector's casts, appended to ``out`` (see _cast_sweep)."""
+    def _plan_sector(self, s: int, sweep: "_Sweep", bodies: "_Bodies", states: "_SceneStates", selector,
+                     roi_only: bool, roi_actors, out: "_SweepHits", pool) -> "_SectorPlan | None":
+        """One sector's rays, its casts' groups and their people's vertices (one skinning
+        batch), the people's meshes handed to ``pool`` to build; None when it casts nothing."""
         t_s = sweep.times[s]
-        pose, dyn = states.poses[s], states.movers[s]
-        rays, person_rays = self._sector_rays(s, sweep, bodies, pose, selector, roi_only, roi_actors)
+        rays, person_rays = self._sector_rays(s, sweep, bodies, states.poses[s], selector, roi_only, roi_actors)
         if len(rays) == 0:
-            return
+            return None
         # Rays that may reach people are cast in time slices of the sweep, the people posed
         # at each slice's own time (the sector's scene, sensor pose and movers otherwise):
         # a return's person is where it was within half a slice of its firing time, and
@@ -559,6 +565,17 @@ class Capture:
         tic = time.perf_counter()
         verts_all = self._skin_groups(s, t_s, groups, bodies)
         tic = self._tick("posing", tic)
+        meshes = {key: self._person_built(out.built, key[1], groups[key[0]][1], v, pool)
+                  for key, v in verts_all.items()}
+        self._tick("building", tic)
+        return _SectorPlan(rays, groups, main, verts_all, meshes)
+
+    def _cast_sector(self, s: int, plan: "_SectorPlan", sweep: "_Sweep", states: "_SceneStates",
+                     draws: "_SubRayDraws", visibility_actors, look, out: "_SweepHits") -> None:
+        """One sector's casts, appended to ``out`` (see _cast_sweep)."""
+        pose, dyn = states.poses[s], states.movers[s]
+        rays, groups, main, verts_all = plan.rays, plan.groups, plan.main, plan.verts
+        tic = time.perf_counter()
         n_sub = self.effects.divergence.sub_rays
         # The movers at every firing time of the sector, once; each cast takes its rays' poses
         # (a pose depends on its own time alone, so the same numbers as posing them per cast).
@@ -576,7 +593,7 @@ class Capture:
                 o_cast, d_c = self._rays_of(rays_g, sweep, pose, states.ego, draws)
             tic = self._tick("casting", tic)
             verts_s = [verts_all[gi, k] for k in needed]
-            people = [self._person_built(out.built, k, t_g, v) for k, v in zip(needed, verts_s)]
+            people = [plan.meshes[gi, k].result() for k in needed]  # built meanwhile; waited for here
             tic = self._tick("building", tic)
             rays_c, movers_c = rays_g, movers
             if states.still:
@@ -598,7 +615,7 @@ class Capture:
                         v_k, mesh_k, others = verts_s[needed.index(k)], people[needed.index(k)], people
                     else:
                         v_k = self._skin([k], *self._smpl_at([k], t_g))[0]
-                        mesh_k = self._person_built(out.built, k, t_g, v_k)
+                        mesh_k = self._person_built(out.built, k, t_g, v_k).result()
                         others = people + [mesh_k]
                     out.seen[k] = self._visibility(v_k, mesh_k, others, pose[1], dyn)
             self._tick("casting", tic)
@@ -606,18 +623,24 @@ class Capture:
             if hits is not None:
                 out.pieces.append(_Piece.of(rays_c, hits, n_sub))
 
-    def _person_built(self, built: dict, k: int, t: float, verts) -> EmbreeMesh:
-        """Actor k's mesh at scene time t, vertices (V, 3), built into Embree: the one built
-        earlier in the sweep when its vertices are bit for bit these (a time slice that
-        straddles a sector's edge poses its people at one time in both sectors), so the
-        same mesh, not merely an equal one. ``built`` : (k, t) -> (vertices, mesh), a sweep's."""
+    def _person_built(self, built: dict, k: int, t: float, verts, pool=None) -> Future:
+        """Actor k's mesh at scene time t, vertices (V, 3), built into Embree (in ``pool``, or
+        now when None), as a Future: the one built earlier in the sweep when its vertices are
+        bit for bit these (a time slice that straddles a sector's edge poses its people at one
+        time in both sectors), so the same mesh, not merely an equal one.
+        ``built`` : (k, t) -> (vertices, Future of the mesh), a sweep's."""
         old = built.get((k, t))
         if old is not None and np.array_equal(old[0], verts):
             return old[1]
-        mesh = EmbreeMesh(self._person_mesh(k, verts), deforming=True)
-        built[(k, t)] = (verts, mesh)
+        mesh = self._person_mesh(k, verts)
+        if pool is None:
+            done = Future()
+            done.set_result(EmbreeMesh(mesh, deforming=True))
+        else:
+            done = pool.submit(EmbreeMesh, mesh, deforming=True)
+        built[(k, t)] = (verts, done)
         self.builds += 1
-        return mesh
+        return done
 
     def _beam_axes(self, sweep: "_Sweep", pose) -> np.ndarray:
         """(R, 3) float64 unit world axes of a still sensor's beams, made once per pose."""
@@ -1005,6 +1028,17 @@ class _SceneStates:
     mover_tracks: list  # per mover, its _PoseTrack when it moves (None: still); [] when frozen
     stamp_pose: tuple
     still: bool = False  # the sensor stands still: static hits are reused across sweeps
+
+
+@dataclass
+class _SectorPlan:
+    """One sector's casts before they are cast (Capture._plan_sector)."""
+
+    rays: np.ndarray  # (K,) ascending, the sector's rays to cast
+    groups: list  # [(rays (K_g,), scene time of its people, actors to build)] a cast
+    main: int  # the group whose people are posed nearest the sector's time
+    verts: dict  # (group, actor) -> (V, 3) world vertices
+    meshes: dict  # (group, actor) -> Future of its EmbreeMesh
 
 
 @dataclass

@@ -110,6 +110,8 @@ class PerRayDraws:
         self.rng, self.total, self.index = rng, int(total), np.asarray(index)
         self.shared = [] if shared is None else shared
         self.calls = 0
+        # Every ray in order (a full sweep's effects): the draws are handed over as drawn.
+        self.every = len(self.index) == self.total and np.array_equal(self.index, np.arange(self.total))
 
     def _draw(self, method: str, size):
         size = (size,) if np.isscalar(size) else tuple(size)
@@ -119,7 +121,7 @@ class PerRayDraws:
             self.shared.append(getattr(self.rng, method)((self.total,) + size[1:]))
         full = self.shared[self.calls]
         self.calls += 1
-        return full[self.index]
+        return full.copy() if self.every else full[self.index]
 
     def random(self, size):
         return self._draw("random", size)
@@ -478,8 +480,14 @@ class Capture:
         # so that the people's BVHs build in a second thread while the sectors cast: a build
         # releases the GIL (ctypes) and the casts' Python leaves the other core mostly idle.
         with ThreadPoolExecutor(max_workers=1) as pool:
-            plans = {s: self._plan_sector(s, sweep, bodies, states, selector, roi_only, roi_actors, out, pool)
+            plans = {s: self._plan_sector(s, sweep, bodies, states, selector, roi_only, roi_actors)
                      for s in sweep.order if s < n_sec}
+            tic = time.perf_counter()
+            smpl = self._slice_smpl(sweep, plans)
+            self._tick("posing", tic)
+            for s, plan in plans.items():
+                if plan is not None:
+                    self._pose_sector(s, plan, sweep, bodies, smpl, out, pool)
             for s in sweep.order:
                 if s == n_sec:
                     tic = time.perf_counter()
@@ -526,31 +534,41 @@ class Capture:
                               else np.zeros(0, np.int64))  # nowhere near the region of interest
         return rays, [np.intersect1d(person_rays[k], rays, assume_unique=True) for k in range(n_act)]
 
-    def _skin_groups(self, s: int, t_s: float, groups, bodies: "_Bodies") -> dict:
+    def _slice_smpl(self, sweep: "_Sweep", plans: dict) -> dict:
+        """(actor, scene time) -> world SMPL pose (24, 3) and trans (3,) of every person a
+        sweep's slices pose away from their sector's time: one ``world_smpl`` an actor for
+        all of them (each time's row is its own arithmetic, the same as one call a time)."""
+        times = {}
+        for s, plan in plans.items():
+            if plan is not None:
+                for _, t_g, needed in plan.groups:
+                    if t_g != sweep.times[s]:
+                        for k in needed:
+                            times.setdefault(k, {})[t_g] = None
+        out = {}
+        for k, ts in times.items():
+            pose, trans = self.actors[k].world_smpl(np.array(list(ts)), self._pelvis_rest[k])
+            out.update(((k, t), (pose[i], trans[i])) for i, t in enumerate(ts))
+        return out
+
+    def _skin_groups(self, s: int, t_s: float, groups, bodies: "_Bodies", smpl: dict) -> dict:
         """(group, actor) -> vertices (V, 3) world of every person a sector's casts need, in
-        one skinning batch; at the sector's own time the sector's poses are reused."""
+        one skinning batch; at the sector's own time the sector's poses are reused, at a
+        slice's the sweep's ``smpl`` (Capture._slice_smpl)."""
         pairs = [(gi, k) for gi, g in enumerate(groups) for k in g[2]]
         if not pairs:
             return {}
         ks = [k for _, k in pairs]
-        sliced = {k: [groups[gi][1] for gi, kk in pairs if kk == k and groups[gi][1] != t_s] for k in set(ks)}
-        smpl = {k: self.actors[k].world_smpl(np.array(ts), self._pelvis_rest[k]) for k, ts in sliced.items() if ts}
-        used = dict.fromkeys(smpl, 0)
         pose_b, trans_b = [], []
         for gi, k in pairs:
-            if groups[gi][1] == t_s:
-                pose_b.append(bodies.pose_w[k, s])
-                trans_b.append(bodies.trans_w[k, s])
-            else:
-                pose_b.append(smpl[k][0][used[k]])
-                trans_b.append(smpl[k][1][used[k]])
-                used[k] += 1
+            at_s = groups[gi][1] == t_s
+            pose_b.append(bodies.pose_w[k, s] if at_s else smpl[k, groups[gi][1]][0])
+            trans_b.append(bodies.trans_w[k, s] if at_s else smpl[k, groups[gi][1]][1])
         return dict(zip(pairs, self._skin(ks, np.stack(pose_b), np.stack(trans_b))))
 
     def _plan_sector(self, s: int, sweep: "_Sweep", bodies: "_Bodies", states: "_SceneStates", selector,
-                     roi_only: bool, roi_actors, out: "_SweepHits", pool) -> "_SectorPlan | None":
-        """One sector's rays, its casts' groups and their people's vertices (one skinning
-        batch), the people's meshes handed to ``pool`` to build; None when it casts nothing."""
+                     roi_only: bool, roi_actors) -> "_SectorPlan | None":
+        """One sector's rays and its casts' groups; None when it casts nothing."""
         t_s = sweep.times[s]
         rays, person_rays = self._sector_rays(s, sweep, bodies, states.poses[s], selector, roi_only, roi_actors)
         if len(rays) == 0:
@@ -562,13 +580,18 @@ class Capture:
         groups = self._slice_groups(rays, person_rays, sweep.pattern.time_offset, sweep.t0, t_s,
                                     self._slice_length(person_rays, bodies.speed, sweep.period, sweep.n_sec))
         main = int(np.argmin([abs(g[1] - t_s) if g[2] else np.inf for g in groups])) if groups else -1
+        return _SectorPlan(rays, groups, main)
+
+    def _pose_sector(self, s: int, plan: "_SectorPlan", sweep: "_Sweep", bodies: "_Bodies", smpl: dict,
+                     out: "_SweepHits", pool) -> None:
+        """A sector's people: their vertices (one skinning batch) and their meshes handed to
+        ``pool`` to build, into ``plan``."""
         tic = time.perf_counter()
-        verts_all = self._skin_groups(s, t_s, groups, bodies)
+        plan.verts = self._skin_groups(s, sweep.times[s], plan.groups, bodies, smpl)
         tic = self._tick("posing", tic)
-        meshes = {key: self._person_built(out.built, key[1], groups[key[0]][1], v, pool)
-                  for key, v in verts_all.items()}
+        plan.meshes = {key: self._person_built(out.built, key[1], plan.groups[key[0]][1], v, pool)
+                       for key, v in plan.verts.items()}
         self._tick("building", tic)
-        return _SectorPlan(rays, groups, main, verts_all, meshes)
 
     def _cast_sector(self, s: int, plan: "_SectorPlan", sweep: "_Sweep", states: "_SceneStates",
                      draws: "_SubRayDraws", visibility_actors, look, out: "_SweepHits") -> None:
@@ -803,7 +826,7 @@ class Capture:
         terms = beams.terms if beams.terms is not None else self._terms(sweep, beams)
         eff = fx.draw_point_effects(np.where(hit, beams.range, np.inf), terms, self.effects,
                                     PerRayDraws(effect_rng, pattern.n_rays, beams.rays), sensor=self.sensor)
-        keep_c = eff.keep & hit
+        keep_c = np.flatnonzero(eff.keep & hit)  # one index for a dozen gathers, not a mask each
         keep = beams.rays[keep_c]  # indices into the pattern's rays
         r_meas = np.asarray(eff.ranges)[keep_c].astype(np.float32)
         points = pattern.directions[keep] * r_meas[:, None]
@@ -1037,8 +1060,8 @@ class _SectorPlan:
     rays: np.ndarray  # (K,) ascending, the sector's rays to cast
     groups: list  # [(rays (K_g,), scene time of its people, actors to build)] a cast
     main: int  # the group whose people are posed nearest the sector's time
-    verts: dict  # (group, actor) -> (V, 3) world vertices
-    meshes: dict  # (group, actor) -> Future of its EmbreeMesh
+    verts: dict = field(default_factory=dict)  # (group, actor) -> (V, 3) world vertices
+    meshes: dict = field(default_factory=dict)  # (group, actor) -> Future of its EmbreeMesh
 
 
 @dataclass

@@ -363,3 +363,22 @@ def test_firing_times_equal_one_unique_of_the_sums(t0):
         assert np.array_equal(times, want_t) and np.array_equal(slot, np.repeat(want_slot, 3))
     if t0 == 1e12:
         assert len(want_t) < len(np.unique(offsets[rays]))
+
+
+def test_world_smpl_rows_are_their_own_arithmetic():
+    """The capture poses a sweep's slices in one world_smpl call an actor (Capture._slice_smpl)
+    where it made one a sector: each time's row equals that time alone, bit for bit, on a
+    scene path (turned, lifted) and off one."""
+    from simlidar import motions
+    street = load_scene("street")
+    rng = np.random.default_rng(2)
+    walk = motions.make("walk", rng, fps=30.0, duration=3.0, speed=1.3)
+    pelvis = np.array([0.0, 0.0, 0.9])
+    times = np.sort(rng.uniform(-0.5, 4.0, 40))
+    for actor in (Actor(walk, 1), Actor(walk, 2, path=street.people_paths[0], path_offset=1.7)):
+        pose, trans = actor.world_smpl(times, pelvis)
+        for i in (0, 7, 39):
+            p1, t1 = actor.world_smpl(times[i:i + 1], pelvis)
+            assert np.array_equal(p1[0], pose[i]) and np.array_equal(t1[0], trans[i])
+        p2, t2 = actor.world_smpl(times[[3, 20]], pelvis)
+        assert np.array_equal(p2, pose[[3, 20]]) and np.array_equal(t2, trans[[3, 20]])

@@ -482,12 +482,7 @@ class Capture:
         with ThreadPoolExecutor(max_workers=1) as pool:
             plans = {s: self._plan_sector(s, sweep, bodies, states, selector, roi_only, roi_actors)
                      for s in sweep.order if s < n_sec}
-            tic = time.perf_counter()
-            smpl = self._slice_smpl(sweep, plans)
-            self._tick("posing", tic)
-            for s, plan in plans.items():
-                if plan is not None:
-                    self._pose_sector(s, plan, sweep, bodies, smpl, out, pool)
+            self._pose_sweep(plans, sweep, bodies, out, pool)
             for s in sweep.order:
                 if s == n_sec:
                     tic = time.perf_counter()
@@ -551,20 +546,34 @@ class Capture:
             out.update(((k, t), (pose[i], trans[i])) for i, t in enumerate(ts))
         return out
 
-    def _skin_groups(self, s: int, t_s: float, groups, bodies: "_Bodies", smpl: dict) -> dict:
-        """(group, actor) -> vertices (V, 3) world of every person a sector's casts need, in
-        one skinning batch; at the sector's own time the sector's poses are reused, at a
-        slice's the sweep's ``smpl`` (Capture._slice_smpl)."""
-        pairs = [(gi, k) for gi, g in enumerate(groups) for k in g[2]]
-        if not pairs:
-            return {}
-        ks = [k for _, k in pairs]
-        pose_b, trans_b = [], []
-        for gi, k in pairs:
-            at_s = groups[gi][1] == t_s
-            pose_b.append(bodies.pose_w[k, s] if at_s else smpl[k, groups[gi][1]][0])
-            trans_b.append(bodies.trans_w[k, s] if at_s else smpl[k, groups[gi][1]][1])
-        return dict(zip(pairs, self._skin(ks, np.stack(pose_b), np.stack(trans_b))))
+    def _pose_sweep(self, plans: dict, sweep: "_Sweep", bodies: "_Bodies", out: "_SweepHits", pool) -> None:
+        """Every person the sweep's casts need: their vertices in one skinning batch (each
+        body's rows are its own arithmetic) into each plan's ``verts``, then their meshes
+        handed to ``pool`` to build, in sector order, into its ``meshes``. At a sector's own
+        time the sector's poses are reused, at a slice's the sweep's ``_slice_smpl``."""
+        tic = time.perf_counter()
+        smpl = self._slice_smpl(sweep, plans)
+        keys, ks, pose_b, trans_b = [], [], [], []
+        for s, plan in plans.items():
+            if plan is None:
+                continue
+            for gi, (_, t_g, needed) in enumerate(plan.groups):
+                for k in needed:
+                    at_s = t_g == sweep.times[s]
+                    keys.append((s, gi, k))
+                    ks.append(k)
+                    pose_b.append(bodies.pose_w[k, s] if at_s else smpl[k, t_g][0])
+                    trans_b.append(bodies.trans_w[k, s] if at_s else smpl[k, t_g][1])
+        if not keys:
+            self._tick("posing", tic)
+            return
+        verts = self._skin(ks, np.stack(pose_b), np.stack(trans_b))
+        tic = self._tick("posing", tic)
+        for (s, gi, k), v in zip(keys, verts):
+            plan = plans[s]
+            plan.verts[gi, k] = v
+            plan.meshes[gi, k] = self._person_built(out.built, k, plan.groups[gi][1], v, pool)
+        self._tick("building", tic)
 
     def _plan_sector(self, s: int, sweep: "_Sweep", bodies: "_Bodies", states: "_SceneStates", selector,
                      roi_only: bool, roi_actors) -> "_SectorPlan | None":
@@ -581,17 +590,6 @@ class Capture:
                                     self._slice_length(person_rays, bodies.speed, sweep.period, sweep.n_sec))
         main = int(np.argmin([abs(g[1] - t_s) if g[2] else np.inf for g in groups])) if groups else -1
         return _SectorPlan(rays, groups, main)
-
-    def _pose_sector(self, s: int, plan: "_SectorPlan", sweep: "_Sweep", bodies: "_Bodies", smpl: dict,
-                     out: "_SweepHits", pool) -> None:
-        """A sector's people: their vertices (one skinning batch) and their meshes handed to
-        ``pool`` to build, into ``plan``."""
-        tic = time.perf_counter()
-        plan.verts = self._skin_groups(s, sweep.times[s], plan.groups, bodies, smpl)
-        tic = self._tick("posing", tic)
-        plan.meshes = {key: self._person_built(out.built, key[1], plan.groups[key[0]][1], v, pool)
-                       for key, v in plan.verts.items()}
-        self._tick("building", tic)
 
     def _cast_sector(self, s: int, plan: "_SectorPlan", sweep: "_Sweep", states: "_SceneStates",
                      draws: "_SubRayDraws", visibility_actors, look, out: "_SweepHits") -> None:

@@ -229,3 +229,21 @@ def test_shaped_bodies_pose_as_forward_does(body, rng):
     sub = shaped.take([2, 0])
     v3, _ = body.forward(pose[[2, 0]], trans=trans[[2, 0]], shaped=sub)
     np.testing.assert_allclose(v3, v[[2, 0]], atol=1e-6)
+
+
+def test_each_body_of_a_batch_is_its_own_arithmetic(body, rng):
+    """The capture skins a whole sweep's people in one batch where it made one a sector: a
+    body's vertices do not depend on the others in its batch, bit for bit (torch's one
+    thread, as the capture runs it)."""
+    import torch
+
+    from simlidar.threads import torch_threads
+    pose = rng.normal(0.0, 0.3, (7, NUM_JOINTS, 3)).astype(np.float32)
+    trans = rng.normal(0.0, 2.0, (7, 3)).astype(np.float32)
+    shaped = body.shape(rng.normal(0.0, 1.0, (3, 10)).astype(np.float32))
+    who = [0, 2, 1, 1, 0, 2, 2]
+    with torch_threads(1), torch.inference_mode():
+        v_all, _ = body.forward(pose, trans=trans, shaped=shaped.take(who))
+        for rows in ([0], [3], [6], [1, 4], [5, 2, 0]):
+            v, _ = body.forward(pose[rows], trans=trans[rows], shaped=shaped.take([who[i] for i in rows]))
+            assert np.array_equal(v, v_all[rows]), rows

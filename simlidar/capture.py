@@ -65,6 +65,10 @@ _VISIBILITY_MIN_PER_PART = 48
 # Angular margin (radians) when picking the rays that point at a person's box: half a column
 # of a 2048-column sensor, so a ray grazing the box edge is never left out.
 _ANGLE_MARGIN = np.radians(0.1)
+# Radians added to the azimuth half-width of the box holding a person's boxes at every sector
+# time, before it rules a sector out: its interval holds each box's in exact arithmetic, and
+# this covers the float64 rounding (~1e-15) of computing both.
+_REACH_SLACK = 1e-9
 
 
 # --------------------------------------------------------------------------------------------
@@ -510,6 +514,8 @@ class Capture:
             return np.stack([bodies.lo[k, s], bodies.hi[k, s]])
 
         def pointing_at(k):
+            if not self._may_point_at(k, sel_s, bodies, pose, margin, sweep.n_sec):
+                return rays_s[:0]  # what select gives: none of the sector's rays can
             return rays_s[sel_s.select(o_s, box_of(k), margin=margin, rotation=r_s)]
 
         if not roi_only:
@@ -528,6 +534,30 @@ class Capture:
             person_rays[k] = (pointing_at(k) if any(_overlap(b, a_k) for b in roi_boxes)
                               else np.zeros(0, np.int64))  # nowhere near the region of interest
         return rays, [np.intersect1d(person_rays[k], rays, assume_unique=True) for k in range(n_act)]
+
+    @staticmethod
+    def _may_point_at(k: int, sel_s: RoiSelector, bodies: "_Bodies", pose, margin: float, n_sec: int) -> bool:
+        """Whether any ray of a sector's selector may point at actor k's box at its time: False
+        only when none lies in the azimuths of the box holding k's boxes at every sector time
+        (that box's angular interval holds each one's; padded for rounding), so that
+        ``select`` would pick none. The interval is made once a sweep per actor and pose."""
+        key = (k, pose[0].tobytes(), pose[1].tobytes())
+        span = bodies.reach.get(key)
+        if span is None:
+            r, o = pose
+            lo, hi = bodies.lo[k, :n_sec].min(axis=0), bodies.hi[k, :n_sec].max(axis=0)
+            corners = np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(3, -1).T
+            local = (corners - o) @ r  # as select takes a box into the selector's frame
+            c, half, _, _ = angular_box(np.zeros(3), np.stack([local.min(0), local.max(0)]), margin)
+            span = bodies.reach[key] = (c, half + _REACH_SLACK)
+        c, half = span
+        if half >= np.pi:
+            return True
+        a, b = c - half, c + half
+        spans = ([(-np.pi, b), (a + 2 * np.pi, np.pi)] if a < -np.pi else
+                 [(a, np.pi), (-np.pi, b - 2 * np.pi)] if b > np.pi else [(a, b)])
+        az = sel_s.az_sorted
+        return any(np.searchsorted(az, e, "right") > np.searchsorted(az, s0, "left") for s0, e in spans)
 
     def _slice_smpl(self, sweep: "_Sweep", plans: dict) -> dict:
         """(actor, scene time) -> world SMPL pose (24, 3) and trans (3,) of every person a
@@ -1037,6 +1067,7 @@ class _Bodies:
     lo: np.ndarray  # (P, S + 1, 3) the joints' box grown to hold the mesh
     hi: np.ndarray
     verts_stamp: dict  # actor -> (V, 3) world vertices at the stamp
+    reach: dict = field(default_factory=dict)  # (actor, pose) -> azimuth interval of all its boxes
 
 
 @dataclass

@@ -382,3 +382,36 @@ def test_world_smpl_rows_are_their_own_arithmetic():
             assert np.array_equal(p1[0], pose[i]) and np.array_equal(t1[0], trans[i])
         p2, t2 = actor.world_smpl(times[[3, 20]], pelvis)
         assert np.array_equal(p2, pose[[3, 20]]) and np.array_equal(t2, trans[[3, 20]])
+
+
+def test_a_sector_ruled_out_for_a_person_holds_none_of_its_rays():
+    """Capture._may_point_at skips a person's ray selection in a sector when the box of its
+    boxes at every sector time lies in azimuths the sector has no ray in: then select finds
+    none for any of those boxes (boxes all around the sensor, across the -pi seam too)."""
+    from types import SimpleNamespace
+
+    from simlidar.capture import _Bodies
+    from simlidar.raycast import RoiSelector
+    from simlidar.rotations import rot_z
+    d = get_sensor("ouster-os1-64", "512x10").pattern(0).directions.astype(np.float64)
+    az = np.arctan2(d[:, 1], d[:, 0])
+    rng = np.random.default_rng(3)
+    ruled_out = 0
+    for trial in range(60):
+        lo_az = rng.uniform(-np.pi, np.pi)
+        inside = np.flatnonzero(np.abs((az - lo_az + np.pi) % (2 * np.pi) - np.pi) < 0.35)
+        sel = RoiSelector(d[inside])
+        pose = (rot_z(rng.uniform(-np.pi, np.pi)), rng.normal(0, 1, 3))
+        centre = pose[1] + rng.normal(0, 8, 3) * [1, 1, 0.1]
+        walk = np.linspace(0, 1, 4)[:, None] * rng.normal(0, 0.6, 3)  # 4 sector times
+        lo = centre + walk - [0.4, 0.4, 0.9]
+        hi = centre + walk + [0.4, 0.4, 0.9]
+        bodies = SimpleNamespace(lo=lo[None], hi=hi[None], reach={})
+        margin = np.radians(0.3)
+        may = Capture._may_point_at(0, sel, bodies, pose, margin, 4)
+        picked = [sel.select(pose[1], np.stack([lo[s], hi[s]]), margin=margin, rotation=pose[0]) for s in range(4)]
+        if not may:
+            ruled_out += 1
+            assert all(len(p) == 0 for p in picked), trial
+    assert 10 < ruled_out < 55
+    assert _Bodies.__dataclass_fields__["reach"]

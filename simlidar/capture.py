@@ -406,7 +406,8 @@ class Capture:
 
     def _pose_people(self, sweep: "_Sweep", stamp_actors) -> "_Bodies":
         """Step 2: everyone at each sector's time and at the stamp, from joints alone (one
-        batch); meshes only at the stamp, for ``stamp_actors`` (truth and visibility)."""
+        batch); meshes only at the stamp, for ``stamp_actors`` (truth and visibility), skinned
+        with the sweep's people (Capture._pose_sweep)."""
         tic = time.perf_counter()
         n_act, n_sec = len(self.actors), sweep.n_sec
         pose_w, trans_w = self.people_smpl(np.append(sweep.times, sweep.stamp))  # (P, S + 1, 24, 3), (P, S + 1, 3)
@@ -419,12 +420,10 @@ class Capture:
         # it sets how finely the rays that reach the person are sliced in time.
         speed = (np.linalg.norm(np.diff(joints[:, :n_sec], axis=1), axis=-1).max(axis=(1, 2))
                  / (sweep.period / n_sec) if n_sec > 1 else np.zeros(n_act))
-        verts = dict(zip(stamp_actors, self._skin(stamp_actors, pose_w[stamp_actors, n_sec],
-                                                  trans_w[stamp_actors, n_sec])))
         self._tick("posing", tic)
         return _Bodies(pose_w=pose_w, trans_w=trans_w, joints=joints, speed=speed,
                        lo=joints.min(axis=2) - _JOINT_BOX_MARGIN, hi=joints.max(axis=2) + _JOINT_BOX_MARGIN,
-                       verts_stamp=verts)
+                       verts_stamp={}, stamp_actors=list(stamp_actors))
 
     def _step_scene(self, sweep: "_Sweep", sensor_pose, roi_only: bool = False) -> "_SceneStates":
         """Step 3: the scene at every sector time and the stamp, stepped once in time order
@@ -583,7 +582,11 @@ class Capture:
         time the sector's poses are reused, at a slice's the sweep's ``_slice_smpl``."""
         tic = time.perf_counter()
         smpl = self._slice_smpl(sweep, plans)
-        keys, ks, pose_b, trans_b = [], [], [], []
+        # The stamp's bodies (truth, visibility) first, in the same batch.
+        keys = [(None, None, k) for k in bodies.stamp_actors]
+        ks = list(bodies.stamp_actors)
+        pose_b = [bodies.pose_w[k, sweep.n_sec] for k in ks]
+        trans_b = [bodies.trans_w[k, sweep.n_sec] for k in ks]
         for s, plan in plans.items():
             if plan is None:
                 continue
@@ -600,6 +603,9 @@ class Capture:
         verts = self._skin(ks, np.stack(pose_b), np.stack(trans_b))
         tic = self._tick("posing", tic)
         for (s, gi, k), v in zip(keys, verts):
+            if s is None:
+                bodies.verts_stamp[k] = v
+                continue
             plan = plans[s]
             plan.verts[gi, k] = v
             plan.meshes[gi, k] = self._person_built(out.built, k, plan.groups[gi][1], v, pool)
@@ -906,8 +912,13 @@ class Capture:
         if slice_s <= 0 or not any(len(r) for r in person_rays):
             return [(rays, t_s, [k for k in range(n_act) if len(person_rays[k])])]
         near = np.unique(np.concatenate([r for r in person_rays if len(r)]))
-        near = near[np.isin(near, rays, assume_unique=True)]
-        groups = []
+        # rays is ascending and distinct: the near rays' places in it (those in it), so that
+        # the rays left over are a mask, not a set difference of the sector's rays.
+        pos = np.searchsorted(rays, near)
+        on = pos < len(rays)
+        on[on] = rays[pos[on]] == near[on]
+        near, pos = near[on], pos[on]
+        groups, places = [], []
         # A ray a hair below a slice's edge (float32 rounding) counts as on it, as in sector_of.
         slot = np.floor(time_offset[near].astype(np.float64) / slice_s + _BOUNDARY_SLACK).astype(np.int64)
         for q in np.unique(slot):
@@ -915,13 +926,16 @@ class Capture:
             needed = [k for k in range(n_act)
                       if len(person_rays[k]) and np.isin(rays_g, person_rays[k], assume_unique=True).any()]
             groups.append((rays_g, t0 + (q + 0.5) * slice_s, needed))
-        far = np.setdiff1d(rays, near, assume_unique=True)
+            places.append(pos[slot == q])
+        far_mask = np.ones(len(rays), bool)
+        far_mask[pos] = False
+        far = rays[far_mask]
         if len(far) and groups:
             # The rays that point at nobody ride along with the slice nearest the sector's
             # time: its people lie outside their boxes, so no result changes, one cast less.
             j = int(np.argmin([abs(g[1] - t_s) for g in groups]))
-            merged = np.sort(np.concatenate([groups[j][0], far]))
-            groups[j] = (merged, groups[j][1], groups[j][2])
+            far_mask[places[j]] = True  # the group's rays and the far ones, ascending
+            groups[j] = (rays[far_mask], groups[j][1], groups[j][2])
         elif len(far):
             groups.append((far, t_s, []))
         return groups
@@ -1066,7 +1080,8 @@ class _Bodies:
     speed: np.ndarray  # (P,) m/s, the fastest joint
     lo: np.ndarray  # (P, S + 1, 3) the joints' box grown to hold the mesh
     hi: np.ndarray
-    verts_stamp: dict  # actor -> (V, 3) world vertices at the stamp
+    verts_stamp: dict  # actor -> (V, 3) world vertices at the stamp (made by _pose_sweep)
+    stamp_actors: list = field(default_factory=list)  # the actors verts_stamp holds
     reach: dict = field(default_factory=dict)  # (actor, pose) -> azimuth interval of all its boxes
 
 

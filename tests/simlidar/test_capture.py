@@ -415,3 +415,45 @@ def test_a_sector_ruled_out_for_a_person_holds_none_of_its_rays():
             assert all(len(p) == 0 for p in picked), trial
     assert 10 < ruled_out < 55
     assert _Bodies.__dataclass_fields__["reach"]
+
+
+def _slice_groups_twin(rays, person_rays, time_offset, t0, t_s, slice_s):
+    """Capture._slice_groups with set operations (its form before the masks)."""
+    n_act = len(person_rays)
+    if slice_s <= 0 or not any(len(r) for r in person_rays):
+        return [(rays, t_s, [k for k in range(n_act) if len(person_rays[k])])]
+    near = np.unique(np.concatenate([r for r in person_rays if len(r)]))
+    near = near[np.isin(near, rays, assume_unique=True)]
+    groups = []
+    slot = np.floor(time_offset[near].astype(np.float64) / slice_s + 1e-5).astype(np.int64)
+    for q in np.unique(slot):
+        rays_g = near[slot == q]
+        needed = [k for k in range(n_act)
+                  if len(person_rays[k]) and np.isin(rays_g, person_rays[k], assume_unique=True).any()]
+        groups.append((rays_g, t0 + (q + 0.5) * slice_s, needed))
+    far = np.setdiff1d(rays, near, assume_unique=True)
+    if len(far) and groups:
+        j = int(np.argmin([abs(g[1] - t_s) for g in groups]))
+        groups[j] = (np.sort(np.concatenate([groups[j][0], far])), groups[j][1], groups[j][2])
+    elif len(far):
+        groups.append((far, t_s, []))
+    return groups
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_slice_groups_equal_their_set_operation_twin(seed):
+    rng = np.random.default_rng(seed)
+    offsets = np.sort(rng.uniform(0, 0.1, 4000)).astype(np.float32)
+    rays = np.sort(rng.choice(4000, 1500, replace=False)).astype(np.int64)
+    person_rays = [np.sort(rng.choice(rays, rng.integers(0, 200), replace=False)) for _ in range(4)]
+    person_rays[1] = np.unique(np.concatenate([person_rays[1], rng.choice(4000, 30)]))  # some outside rays
+    if seed == 5:
+        person_rays = [np.zeros(0, np.int64)] * 4
+    if seed == 4:
+        rays = np.unique(np.concatenate(person_rays))  # no far rays
+    for slice_s in (0.0, 0.004, 0.011):
+        got = Capture._slice_groups(rays, person_rays, offsets, 3.0, 3.05, slice_s)
+        want = _slice_groups_twin(rays, person_rays, offsets, 3.0, 3.05, slice_s)
+        assert len(got) == len(want)
+        for (r1, t1, n1), (r2, t2, n2) in zip(got, want):
+            assert r1.dtype == r2.dtype and np.array_equal(r1, r2) and t1 == t2 and n1 == n2

@@ -790,7 +790,7 @@ class Capture:
             if track is None:
                 out.append(m)
             else:
-                out.append(MovingMesh(m, *track.at(times), slot))
+                out.append(MovingMesh(m, *track.at(times), slot, checked=True))
         return out
 
     def _firing_times(self, rays, sweep: "_Sweep") -> tuple[np.ndarray, np.ndarray]:

@@ -25,11 +25,13 @@ class MovingMesh(EmbreeMesh):
     rotations : (T, 3, 3) float, local -> world rotation of each pose
     translations : (T, 3) float, metres, local origin in the world of each pose
     slot : (R,) int, the pose of each ray of the cast this mesh is given to, in its ray order
+    checked : slot is known to index the poses (an inverse of np.unique of the poses' times):
+        its range is not checked again (a sector's 70k sub-rays)
     """
 
     per_ray = True
 
-    def __init__(self, built: EmbreeMesh, rotations, translations, slot):
+    def __init__(self, built: EmbreeMesh, rotations, translations, slot, checked: bool = False):
         super().__init__(built.mesh, _built=built._built)
         self.rotations = np.asarray(rotations, np.float64).reshape(-1, 3, 3)
         self.translations = np.asarray(translations, np.float64).reshape(-1, 3)
@@ -37,7 +39,7 @@ class MovingMesh(EmbreeMesh):
         if len(self.rotations) != len(self.translations) or len(self.rotations) == 0:
             raise ValueError(f"rotations {self.rotations.shape} and translations "
                              f"{self.translations.shape}: expected T >= 1 poses of each")
-        if self.slot.size and (self.slot.min() < 0 or self.slot.max() >= len(self.rotations)):
+        if not checked and self.slot.size and (self.slot.min() < 0 or self.slot.max() >= len(self.rotations)):
             raise ValueError(f"slot must index the {len(self.rotations)} poses")
         self.identity = False
         self.rotation, self.translation = self.rotations[0], self.translations[0]

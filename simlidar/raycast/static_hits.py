@@ -115,7 +115,9 @@ class StaticHitCache:
         won = np.flatnonzero((src > 0) & plain)
         if len(won):
             override = None
-            if any(t.mesh.primitives for t in dynamic):
+            # Only a ray won by a dynamic mesh with primitives has a proxy hit to refine.
+            with_primitives = [k for k, t in zip(sources[1:], dynamic) if t.mesh.primitives]
+            if with_primitives and np.isin(src[won], with_primitives).any():
                 best, src, prim, override = rc._exact_primitives(o, d32, best, src, prim, targets, sources,
                                                                  self.max_range, threads, d_in, first=won)
             sub = rc._gather(o, np.ascontiguousarray(d32[won]), best[won], src[won], prim[won], targets, sources,

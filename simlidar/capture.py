@@ -30,6 +30,7 @@ Frames: world is z up (MuJoCo's); the sensor frame is the mount site's (x forwar
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -114,8 +115,7 @@ class PerRayDraws:
         self.rng, self.total, self.index = rng, int(total), np.asarray(index)
         self.shared = [] if shared is None else shared
         self.calls = 0
-        # Every ray in order (a full sweep's effects): the draws are handed over as drawn.
-        self.every = len(self.index) == self.total and np.array_equal(self.index, np.arange(self.total))
+        self._every = None  # every ray in order (a full sweep's effects): known at the first draw
 
     def _draw(self, method: str, size):
         size = (size,) if np.isscalar(size) else tuple(size)
@@ -125,7 +125,9 @@ class PerRayDraws:
             self.shared.append(getattr(self.rng, method)((self.total,) + size[1:]))
         full = self.shared[self.calls]
         self.calls += 1
-        return full.copy() if self.every else full[self.index]
+        if self._every is None:
+            self._every = len(self.index) == self.total and np.array_equal(self.index, np.arange(self.total))
+        return full.copy() if self._every else full[self.index]  # as drawn: no gather
 
     def random(self, size):
         return self._draw("random", size)
@@ -479,12 +481,16 @@ class Capture:
         # actor -> the sector whose time its visibility is measured at
         look = self._look_sectors(visibility_actors, bodies.lo[:, n_sec], bodies.hi[:, n_sec], r_0, o_0,
                                   selector, sweep.sector)
-        # Every sector's rays, slices and people first (each sector's skinning batch as ever),
-        # so that the people's BVHs build in a second thread while the sectors cast: a build
-        # releases the GIL (ctypes) and the casts' Python leaves the other core mostly idle.
-        with ThreadPoolExecutor(max_workers=1) as pool:
-            plans = {s: self._plan_sector(s, sweep, bodies, states, selector, roi_only, roi_actors)
-                     for s in sweep.order if s < n_sec}
+        # Every sector's rays, slices and people first, so that the people's BVHs build in a
+        # second thread while the sectors cast: a build releases the GIL (ctypes) and the
+        # casts' Python leaves the other core mostly idle. Only when a cast that needs people
+        # has another to overlap with: one (a frozen sweep) waits for its builds at once, and
+        # the thread's handover then cost 2 ms a frame (clean preset, 42.4 -> 46.1 ms).
+        plans = {s: self._plan_sector(s, sweep, bodies, states, selector, roi_only, roi_actors)
+                 for s in sweep.order if s < n_sec}
+        casts = [g for p in plans.values() if p is not None for g in p.groups]
+        overlap = len(casts) > 1 and any(g[2] for g in casts)
+        with ThreadPoolExecutor(max_workers=1) if overlap else contextlib.nullcontext() as pool:
             self._pose_sweep(plans, sweep, bodies, out, pool)
             for s in sweep.order:
                 if s == n_sec:
@@ -513,7 +519,8 @@ class Capture:
             return np.stack([bodies.lo[k, s], bodies.hi[k, s]])
 
         def pointing_at(k):
-            if not self._may_point_at(k, sel_s, bodies, pose, margin, sweep.n_sec):
+            # (One sector holds every azimuth: nothing to rule out there.)
+            if sweep.n_sec > 1 and not self._may_point_at(k, sel_s, bodies, pose, margin, sweep.n_sec):
                 return rays_s[:0]  # what select gives: none of the sector's rays can
             return rays_s[sel_s.select(o_s, box_of(k), margin=margin, rotation=r_s)]
 

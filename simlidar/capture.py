@@ -13,9 +13,9 @@ sector is a frozen frame at mid-sweep). ``Capture._capture`` runs five named ste
    meshes at the stamp for the truth;
 3. ``_step_scene``: the MuJoCo scene at every sector time, in time order: the sensor's and
    the movers' poses, and their tracks through the sweep;
-4. ``_cast_sweep``: per sector, the rays that point at each person (``RoiSelector``), time
-   slices of them with the people posed at each slice's time (one skinning batch), one cast
-   per slice against the static scene, the movers and the people (the nearest hit wins;
+4. ``_cast_sweep``: per sector, the rays that point at each person (``RoiSelector``) and time
+   slices of them; the people posed at each slice's time (one skinning batch a sweep, their
+   BVHs built in a second thread while the sectors cast), one cast per slice against the static scene, the movers and the people (the nearest hit wins;
    from a still sensor the static hits are reused across sweeps,
    simlidar.raycast.static_hits, and so are the combined returns of the beams no mover or
    person can reach); each actor's visible share;
@@ -466,9 +466,9 @@ class Capture:
         """Step 4: every sector's rays cast against the scene, its movers and the people.
 
         Per sector: the rays that point at each person (their box seen from the sensor,
-        widened by the beam's half-divergence), time slices of those rays with the people
-        posed at each slice's time (one skinning batch), then one cast per slice. Each
-        actor's visible share is measured at the sector holding most of its rays.
+        widened by the beam's half-divergence) and time slices of those rays; then the people
+        posed at every slice's time of the sweep (one skinning batch), and one cast per slice.
+        Each actor's visible share is measured at the sector holding most of its rays.
         """
         n_sec = sweep.n_sec
         # Random draws are made for every ray of the sweep and taken at the rays cast, so a ray's
@@ -1149,7 +1149,7 @@ class _SweepHits:
     pieces: list = field(default_factory=list)  # _Piece per cast, in casting order
     cached: list = field(default_factory=list)  # rays (K,) whose beams are kept (a still sensor's)
     seen: dict = field(default_factory=dict)  # actor -> (visible share, (24,) per part)
-    built: dict = field(default_factory=dict)  # (actor, scene time) -> (vertices, EmbreeMesh)
+    built: dict = field(default_factory=dict)  # (actor, scene time) -> (vertices, Future of EmbreeMesh)
     rays_cast: int = 0
 
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from simlidar import primitives as _primitives
 from simlidar.labels import NO_HIT, NO_PART, Semantic
-from simlidar.raycast.mesh import DEFAULT_MATERIAL, EmbreeMesh, Mesh
+from simlidar.raycast.mesh import DEFAULT_MATERIAL, EmbreeMesh, Mesh, rows_matmul
 
 # Below this many rays a thread's start-up costs more than its share of the work.
 _MIN_RAYS_PER_THREAD = 2048
@@ -181,10 +181,14 @@ def _check_rays(origins, directions):
     if o.shape != (3,) and o.shape != d.shape:
         raise ValueError(f"origins must be (3,) or (R, 3) with R = {len(d)}, got {o.shape}")
     n2 = np.einsum("ij,ij->i", d, d)
-    if not (np.all(n2 > 0) and np.all(np.isfinite(n2)) and np.all(np.isfinite(o))):
+    # Squared norms within the tolerance of 1 are finite and non-zero: for unit rays (every
+    # sweep) one pass over them answers all three checks.
+    err = float(np.abs(n2 - 1.0).max()) if len(d) else 0.0
+    unit = err <= _UNIT_TOLERANCE
+    if not (unit or (np.all(n2 > 0) and np.all(np.isfinite(n2)))) or not np.all(np.isfinite(o)):
         raise ValueError("directions must be finite and non-zero, origins finite")
     # A unit direction makes Embree's t a distance in metres.
-    if len(d) and np.abs(n2 - 1.0).max() > _UNIT_TOLERANCE:
+    if not unit:
         d = d / np.sqrt(n2)[:, None]
     return o, np.ascontiguousarray(d, dtype=np.float32), d
 
@@ -266,12 +270,15 @@ def _nearest(o, d32, best, targets, sources, threads, ray_ids=None, src=None, pr
             keep = np.flatnonzero(_slab_enter(lo_o, lo_d, target.lo, target.hi) < best[sel])
             sel, lo_o, lo_d = sel[keep], lo_o if single else lo_o[keep], lo_d[keep]
         else:
-            # Only rays entering the mesh's box before the nearest hit so far can change.
-            lo_o, lo_d = target.to_local(o, d32)
-            enter = _slab_enter(lo_o, lo_d, target.lo, target.hi)
-            sel = np.flatnonzero(enter < best)
-            lo_o = lo_o if lo_o.ndim == 1 else lo_o[sel]
-            lo_d = lo_d[sel]
+            # A rigid mesh (the car): only rays entering its box before the nearest hit so far
+            # can change. Those near its world box's sphere first (a superset, as for a person:
+            # the world box holds the mesh's box), then the slab test in its frame; the local
+            # rays are the rows of a transform of all rays (rows_matmul).
+            wb = target.world_bounds()
+            sel = _near_box(o, d32, wb[0], wb[1], best)
+            lo_o, lo_d = target.to_local(o if single else o[sel], d32[sel])
+            keep = np.flatnonzero(_slab_enter(lo_o, lo_d, target.lo, target.hi) < best[sel])
+            sel, lo_o, lo_d = sel[keep], lo_o if lo_o.ndim == 1 else lo_o[keep], lo_d[keep]
         if len(sel) == 0:
             continue
         tfar, p = _run(target.scene, np.ascontiguousarray(lo_o, np.float32),
@@ -355,7 +362,7 @@ def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, thre
                 world_n = np.einsum("gij,gj->gi", rot_q[hit], nrm[hit])
                 over_rays.append(r[hit])
                 over_normals.append(world_n if t.identity else t.normals_to_world(world_n, r[hit])
-                                    if t.per_ray else world_n @ t.rotation.T)
+                                    if t.per_ray else rows_matmul(world_n, t.rotation.T))
                 recast.append(r[~hit])
         recast = np.concatenate(recast) if recast else np.zeros(0, np.intp)
         if len(recast) == 0:
@@ -380,62 +387,89 @@ def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, thre
     return best, src, prim, override
 
 
-# The labels of "nothing hit", in _gather's packed order.
-_LABEL_KEYS = ("instance", "semantic", "part", "geom", "material")
-_NO_HIT_ROW = (NO_HIT, int(Semantic.UNLABELLED), NO_PART, -1, -1)
+# The labels of "nothing hit": field, dtype, value.
+_LABELS = (("instance", np.int32, NO_HIT), ("semantic", np.int16, int(Semantic.UNLABELLED)),
+           ("part", np.int16, NO_PART), ("geom", np.int32, -1), ("material", np.int16, -1))
 
 
-def _label_table(t: EmbreeMesh) -> tuple[np.ndarray, np.ndarray]:
-    """(F + 1, 5) int32 labels (_LABEL_KEYS) and (F + 1, 3) float32 local normals of every
-    triangle of a mesh built once (the static scene), a no-hit row last; made once."""
+def _label_tables(t: EmbreeMesh, remap: tuple[int, ...]) -> dict[str, np.ndarray]:
+    """Per-triangle tables of a mesh built once (the static scene), a no-hit row last: each
+    label of _LABELS (F + 1,) in its Hits dtype, the material already taken into the cast's
+    names by ``remap``, and "normal" (F + 1, 3) float32 local normals; made once per remap.
+
+    One table a field: a gather writes each Hits array straight from its own table, where a
+    packed (F + 1, 5) table cost a second pass to split and narrow its columns.
+    """
+    key = ("tables", remap)
     cache = t._normal_cache
-    if "table" not in cache:
+    if key not in cache:
         m = t.mesh
         f = len(m.faces)
-        labels = np.empty((f + 1, len(_LABEL_KEYS)), np.int32)
-        for j, key in enumerate(_LABEL_KEYS):
-            labels[:f, j] = getattr(m, key)
-        labels[f] = _NO_HIT_ROW
+        tables = {}
+        for name, dtype, none in _LABELS:
+            col = np.empty(f + 1, dtype)
+            col[:f] = np.array(remap, np.int16)[m.material] if name == "material" else getattr(m, name)
+            col[f] = none
+            tables[name] = col
         normals = np.empty((f + 1, 3), np.float32)
         normals[:f] = t.normals
         normals[f] = np.nan
-        cache["table"] = (labels, normals)
-    return cache["table"]
+        tables["normal"] = normals
+        cache[key] = tables
+    return cache[key]
+
+
+def _material_names(targets) -> list[str]:
+    """The cast's material names: every target's, in order, each once."""
+    names: list[str] = []
+    for t in targets:
+        names += [m for m in t.mesh.material_names if m not in names]
+    return names
+
+
+def _empty_hits(n: int, with_hits: bool = True) -> dict[str, np.ndarray]:
+    """Uninitialised Hits arrays for n rays, by field (with_hits False: not source and
+    triangle)."""
+    out = {name: np.empty(n, dtype) for name, dtype, _ in _LABELS}
+    out.update(range=np.empty(n, np.float32), normal=np.empty((n, 3), np.float32),
+               incidence=np.empty(n, np.float32))
+    if with_hits:
+        out.update(source=np.empty(n, np.int16), triangle=np.empty(n, np.int32))
+    return out
 
 
 def _gather(origins, d32, best, src, prim, targets, sources, threads=1, override=None,
-            ray_ids=None) -> Hits:
+            ray_ids=None, out=None) -> Hits:
     """Labels, points, facing normals and incidence of the nearest hits.
 
     override : None or (rays (K,), normals (K, 3) world) taking the place of those rays'
         triangle normals (exact primitives)
     ray_ids : (R,) int or None, which rays of the outer cast these are (a MovingMesh's poses)
+    out : dict or None, the Hits arrays to write (field -> (R,) or (R, 3) array, as
+        _empty_hits makes them; a thread's slice of the cast's arrays); None: new ones
 
-    The static scene, which wins most rays of a sweep, labels every ray in one gather from
-    its packed table (the no-hit row where it did not win: 131k rays' labels cost 15 ms of
+    The static scene, which wins most rays of a sweep, labels every ray in one gather a field
+    from its tables (the no-hit row where it did not win: 131k rays' labels cost 15 ms of
     scattered writes before). Other sources' labels are written for the rays they won only.
     """
     n = len(best)
-    names: list[str] = []
-    for t in targets:
-        names += [m for m in t.mesh.material_names if m not in names]
+    given = out is not None
+    out = out if given else _empty_hits(n, with_hits=False)
+    names = _material_names(targets)
+    normal = out["normal"]
     bulk = next((j for j, (k, t) in enumerate(zip(sources, targets))
                  if k == 0 and t.identity and t.scene is not None), None)
     if bulk is not None:
         t = targets[bulk]
-        table, table_normals = _label_table(t)
+        tables = _label_tables(t, tuple(names.index(x) for x in t.mesh.material_names))
         row = np.where(src == 0, prim, len(t.mesh.faces))
-        packed = table.take(row, axis=0)
-        normal = table_normals.take(row, axis=0)
-        remap = np.array([names.index(x) for x in t.mesh.material_names] + [-1], np.int16)
-        labels = {"instance": np.ascontiguousarray(packed[:, 0]), "semantic": packed[:, 1].astype(np.int16),
-                  "part": packed[:, 2].astype(np.int16), "geom": np.ascontiguousarray(packed[:, 3]),
-                  "material": remap.take(packed[:, 4])}
+        for name, _, _ in _LABELS:
+            tables[name].take(row, out=out[name])
+        tables["normal"].take(row, axis=0, out=normal)
     else:
-        normal = np.full((n, 3), np.nan, np.float32)
-        labels = {"instance": np.full(n, NO_HIT, np.int32), "semantic": np.full(n, int(Semantic.UNLABELLED), np.int16),
-                  "part": np.full(n, NO_PART, np.int16), "geom": np.full(n, -1, np.int32),
-                  "material": np.full(n, -1, np.int16)}
+        normal[:] = np.nan
+        for name, _, none in _LABELS:
+            out[name][:] = none
     for j, (k, t) in enumerate(zip(sources, targets)):
         if j == bulk:
             continue
@@ -447,19 +481,32 @@ def _gather(origins, d32, best, src, prim, targets, sources, threads=1, override
         nrm = t.normals_of(tri)
         normal[rays] = (nrm if t.identity
                         else t.normals_to_world(nrm, rays if ray_ids is None else ray_ids[rays]) if t.per_ray
-                        else nrm @ t.rotation.T.astype(np.float32))
+                        else rows_matmul(nrm, t.rotation.T.astype(np.float32)))
         for key in ("instance", "semantic", "part", "geom"):
-            labels[key][rays] = getattr(m, key)[tri]
+            out[key][rays] = getattr(m, key)[tri]
         remap = np.array([names.index(x) for x in m.material_names], np.int16)
-        labels["material"][rays] = remap[m.material[tri]]
+        out["material"][rays] = remap[m.material[tri]]
     if override is not None:
         normal[override[0]] = override[1]
     hit = src >= 0
-    rng = np.where(hit, best, np.float32(np.inf)).astype(np.float32)
-    cos = np.einsum("ij,ij->i", normal, d32)
+    rng = out["range"]
+    rng[:] = np.inf
+    np.copyto(rng, best, where=hit)
+    # The dot product component by component: the same float32 sums as einsum's (a test
+    # holds them equal), in a third of its time.
+    cos = normal[:, 0] * d32[:, 0]
+    cos += normal[:, 1] * d32[:, 1]
+    cos += normal[:, 2] * d32[:, 2]
     # Face the ray: Embree hits both sides, the label of a surface does not depend on it.
-    np.negative(normal, out=normal, where=(cos > 0)[:, None])
-    incidence = np.arccos(np.minimum(np.abs(cos), np.float32(1.0))).astype(np.float32)
-    return Hits(rng, normal, incidence, labels["instance"], labels["semantic"], labels["part"],
-                labels["geom"], labels["material"], tuple(names or [DEFAULT_MATERIAL]), src, prim,
-                origins=origins, directions=d32)
+    flip = np.flatnonzero(cos > 0)
+    normal[flip] = -normal[flip]
+    np.abs(cos, out=cos)
+    np.minimum(cos, np.float32(1.0), out=cos)
+    np.arccos(cos, out=out["incidence"])
+    if given:
+        out["source"][:], out["triangle"][:] = src, prim
+    else:
+        out["source"], out["triangle"] = src, prim
+    return Hits(rng, normal, out["incidence"], out["instance"], out["semantic"], out["part"],
+                out["geom"], out["material"], tuple(names or [DEFAULT_MATERIAL]), out["source"],
+                out["triangle"], origins=origins, directions=d32)

@@ -199,6 +199,20 @@ def column_bounds(points) -> np.ndarray:
                      [p[:, c].max() for c in range(p.shape[1])]], dtype=p.dtype)
 
 
+def rows_matmul(a: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """``a @ m`` for rows a (K, C) (or one vector (C,)), with each row's result independent of
+    the rows that come with it.
+
+    numpy hands a single row to BLAS's gemv, which rounds differently from the gemm that takes
+    two rows or more (a last bit, for some rows). cast() splits its rays over threads, and a
+    ray's hit must not depend on which rays share its thread, so a single row goes with a copy
+    of itself.
+    """
+    if a.ndim == 2 and len(a) == 1:
+        return (np.concatenate([a, a]) @ m)[:1]
+    return a @ m
+
+
 def _unit_normals(vertices, faces) -> np.ndarray:
     """(F, 3) float32 unit normals of triangles (zero-area ones get a zero vector)."""
     tri = vertices[faces]
@@ -280,6 +294,6 @@ class EmbreeMesh:
         """
         if self.identity:
             return origins, directions
-        return ((origins - self.translation) @ self.rotation,
-                (directions @ self.rotation.astype(directions.dtype)))
+        return (rows_matmul(origins - self.translation, self.rotation),
+                rows_matmul(directions, self.rotation.astype(directions.dtype)))
 

@@ -8,6 +8,7 @@ found so far. Proxies of exact curved primitives are replaced by the primitives'
 from __future__ import annotations
 
 import os
+import threading
 import weakref
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -94,11 +95,14 @@ class Hits:
 
 
 _POOLS: dict[int, ThreadPoolExecutor] = {}
+# A cast() from one of the pools' threads runs in that thread: waiting on its own pool could
+# deadlock it.
+_POOL_PREFIX = "simlidar-ray"
 
 
 def _pool(threads: int) -> ThreadPoolExecutor:
     if threads not in _POOLS:
-        _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="simlidar-ray")
+        _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix=_POOL_PREFIX)
     return _POOLS[threads]
 
 
@@ -180,7 +184,14 @@ def _check_rays(origins, directions):
     o = np.asarray(origins, dtype=np.float64)
     if o.shape != (3,) and o.shape != d.shape:
         raise ValueError(f"origins must be (3,) or (R, 3) with R = {len(d)}, got {o.shape}")
-    n2 = np.einsum("ij,ij->i", d, d)
+    if d.dtype == np.float32:
+        # Component by component: the float32 sums einsum makes (a test holds them equal), in
+        # a third of its time. (In float64 einsum rounds otherwise, so it stays.)
+        n2 = d[:, 0] * d[:, 0]
+        n2 += d[:, 1] * d[:, 1]
+        n2 += d[:, 2] * d[:, 2]
+    else:
+        n2 = np.einsum("ij,ij->i", d, d)
     # Squared norms within the tolerance of 1 are finite and non-zero: for unit rays (every
     # sweep) one pass over them answers all three checks.
     err = float(np.abs(n2 - 1.0).max()) if len(d) else 0.0
@@ -220,13 +231,42 @@ def cast(origins, directions, max_range: float, static: EmbreeMesh | None = None
     targets = ([static] if static is not None else []) + [
         t if isinstance(t, EmbreeMesh) else EmbreeMesh(t, deforming=True) for t in dynamic]
     sources = ([0] if static is not None else []) + list(range(1, len(dynamic) + 1))
+    n = len(d32)
+    parts = max(1, min(threads, n // _MIN_RAYS_PER_THREAD))
+    if parts == 1 or threading.current_thread().name.startswith(_POOL_PREFIX):
+        return _cast_part(o, d32, d_in, max_range, targets, sources)
+    # Each thread casts and labels its own run of rays, into its slice of the arrays: the
+    # labelling splits as the casting does (numpy releases the GIL on large arrays). A ray's
+    # hit and labels depend on it alone, so the split does not show in the output.
+    out = _empty_hits(n)
+    bounds = np.linspace(0, n, parts + 1).astype(int)
+
+    def work(k):
+        part = slice(bounds[k], bounds[k + 1])
+        _cast_part(o if o.ndim == 1 else o[part], d32[part], d_in[part], max_range,
+                   [t.take(part) if t.per_ray else t for t in targets], sources,
+                   out={key: a[part] for key, a in out.items()})
+
+    # The calling thread takes the first part: one hand-over fewer.
+    rest = [_pool(threads - 1).submit(work, k) for k in range(1, parts)]
+    work(0)
+    for f in rest:
+        f.result()
+    return Hits(out["range"], out["normal"], out["incidence"], out["instance"], out["semantic"],
+                out["part"], out["geom"], out["material"],
+                tuple(_material_names(targets) or [DEFAULT_MATERIAL]), out["source"], out["triangle"],
+                origins=o, directions=d32)
+
+
+def _cast_part(o, d32, d_in, max_range, targets, sources, out=None) -> Hits:
+    """cast() of some rays in the calling thread (out: as _gather's)."""
     best = np.full(len(d32), np.float32(max_range), np.float32)
-    best, src, prim = _nearest(o, d32, best, targets, sources, threads)
+    best, src, prim = _nearest(o, d32, best, targets, sources, 1)
     override = None
     if any(t.mesh.primitives for t in targets):
         best, src, prim, override = _exact_primitives(o, d32, best, src, prim, targets, sources,
-                                                      max_range, threads, d_in)
-    return _gather(o, d32, best, src, prim, targets, sources, threads, override)
+                                                      max_range, 1, d_in)
+    return _gather(o, d32, best, src, prim, targets, sources, 1, override, out=out)
 
 
 def _nearest(o, d32, best, targets, sources, threads, ray_ids=None, src=None, prim=None):
@@ -335,10 +375,14 @@ def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, thre
             m = t.mesh
             if not m.primitives:
                 continue
-            rays = np.flatnonzero(src == k) if pending is None else pending[src[pending] == k]
+            if pending is None:
+                # The primitive of every ray's triangle in one pass (clipped: a ray won by
+                # another source may index past this mesh; its source drops it).
+                rays = np.flatnonzero((src == k) & (m.primitive.take(prim, mode="clip") >= 0))
+            else:
+                rays = pending[src[pending] == k]
+                rays = rays[m.primitive.take(prim.take(rays)) >= 0]
             pid = m.primitive.take(prim.take(rays))
-            on_proxy = pid >= 0
-            rays, pid = rays[on_proxy], pid[on_proxy]
             if len(rays) == 0:
                 continue
             s0 = (np.array([start.get(int(r), 0.0) for r in rays]) if start

@@ -409,3 +409,73 @@ def test_roi_one_box_gives_what_the_many_box_path_gives():
                                   rotation=rot)
             assert len(one) > 10 and one.dtype == np.int64 and np.all(np.diff(one) > 0)
             np.testing.assert_array_equal(one, two)
+
+
+def _hits_bytes(h):
+    return {k: getattr(h, k).tobytes() for k in ("range", "normal", "incidence", "instance", "semantic",
+                                                 "part", "geom", "material", "source", "triangle")}
+
+
+@pytest.mark.parametrize("scene_name", ["street", "lab"])
+def test_a_cast_split_over_threads_equals_one_thread_bit_for_bit(scene_name, monkeypatch):
+    """Each thread casts and labels its own run of rays: every field, normals and incidence
+    included, equals the one-thread cast, for splits into 2, 3 and 7 parts (small parts, so a
+    part holds one or two of a mesh's rays), with a mover, a moving mesh posed per ray, a person,
+    exact primitives (the lab's rolling ball), per-ray origins and non-unit float64 directions."""
+    from simlidar.raycast import MovingMesh
+    from simlidar.raycast import casting
+    scene = load_scene(scene_name)
+    scene.step_to(0.8)
+    rot, origin = (scene.sensor_pose("lidar_tripod") if scene_name == "street"
+                   else (np.eye(3), np.array([0.0, 0.0, 1.2])))
+    rng = np.random.default_rng(11)
+    dirs = sweep() @ rot.T
+    dirs = dirs[rng.choice(len(dirs), 6000, replace=False)]
+    movers = scene.dynamic_targets()
+    slot = np.arange(len(dirs)) * 5 // len(dirs)
+    moving = MovingMesh(movers[0], np.stack([movers[0].rotation] * 5),
+                        movers[0].translation + np.linspace(0, 0.8, 5)[:, None] * [1.0, 0.3, 0.0], slot)
+    body = stand_in_body(origin + np.array([3.0, 1.0, -1.5]), count=(20, 20))
+    static = scene.static_scene()
+    cases = [(origin, dirs.astype(np.float32), movers + [body]),
+             (origin, 1.5 * dirs, movers + [moving, body]),
+             (origin + rng.normal(0, 0.05, dirs.shape), dirs.astype(np.float32), [moving, body])]
+    monkeypatch.setattr(casting, "_MIN_RAYS_PER_THREAD", 8)
+    for o, d, dynamic in cases:
+        one = _hits_bytes(cast(o, d, 60.0, static, dynamic, threads=1))
+        assert any(np.frombuffer(one["source"], np.int16) >= 1)
+        for threads in (2, 3, 7):
+            split = _hits_bytes(cast(o, d, 60.0, static, dynamic, threads=threads))
+            assert split == one, [k for k in one if split[k] != one[k]]
+
+
+def test_rows_matmul_gives_a_row_what_it_gets_among_many():
+    """numpy's single-row product (gemv) may round otherwise than the many-row one (gemm):
+    rows_matmul gives one row, two rows or a subset what the full product gives them."""
+    from simlidar.raycast.mesh import rows_matmul
+    rng = np.random.default_rng(2)
+    for dtype in (np.float32, np.float64):
+        a = rng.normal(size=(5000, 3)).astype(dtype)
+        m = np.linalg.qr(rng.normal(size=(3, 3)))[0].astype(dtype)
+        full = a @ m
+        for i in range(0, 5000, 7):
+            assert rows_matmul(a[i:i + 1], m).tobytes() == full[i:i + 1].tobytes()
+        pick = rng.choice(5000, 2)
+        assert rows_matmul(a[pick], m).tobytes() == full[pick].tobytes()
+        assert rows_matmul(a[0], m).tobytes() == (a[0] @ m).tobytes()  # a vector: as numpy gives it
+
+
+def test_labels_match_their_einsum_twins(street):
+    """The component-by-component float32 dot products equal einsum's: the normalisation of
+    non-unit float32 directions, and each hit's incidence from its facing normal."""
+    from simlidar.raycast.casting import _check_rays
+    r, o = street.sensor_pose("lidar_tripod")
+    dirs = (sweep() @ r.T).astype(np.float32)
+    long = dirs * np.float32(1.7)
+    _, d32, _ = _check_rays(o, long)
+    assert d32.tobytes() == (long / np.sqrt(np.einsum("ij,ij->i", long, long))[:, None]).tobytes()
+    h = cast(o, dirs, 120.0, street.static_scene(), street.dynamic_targets(), threads=1)
+    cos = np.einsum("ij,ij->i", h.normal, dirs)
+    assert np.all(cos[h.hit] <= 0)
+    want = np.arccos(np.minimum(np.abs(cos), np.float32(1.0)))
+    assert h.incidence.tobytes() == want.tobytes()

@@ -235,23 +235,65 @@ def cast(origins, directions, max_range: float, static: EmbreeMesh | None = None
     parts = max(1, min(threads, n // _MIN_RAYS_PER_THREAD))
     if parts == 1 or threading.current_thread().name.startswith(_POOL_PREFIX):
         return _cast_part(o, d32, d_in, max_range, targets, sources)
-    # Each thread casts and labels its own run of rays, into its slice of the arrays: the
-    # labelling splits as the casting does (numpy releases the GIL on large arrays). A ray's
-    # hit and labels depend on it alone, so the split does not show in the output.
-    out = _empty_hits(n)
-    bounds = np.linspace(0, n, parts + 1).astype(int)
+    return _cast_split(o, d32, d_in, max_range, targets, sources, threads, parts)
 
-    def work(k):
-        part = slice(bounds[k], bounds[k + 1])
-        _cast_part(o if o.ndim == 1 else o[part], d32[part], d_in[part], max_range,
-                   [t.take(part) if t.per_ray else t for t in targets], sources,
-                   out={key: a[part] for key, a in out.items()})
 
-    # The calling thread takes the first part: one hand-over fewer.
+def _each(work, parts: int, threads: int) -> None:
+    """work(k) for k in range(parts), over threads; the calling thread takes part 0 (one
+    hand-over fewer)."""
     rest = [_pool(threads - 1).submit(work, k) for k in range(1, parts)]
     work(0)
     for f in rest:
         f.result()
+
+
+def _cast_split(o, d32, d_in, max_range, targets, sources, threads: int, parts: int) -> Hits:
+    """cast() of rays split into runs, one a thread: each thread casts its run against every
+    source, and later labels it into its slice of the output arrays.
+
+    Between the two, the calling thread alone refines the exact primitives' hits (a few
+    thousand rays of a sweep, in many small numpy steps that hold the GIL). Refined in every
+    thread, they held the GIL against the other threads' labelling: 2 threads gave 1.33-1.42x
+    one, where this gives 1.45-1.56x (street, static scene and the car, alternated).
+    A ray's hit and labels depend on it alone, so the split does not show in the output.
+    """
+    n = len(d32)
+    out = _empty_hits(n)
+    best = np.full(n, np.float32(max_range), np.float32)
+    src, prim = out["source"], out["triangle"]
+    bounds = np.linspace(0, n, parts + 1).astype(int)
+    spans = [slice(bounds[k], bounds[k + 1]) for k in range(parts)]
+    local = [[t.take(p) if t.per_ray else t for t in targets] for p in spans]
+    refined = [(k, t.mesh.primitive) for k, t in zip(sources, targets) if t.mesh.primitives]
+    on_proxy = [None] * parts
+
+    def nearest(j):
+        p = spans[j]
+        b, s, q = _nearest(o if o.ndim == 1 else o[p], d32[p], best[p], local[j], sources, 1)
+        best[p], src[p], prim[p] = b, s, q
+        if refined:
+            # The rays on a proxy, found here where the pass over all rays splits too.
+            mask = np.zeros(len(s), bool)
+            for k, primitive in refined:
+                mask |= (s == k) & (primitive.take(q, mode="clip") >= 0)
+            on_proxy[j] = np.flatnonzero(mask) + p.start
+
+    _each(nearest, parts, threads)
+    override = None
+    if refined:
+        best, src, prim, override = _exact_primitives(o, d32, best, src, prim, targets, sources, max_range,
+                                                      1, d_in, first=np.concatenate(on_proxy))
+
+    def gather(j):
+        p = spans[j]
+        ov = None
+        if override is not None:
+            inside = (override[0] >= p.start) & (override[0] < p.stop)
+            ov = (override[0][inside] - p.start, override[1][inside])
+        _gather(o if o.ndim == 1 else o[p], d32[p], best[p], src[p], prim[p], local[j], sources, 1, ov,
+                out={key: a[p] for key, a in out.items()})
+
+    _each(gather, parts, threads)
     return Hits(out["range"], out["normal"], out["incidence"], out["instance"], out["semantic"],
                 out["part"], out["geom"], out["material"],
                 tuple(_material_names(targets) or [DEFAULT_MATERIAL]), out["source"], out["triangle"],

@@ -249,12 +249,17 @@ def _each(work, parts: int, threads: int) -> None:
 
 def _cast_split(o, d32, d_in, max_range, targets, sources, threads: int, parts: int) -> Hits:
     """cast() of rays split into runs, one a thread: each thread casts its run against every
-    source, and later labels it into its slice of the output arrays.
+    source (and finds its rays on a proxy), then labels it into its slice of the output arrays.
 
-    Between the two, the calling thread alone refines the exact primitives' hits (a few
-    thousand rays of a sweep, in many small numpy steps that hold the GIL). Refined in every
-    thread, they held the GIL against the other threads' labelling: 2 threads gave 1.33-1.42x
-    one, where this gives 1.45-1.56x (street, static scene and the car, alternated).
+    In between, the calling thread alone refines the exact primitives' hits: a few thousand
+    rays of a sweep in many small numpy steps, which hold the GIL. Street, static scene and the
+    car, 2 threads against 1 (25 alternated rounds, the fastest of each):
+    - refined here, between the two: 1.52-1.53x;
+    - refined by each thread in its own run: 1.33-1.42x (medians; they held the GIL against
+      the other thread's labelling);
+    - refined here while the pool labels, then the changed rays labelled again: 1.40-1.43x;
+    - the calling thread's run made smaller (36 or 44 %), so that it refines its rays while the
+      other thread still casts: 1.45-1.52x.
     A ray's hit and labels depend on it alone, so the split does not show in the output.
     """
     n = len(d32)

@@ -58,6 +58,23 @@ def alternate(a, b, repeats=REPEATS):
     return float(np.median(ta)), float(np.median(tb)), float(np.median(tb / ta))
 
 
+def stages(origin, dirs, static, repeats=REPEATS) -> dict[str, float]:
+    """Median seconds of each stage of a one-thread cast(): checking the rays, casting them
+    (embreex run(), then the dynamic meshes: none here), refining the exact primitives' hits,
+    labelling."""
+    from simlidar.raycast import casting as rc
+    o, d32, d_in = rc._check_rays(origin, dirs)
+    best = np.full(len(d32), np.float32(MAX_RANGE), np.float32)
+    hits = rc._nearest(o, d32, best.copy(), [static], [0], 1)
+    refined = rc._exact_primitives(o, d32, *(a.copy() for a in hits), [static], [0], MAX_RANGE, 1, d_in)
+    steps = {"check": lambda: rc._check_rays(origin, dirs),
+             "cast": lambda: rc._nearest(o, d32, best.copy(), [static], [0], 1),
+             "primitives": lambda: rc._exact_primitives(o, d32, *(a.copy() for a in hits), [static], [0],
+                                                        MAX_RANGE, 1, d_in),
+             "labels": lambda: rc._gather(o, d32, *refined[:3], [static], [0], 1, refined[3])}
+    return {k: float(np.median([timed(f) for _ in range(repeats)])) for k, f in steps.items()}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--frames", type=int, default=20, help="frames for the frames/s figure")
@@ -80,6 +97,8 @@ def main(argv=None):
     t_p, _, r_p = alternate(pipe, raw)
     print(f"raw embreex run(), 1 thread: {t_raw * 1e3:.1f} ms ({n / t_raw / 1e6:.1f} Mrays/s)")
     print(f"pipeline cast(), 1 thread: {t_p1 * 1e3:.1f} ms; default threads: {t_p * 1e3:.1f} ms")
+    print("pipeline stages, 1 thread (medians): " + ", ".join(
+        f"{k} {v * 1e3:.2f} ms" for k, v in stages(origin, dirs, static).items()))
 
     # 2. Two threads against one (pipeline, static + the car).
     dyn = scene.dynamic_targets()

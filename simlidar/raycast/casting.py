@@ -21,6 +21,11 @@ from simlidar.raycast.mesh import DEFAULT_MATERIAL, EmbreeMesh, Mesh, rows_matmu
 
 # Below this many rays a thread's start-up costs more than its share of the work.
 _MIN_RAYS_PER_THREAD = 2048
+# cast() splits its rays, labelling and all, into runs of at least this many: each run pays
+# a fixed cost (each dynamic mesh's culling, the labels' many steps), and on the street with
+# the car and a person, 2 threads against 1 gave 0.78x at 4k rays, 0.95x at 16k, 1.12x at 32k
+# and 1.30x at 64k (beside other jobs). Fewer rays split only Embree's part, as before.
+_MIN_RAYS_PER_PART = 16384
 # Chunks per thread: a few, so a thread that drew the rays of a dense region does not
 # leave the others idle.
 _CHUNKS_PER_THREAD = 2
@@ -232,9 +237,11 @@ def cast(origins, directions, max_range: float, static: EmbreeMesh | None = None
         t if isinstance(t, EmbreeMesh) else EmbreeMesh(t, deforming=True) for t in dynamic]
     sources = ([0] if static is not None else []) + list(range(1, len(dynamic) + 1))
     n = len(d32)
-    parts = max(1, min(threads, n // _MIN_RAYS_PER_THREAD))
-    if parts == 1 or threading.current_thread().name.startswith(_POOL_PREFIX):
-        return _cast_part(o, d32, d_in, max_range, targets, sources)
+    if threading.current_thread().name.startswith(_POOL_PREFIX):
+        threads = 1
+    parts = max(1, min(threads, n // _MIN_RAYS_PER_PART))
+    if parts == 1:
+        return _cast_part(o, d32, d_in, max_range, targets, sources, threads)
     return _cast_split(o, d32, d_in, max_range, targets, sources, threads, parts)
 
 
@@ -305,15 +312,15 @@ def _cast_split(o, d32, d_in, max_range, targets, sources, threads: int, parts: 
                 origins=o, directions=d32)
 
 
-def _cast_part(o, d32, d_in, max_range, targets, sources, out=None) -> Hits:
-    """cast() of some rays in the calling thread (out: as _gather's)."""
+def _cast_part(o, d32, d_in, max_range, targets, sources, threads: int = 1) -> Hits:
+    """cast() of rays in the calling thread, Embree's casts split over threads."""
     best = np.full(len(d32), np.float32(max_range), np.float32)
-    best, src, prim = _nearest(o, d32, best, targets, sources, 1)
+    best, src, prim = _nearest(o, d32, best, targets, sources, threads)
     override = None
     if any(t.mesh.primitives for t in targets):
         best, src, prim, override = _exact_primitives(o, d32, best, src, prim, targets, sources,
-                                                      max_range, 1, d_in)
-    return _gather(o, d32, best, src, prim, targets, sources, 1, override, out=out)
+                                                      max_range, threads, d_in)
+    return _gather(o, d32, best, src, prim, targets, sources, threads, override)
 
 
 def _nearest(o, d32, best, targets, sources, threads, ray_ids=None, src=None, prim=None):

@@ -440,7 +440,7 @@ def test_a_cast_split_over_threads_equals_one_thread_bit_for_bit(scene_name, mon
     cases = [(origin, dirs.astype(np.float32), movers + [body]),
              (origin, 1.5 * dirs, movers + [moving, body]),
              (origin + rng.normal(0, 0.05, dirs.shape), dirs.astype(np.float32), [moving, body])]
-    monkeypatch.setattr(casting, "_MIN_RAYS_PER_THREAD", 8)
+    monkeypatch.setattr(casting, "_MIN_RAYS_PER_PART", 8)
     for o, d, dynamic in cases:
         one = _hits_bytes(cast(o, d, 60.0, static, dynamic, threads=1))
         assert any(np.frombuffer(one["source"], np.int16) >= 1)

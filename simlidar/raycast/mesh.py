@@ -255,6 +255,7 @@ class EmbreeMesh:
                       {}, *column_bounds(mesh.vertices))
         self._built = _built
         self.scene, self._normal_cache, self.lo, self.hi = _built
+        self._world_box = None
 
     @property
     def normals(self) -> np.ndarray:
@@ -277,12 +278,19 @@ class EmbreeMesh:
         return EmbreeMesh(self.mesh, rotation, translation, _built=self._built)
 
     def world_bounds(self) -> np.ndarray:
-        """(2, 3) float64, metres: the world AABB (min, max) of the posed mesh."""
-        if self.scene is None:  # empty: a box that holds nothing
-            return np.stack([self.lo, self.hi])
-        corners = np.array(np.meshgrid(*zip(self.lo, self.hi), indexing="ij")).reshape(3, -1).T
-        w = corners @ self.rotation.T + self.translation
-        return np.stack([w.min(0), w.max(0)])
+        """(2, 3) float64, metres: the world AABB (min, max) of the posed mesh.
+
+        Made once: the pose is fixed (``moved`` makes another mesh), and a cast culls each
+        rigid mesh by it (50 us a call, a tenth of a 500-ray cast).
+        """
+        if self._world_box is None:
+            if self.scene is None:  # empty: a box that holds nothing
+                self._world_box = np.stack([self.lo, self.hi])
+            else:
+                corners = np.array(np.meshgrid(*zip(self.lo, self.hi), indexing="ij")).reshape(3, -1).T
+                w = corners @ self.rotation.T + self.translation
+                self._world_box = np.stack([w.min(0), w.max(0)])
+        return self._world_box.copy()
 
     # One pose for every ray (simlidar.raycast.moving.MovingMesh: a pose per ray).
     per_ray = False

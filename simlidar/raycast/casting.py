@@ -1,9 +1,9 @@
 """Nearest hits of rays against a static scene and any number of dynamic meshes.
 
-:func:`cast` splits the rays over threads (embreex releases the GIL in ``run()``); each dynamic
-mesh is cast only with the rays that enter its bounding box, and only up to the nearest hit
-found so far. Proxies of exact curved primitives are replaced by the primitives' analytic hits
-(simlidar.primitives).
+:func:`cast` splits the rays over threads, each casting and labelling its own run (embreex
+releases the GIL in ``run()``, numpy on large arrays); each dynamic mesh is cast only with the
+rays that enter its bounding box, and only up to the nearest hit found so far. Proxies of exact
+curved primitives are replaced by the primitives' analytic hits (simlidar.primitives).
 """
 from __future__ import annotations
 

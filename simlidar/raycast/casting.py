@@ -1,13 +1,14 @@
 """Nearest hits of rays against a static scene and any number of dynamic meshes.
 
-:func:`cast` splits the rays over threads (embreex releases the GIL in ``run()``); each dynamic
-mesh is cast only with the rays that enter its bounding box, and only up to the nearest hit
-found so far. Proxies of exact curved primitives are replaced by the primitives' analytic hits
-(simlidar.primitives).
+:func:`cast` splits the rays over threads, each casting and labelling its own run (embreex
+releases the GIL in ``run()``, numpy on large arrays); each dynamic mesh is cast only with the
+rays that enter its bounding box, and only up to the nearest hit found so far. Proxies of exact
+curved primitives are replaced by the primitives' analytic hits (simlidar.primitives).
 """
 from __future__ import annotations
 
 import os
+import threading
 import weakref
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -16,10 +17,15 @@ import numpy as np
 
 from simlidar import primitives as _primitives
 from simlidar.labels import NO_HIT, NO_PART, Semantic
-from simlidar.raycast.mesh import DEFAULT_MATERIAL, EmbreeMesh, Mesh
+from simlidar.raycast.mesh import DEFAULT_MATERIAL, EmbreeMesh, Mesh, rows_matmul
 
 # Below this many rays a thread's start-up costs more than its share of the work.
 _MIN_RAYS_PER_THREAD = 2048
+# cast() splits its rays, labelling and all, into runs of at least this many: each run pays
+# a fixed cost (each dynamic mesh's culling, the labels' many steps), and on the street with
+# the car and a person, 2 threads against 1 gave 0.78x at 4k rays, 0.95x at 16k, 1.12x at 32k
+# and 1.30x at 64k (beside other jobs). Fewer rays split only Embree's part, as before.
+_MIN_RAYS_PER_PART = 16384
 # Chunks per thread: a few, so a thread that drew the rays of a dense region does not
 # leave the others idle.
 _CHUNKS_PER_THREAD = 2
@@ -94,11 +100,14 @@ class Hits:
 
 
 _POOLS: dict[int, ThreadPoolExecutor] = {}
+# A cast() from one of the pools' threads runs in that thread: waiting on its own pool could
+# deadlock it.
+_POOL_PREFIX = "simlidar-ray"
 
 
 def _pool(threads: int) -> ThreadPoolExecutor:
     if threads not in _POOLS:
-        _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="simlidar-ray")
+        _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix=_POOL_PREFIX)
     return _POOLS[threads]
 
 
@@ -180,11 +189,22 @@ def _check_rays(origins, directions):
     o = np.asarray(origins, dtype=np.float64)
     if o.shape != (3,) and o.shape != d.shape:
         raise ValueError(f"origins must be (3,) or (R, 3) with R = {len(d)}, got {o.shape}")
-    n2 = np.einsum("ij,ij->i", d, d)
-    if not (np.all(n2 > 0) and np.all(np.isfinite(n2)) and np.all(np.isfinite(o))):
+    if d.dtype == np.float32:
+        # Component by component: the float32 sums einsum makes (a test holds them equal), in
+        # a third of its time. (In float64 einsum rounds otherwise, so it stays.)
+        n2 = d[:, 0] * d[:, 0]
+        n2 += d[:, 1] * d[:, 1]
+        n2 += d[:, 2] * d[:, 2]
+    else:
+        n2 = np.einsum("ij,ij->i", d, d)
+    # Squared norms within the tolerance of 1 are finite and non-zero: for unit rays (every
+    # sweep) one pass over them answers all three checks.
+    err = float(np.abs(n2 - 1.0).max()) if len(d) else 0.0
+    unit = err <= _UNIT_TOLERANCE
+    if not (unit or (np.all(n2 > 0) and np.all(np.isfinite(n2)))) or not np.all(np.isfinite(o)):
         raise ValueError("directions must be finite and non-zero, origins finite")
     # A unit direction makes Embree's t a distance in metres.
-    if len(d) and np.abs(n2 - 1.0).max() > _UNIT_TOLERANCE:
+    if not unit:
         d = d / np.sqrt(n2)[:, None]
     return o, np.ascontiguousarray(d, dtype=np.float32), d
 
@@ -216,6 +236,84 @@ def cast(origins, directions, max_range: float, static: EmbreeMesh | None = None
     targets = ([static] if static is not None else []) + [
         t if isinstance(t, EmbreeMesh) else EmbreeMesh(t, deforming=True) for t in dynamic]
     sources = ([0] if static is not None else []) + list(range(1, len(dynamic) + 1))
+    n = len(d32)
+    if threading.current_thread().name.startswith(_POOL_PREFIX):
+        threads = 1
+    parts = max(1, min(threads, n // _MIN_RAYS_PER_PART))
+    if parts == 1:
+        return _cast_part(o, d32, d_in, max_range, targets, sources, threads)
+    return _cast_split(o, d32, d_in, max_range, targets, sources, threads, parts)
+
+
+def _each(work, parts: int, threads: int) -> None:
+    """work(k) for k in range(parts), over threads; the calling thread takes part 0 (one
+    hand-over fewer)."""
+    rest = [_pool(threads - 1).submit(work, k) for k in range(1, parts)]
+    work(0)
+    for f in rest:
+        f.result()
+
+
+def _cast_split(o, d32, d_in, max_range, targets, sources, threads: int, parts: int) -> Hits:
+    """cast() of rays split into runs, one a thread: each thread casts its run against every
+    source (and finds its rays on a proxy), then labels it into its slice of the output arrays.
+
+    In between, the calling thread alone refines the exact primitives' hits: a few thousand
+    rays of a sweep in many small numpy steps, which hold the GIL. Street, static scene and the
+    car, 2 threads against 1 (25 alternated rounds, the fastest of each):
+    - refined here, between the two: 1.52-1.53x;
+    - refined by each thread in its own run: 1.33-1.42x (medians; they held the GIL against
+      the other thread's labelling);
+    - refined here while the pool labels, then the changed rays labelled again: 1.40-1.43x;
+    - the calling thread's run made smaller (36 or 44 %), so that it refines its rays while the
+      other thread still casts: 1.45-1.52x.
+    A ray's hit and labels depend on it alone, so the split does not show in the output.
+    """
+    n = len(d32)
+    out = _empty_hits(n)
+    best = np.full(n, np.float32(max_range), np.float32)
+    src, prim = out["source"], out["triangle"]
+    bounds = np.linspace(0, n, parts + 1).astype(int)
+    spans = [slice(bounds[k], bounds[k + 1]) for k in range(parts)]
+    local = [[t.take(p) if t.per_ray else t for t in targets] for p in spans]
+    refined = [(k, t.mesh.primitive) for k, t in zip(sources, targets) if t.mesh.primitives]
+    on_proxy = [None] * parts
+
+    def nearest(j):
+        p = spans[j]
+        b, s, q = _nearest(o if o.ndim == 1 else o[p], d32[p], best[p], local[j], sources, 1)
+        best[p], src[p], prim[p] = b, s, q
+        if refined:
+            # The rays on a proxy, found here where the pass over all rays splits too.
+            mask = np.zeros(len(s), bool)
+            for k, primitive in refined:
+                mask |= (s == k) & (primitive.take(q, mode="clip") >= 0)
+            on_proxy[j] = np.flatnonzero(mask) + p.start
+
+    _each(nearest, parts, threads)
+    override = None
+    if refined:
+        best, src, prim, override = _exact_primitives(o, d32, best, src, prim, targets, sources, max_range,
+                                                      1, d_in, first=np.concatenate(on_proxy))
+
+    def gather(j):
+        p = spans[j]
+        ov = None
+        if override is not None:
+            inside = (override[0] >= p.start) & (override[0] < p.stop)
+            ov = (override[0][inside] - p.start, override[1][inside])
+        _gather(o if o.ndim == 1 else o[p], d32[p], best[p], src[p], prim[p], local[j], sources, 1, ov,
+                out={key: a[p] for key, a in out.items()})
+
+    _each(gather, parts, threads)
+    return Hits(out["range"], out["normal"], out["incidence"], out["instance"], out["semantic"],
+                out["part"], out["geom"], out["material"],
+                tuple(_material_names(targets) or [DEFAULT_MATERIAL]), out["source"], out["triangle"],
+                origins=o, directions=d32)
+
+
+def _cast_part(o, d32, d_in, max_range, targets, sources, threads: int = 1) -> Hits:
+    """cast() of rays in the calling thread, Embree's casts split over threads."""
     best = np.full(len(d32), np.float32(max_range), np.float32)
     best, src, prim = _nearest(o, d32, best, targets, sources, threads)
     override = None
@@ -266,12 +364,15 @@ def _nearest(o, d32, best, targets, sources, threads, ray_ids=None, src=None, pr
             keep = np.flatnonzero(_slab_enter(lo_o, lo_d, target.lo, target.hi) < best[sel])
             sel, lo_o, lo_d = sel[keep], lo_o if single else lo_o[keep], lo_d[keep]
         else:
-            # Only rays entering the mesh's box before the nearest hit so far can change.
-            lo_o, lo_d = target.to_local(o, d32)
-            enter = _slab_enter(lo_o, lo_d, target.lo, target.hi)
-            sel = np.flatnonzero(enter < best)
-            lo_o = lo_o if lo_o.ndim == 1 else lo_o[sel]
-            lo_d = lo_d[sel]
+            # A rigid mesh (the car): only rays entering its box before the nearest hit so far
+            # can change. Those near its world box's sphere first (a superset, as for a person:
+            # the world box holds the mesh's box), then the slab test in its frame; the local
+            # rays are the rows of a transform of all rays (rows_matmul).
+            wb = target.world_bounds()
+            sel = _near_box(o, d32, wb[0], wb[1], best)
+            lo_o, lo_d = target.to_local(o if single else o[sel], d32[sel])
+            keep = np.flatnonzero(_slab_enter(lo_o, lo_d, target.lo, target.hi) < best[sel])
+            sel, lo_o, lo_d = sel[keep], lo_o if lo_o.ndim == 1 else lo_o[keep], lo_d[keep]
         if len(sel) == 0:
             continue
         tfar, p = _run(target.scene, np.ascontiguousarray(lo_o, np.float32),
@@ -328,10 +429,14 @@ def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, thre
             m = t.mesh
             if not m.primitives:
                 continue
-            rays = np.flatnonzero(src == k) if pending is None else pending[src[pending] == k]
+            if pending is None:
+                # The primitive of every ray's triangle in one pass (clipped: a ray won by
+                # another source may index past this mesh; its source drops it).
+                rays = np.flatnonzero((src == k) & (m.primitive.take(prim, mode="clip") >= 0))
+            else:
+                rays = pending[src[pending] == k]
+                rays = rays[m.primitive.take(prim.take(rays)) >= 0]
             pid = m.primitive.take(prim.take(rays))
-            on_proxy = pid >= 0
-            rays, pid = rays[on_proxy], pid[on_proxy]
             if len(rays) == 0:
                 continue
             s0 = (np.array([start.get(int(r), 0.0) for r in rays]) if start
@@ -355,7 +460,7 @@ def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, thre
                 world_n = np.einsum("gij,gj->gi", rot_q[hit], nrm[hit])
                 over_rays.append(r[hit])
                 over_normals.append(world_n if t.identity else t.normals_to_world(world_n, r[hit])
-                                    if t.per_ray else world_n @ t.rotation.T)
+                                    if t.per_ray else rows_matmul(world_n, t.rotation.T))
                 recast.append(r[~hit])
         recast = np.concatenate(recast) if recast else np.zeros(0, np.intp)
         if len(recast) == 0:
@@ -380,62 +485,89 @@ def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, thre
     return best, src, prim, override
 
 
-# The labels of "nothing hit", in _gather's packed order.
-_LABEL_KEYS = ("instance", "semantic", "part", "geom", "material")
-_NO_HIT_ROW = (NO_HIT, int(Semantic.UNLABELLED), NO_PART, -1, -1)
+# The labels of "nothing hit": field, dtype, value.
+_LABELS = (("instance", np.int32, NO_HIT), ("semantic", np.int16, int(Semantic.UNLABELLED)),
+           ("part", np.int16, NO_PART), ("geom", np.int32, -1), ("material", np.int16, -1))
 
 
-def _label_table(t: EmbreeMesh) -> tuple[np.ndarray, np.ndarray]:
-    """(F + 1, 5) int32 labels (_LABEL_KEYS) and (F + 1, 3) float32 local normals of every
-    triangle of a mesh built once (the static scene), a no-hit row last; made once."""
+def _label_tables(t: EmbreeMesh, remap: tuple[int, ...]) -> dict[str, np.ndarray]:
+    """Per-triangle tables of a mesh built once (the static scene), a no-hit row last: each
+    label of _LABELS (F + 1,) in its Hits dtype, the material already taken into the cast's
+    names by ``remap``, and "normal" (F + 1, 3) float32 local normals; made once per remap.
+
+    One table a field: a gather writes each Hits array straight from its own table, where a
+    packed (F + 1, 5) table cost a second pass to split and narrow its columns.
+    """
+    key = ("tables", remap)
     cache = t._normal_cache
-    if "table" not in cache:
+    if key not in cache:
         m = t.mesh
         f = len(m.faces)
-        labels = np.empty((f + 1, len(_LABEL_KEYS)), np.int32)
-        for j, key in enumerate(_LABEL_KEYS):
-            labels[:f, j] = getattr(m, key)
-        labels[f] = _NO_HIT_ROW
+        tables = {}
+        for name, dtype, none in _LABELS:
+            col = np.empty(f + 1, dtype)
+            col[:f] = np.array(remap, np.int16)[m.material] if name == "material" else getattr(m, name)
+            col[f] = none
+            tables[name] = col
         normals = np.empty((f + 1, 3), np.float32)
         normals[:f] = t.normals
         normals[f] = np.nan
-        cache["table"] = (labels, normals)
-    return cache["table"]
+        tables["normal"] = normals
+        cache[key] = tables
+    return cache[key]
+
+
+def _material_names(targets) -> list[str]:
+    """The cast's material names: every target's, in order, each once."""
+    names: list[str] = []
+    for t in targets:
+        names += [m for m in t.mesh.material_names if m not in names]
+    return names
+
+
+def _empty_hits(n: int, with_hits: bool = True) -> dict[str, np.ndarray]:
+    """Uninitialised Hits arrays for n rays, by field (with_hits False: not source and
+    triangle)."""
+    out = {name: np.empty(n, dtype) for name, dtype, _ in _LABELS}
+    out.update(range=np.empty(n, np.float32), normal=np.empty((n, 3), np.float32),
+               incidence=np.empty(n, np.float32))
+    if with_hits:
+        out.update(source=np.empty(n, np.int16), triangle=np.empty(n, np.int32))
+    return out
 
 
 def _gather(origins, d32, best, src, prim, targets, sources, threads=1, override=None,
-            ray_ids=None) -> Hits:
+            ray_ids=None, out=None) -> Hits:
     """Labels, points, facing normals and incidence of the nearest hits.
 
     override : None or (rays (K,), normals (K, 3) world) taking the place of those rays'
         triangle normals (exact primitives)
     ray_ids : (R,) int or None, which rays of the outer cast these are (a MovingMesh's poses)
+    out : dict or None, the Hits arrays to write (field -> (R,) or (R, 3) array, as
+        _empty_hits makes them; a thread's slice of the cast's arrays); None: new ones
 
-    The static scene, which wins most rays of a sweep, labels every ray in one gather from
-    its packed table (the no-hit row where it did not win: 131k rays' labels cost 15 ms of
+    The static scene, which wins most rays of a sweep, labels every ray in one gather a field
+    from its tables (the no-hit row where it did not win: 131k rays' labels cost 15 ms of
     scattered writes before). Other sources' labels are written for the rays they won only.
     """
     n = len(best)
-    names: list[str] = []
-    for t in targets:
-        names += [m for m in t.mesh.material_names if m not in names]
+    given = out is not None
+    out = out if given else _empty_hits(n, with_hits=False)
+    names = _material_names(targets)
+    normal = out["normal"]
     bulk = next((j for j, (k, t) in enumerate(zip(sources, targets))
                  if k == 0 and t.identity and t.scene is not None), None)
     if bulk is not None:
         t = targets[bulk]
-        table, table_normals = _label_table(t)
+        tables = _label_tables(t, tuple(names.index(x) for x in t.mesh.material_names))
         row = np.where(src == 0, prim, len(t.mesh.faces))
-        packed = table.take(row, axis=0)
-        normal = table_normals.take(row, axis=0)
-        remap = np.array([names.index(x) for x in t.mesh.material_names] + [-1], np.int16)
-        labels = {"instance": np.ascontiguousarray(packed[:, 0]), "semantic": packed[:, 1].astype(np.int16),
-                  "part": packed[:, 2].astype(np.int16), "geom": np.ascontiguousarray(packed[:, 3]),
-                  "material": remap.take(packed[:, 4])}
+        for name, _, _ in _LABELS:
+            tables[name].take(row, out=out[name])
+        tables["normal"].take(row, axis=0, out=normal)
     else:
-        normal = np.full((n, 3), np.nan, np.float32)
-        labels = {"instance": np.full(n, NO_HIT, np.int32), "semantic": np.full(n, int(Semantic.UNLABELLED), np.int16),
-                  "part": np.full(n, NO_PART, np.int16), "geom": np.full(n, -1, np.int32),
-                  "material": np.full(n, -1, np.int16)}
+        normal[:] = np.nan
+        for name, _, none in _LABELS:
+            out[name][:] = none
     for j, (k, t) in enumerate(zip(sources, targets)):
         if j == bulk:
             continue
@@ -447,19 +579,32 @@ def _gather(origins, d32, best, src, prim, targets, sources, threads=1, override
         nrm = t.normals_of(tri)
         normal[rays] = (nrm if t.identity
                         else t.normals_to_world(nrm, rays if ray_ids is None else ray_ids[rays]) if t.per_ray
-                        else nrm @ t.rotation.T.astype(np.float32))
+                        else rows_matmul(nrm, t.rotation.T.astype(np.float32)))
         for key in ("instance", "semantic", "part", "geom"):
-            labels[key][rays] = getattr(m, key)[tri]
+            out[key][rays] = getattr(m, key)[tri]
         remap = np.array([names.index(x) for x in m.material_names], np.int16)
-        labels["material"][rays] = remap[m.material[tri]]
+        out["material"][rays] = remap[m.material[tri]]
     if override is not None:
         normal[override[0]] = override[1]
     hit = src >= 0
-    rng = np.where(hit, best, np.float32(np.inf)).astype(np.float32)
-    cos = np.einsum("ij,ij->i", normal, d32)
+    rng = out["range"]
+    rng[:] = np.inf
+    np.copyto(rng, best, where=hit)
+    # The dot product component by component: the same float32 sums as einsum's (a test
+    # holds them equal), in a third of its time.
+    cos = normal[:, 0] * d32[:, 0]
+    cos += normal[:, 1] * d32[:, 1]
+    cos += normal[:, 2] * d32[:, 2]
     # Face the ray: Embree hits both sides, the label of a surface does not depend on it.
-    np.negative(normal, out=normal, where=(cos > 0)[:, None])
-    incidence = np.arccos(np.minimum(np.abs(cos), np.float32(1.0))).astype(np.float32)
-    return Hits(rng, normal, incidence, labels["instance"], labels["semantic"], labels["part"],
-                labels["geom"], labels["material"], tuple(names or [DEFAULT_MATERIAL]), src, prim,
-                origins=origins, directions=d32)
+    flip = np.flatnonzero(cos > 0)
+    normal[flip] = -normal[flip]
+    np.abs(cos, out=cos)
+    np.minimum(cos, np.float32(1.0), out=cos)
+    np.arccos(cos, out=out["incidence"])
+    if given:
+        out["source"][:], out["triangle"][:] = src, prim
+    else:
+        out["source"], out["triangle"] = src, prim
+    return Hits(rng, normal, out["incidence"], out["instance"], out["semantic"], out["part"],
+                out["geom"], out["material"], tuple(names or [DEFAULT_MATERIAL]), out["source"],
+                out["triangle"], origins=origins, directions=d32)

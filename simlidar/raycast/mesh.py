@@ -199,6 +199,20 @@ def column_bounds(points) -> np.ndarray:
                      [p[:, c].max() for c in range(p.shape[1])]], dtype=p.dtype)
 
 
+def rows_matmul(a: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """``a @ m`` for rows a (K, C) (or one vector (C,)), with each row's result independent of
+    the rows that come with it.
+
+    numpy hands a single row to BLAS's gemv, which rounds differently from the gemm that takes
+    two rows or more (a last bit, for some rows). cast() splits its rays over threads, and a
+    ray's hit must not depend on which rays share its thread, so a single row goes with a copy
+    of itself.
+    """
+    if a.ndim == 2 and len(a) == 1:
+        return (np.concatenate([a, a]) @ m)[:1]
+    return a @ m
+
+
 def _unit_normals(vertices, faces) -> np.ndarray:
     """(F, 3) float32 unit normals of triangles (zero-area ones get a zero vector)."""
     tri = vertices[faces]
@@ -241,6 +255,7 @@ class EmbreeMesh:
                       {}, *column_bounds(mesh.vertices))
         self._built = _built
         self.scene, self._normal_cache, self.lo, self.hi = _built
+        self._world_box = None
 
     @property
     def normals(self) -> np.ndarray:
@@ -263,12 +278,19 @@ class EmbreeMesh:
         return EmbreeMesh(self.mesh, rotation, translation, _built=self._built)
 
     def world_bounds(self) -> np.ndarray:
-        """(2, 3) float64, metres: the world AABB (min, max) of the posed mesh."""
-        if self.scene is None:  # empty: a box that holds nothing
-            return np.stack([self.lo, self.hi])
-        corners = np.array(np.meshgrid(*zip(self.lo, self.hi), indexing="ij")).reshape(3, -1).T
-        w = corners @ self.rotation.T + self.translation
-        return np.stack([w.min(0), w.max(0)])
+        """(2, 3) float64, metres: the world AABB (min, max) of the posed mesh.
+
+        Made once: the pose is fixed (``moved`` makes another mesh), and a cast culls each
+        rigid mesh by it (50 us a call, a tenth of a 500-ray cast).
+        """
+        if self._world_box is None:
+            if self.scene is None:  # empty: a box that holds nothing
+                self._world_box = np.stack([self.lo, self.hi])
+            else:
+                corners = np.array(np.meshgrid(*zip(self.lo, self.hi), indexing="ij")).reshape(3, -1).T
+                w = corners @ self.rotation.T + self.translation
+                self._world_box = np.stack([w.min(0), w.max(0)])
+        return self._world_box.copy()
 
     # One pose for every ray (simlidar.raycast.moving.MovingMesh: a pose per ray).
     per_ray = False
@@ -280,6 +302,6 @@ class EmbreeMesh:
         """
         if self.identity:
             return origins, directions
-        return ((origins - self.translation) @ self.rotation,
-                (directions @ self.rotation.astype(directions.dtype)))
+        return (rows_matmul(origins - self.translation, self.rotation),
+                rows_matmul(directions, self.rotation.astype(directions.dtype)))
 

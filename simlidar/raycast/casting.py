@@ -94,11 +94,12 @@ class Hits:
 
 
 _POOLS: dict[int, ThreadPoolExecutor] = {}
+POOL_THREAD_PREFIX = "simlidar-ray"  # the generator forks its workers beside these idle threads only
 
 
 def _pool(threads: int) -> ThreadPoolExecutor:
     if threads not in _POOLS:
-        _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="simlidar-ray")
+        _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix=POOL_THREAD_PREFIX)
     return _POOLS[threads]
 
 

@@ -564,8 +564,57 @@ def _worker_generator(config, threads):
         _WORKER_GEN.clear()
         _WORKER_GEN[key] = Generator(config, threads=threads)
     gen = _WORKER_GEN[key]
+    gen.threads = threads  # a forked worker inherits the parent's generator, made for all cores
     gen.timing = {k: 0.0 for k in gen.timing}
     return gen
+
+
+def _start_method() -> str:
+    """"fork" where a forked worker is known to be sound, else "spawn".
+
+    A worker casts and poses in its one thread (``_worker``'s threads = 1, torch at 1), so it
+    never calls on the thread pools the parent may hold: libgomp's (torch; a child that
+    enters an OpenMP region with 2 threads hangs, one thread never enters one), TBB's
+    (Embree's builds; the child's own thread does the work, same hits) and a
+    ThreadPoolExecutor of the caster's (used only with threads > 1; its threads are idle while
+    this, the main thread, runs). What fork cannot make sound is another Python thread holding
+    a lock at the fork (a progress bar's monitor, a caller's thread): then spawn. Linux only:
+    macOS forbids fork after its frameworks start threads.
+    """
+    import multiprocessing as mp
+    import threading
+
+    from simlidar.raycast.casting import POOL_THREAD_PREFIX
+
+    others = [t for t in threading.enumerate() if t is not threading.main_thread()]
+    if (sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods()
+            and threading.current_thread() is threading.main_thread()
+            and all(t.name.startswith(POOL_THREAD_PREFIX) for t in others)):
+        return "fork"
+    return "spawn"
+
+
+def _worker_pool(gen: "Generator", workers: int):
+    """A pool of ``workers`` processes making ``gen``'s sequences (``_worker`` payloads).
+
+    Forked workers start with ``gen`` loaded (torch imported, scene and body built): a spawned
+    one spends about 2.4 s of CPU on that before its first frame, half the default job's
+    frames' worth per worker (design notes, "The generator's speed")."""
+    import multiprocessing as mp
+    import warnings
+
+    method = _start_method()
+    if method == "fork":
+        _WORKER_GEN.clear()
+        _WORKER_GEN[json.dumps(gen.config.to_dict(), sort_keys=True)] = gen
+    try:
+        with warnings.catch_warnings():
+            # Python 3.12+ warns at any fork of a process holding native threads; the pools it
+            # means are the idle ones named in _start_method, which the workers never use.
+            warnings.filterwarnings("ignore", category=DeprecationWarning, message=".*fork.*")
+            return mp.get_context(method).Pool(workers, initializer=_init_worker)
+    finally:
+        _WORKER_GEN.clear()  # the children hold their copy; the parent keeps no reference
 
 
 def _make_folder(folder: Path) -> list[Path]:
@@ -634,8 +683,6 @@ def _run_locked(gen: "Generator", path: Path, shard, workers, overwrite, resume,
     todo = [k for k in shard_indices(config.sequences, shard) if k not in writer.done]
     resumed = len(writer.done)
     total_frames = len(todo) * config.frames
-    bar = tqdm(total=total_frames, unit="frame", disable=quiet or not todo, desc=f"{config.scene} {len(todo)} seq",
-               file=sys.stderr, dynamic_ncols=True)
     timing = {"planning": 0.0, "posing": 0.0, "building": 0.0, "casting": 0.0, "effects": 0.0, "crop": 0.0,
               "writing": 0.0}
     with contextlib.ExitStack() as stack:
@@ -643,10 +690,12 @@ def _run_locked(gen: "Generator", path: Path, shard, workers, overwrite, resume,
         if cluster is not None:
             made = cluster.map_sequences(_worker, config, todo)
         elif workers > 1 and len(todo) > 1:
-            import multiprocessing as mp
-            ctx = mp.get_context("spawn")  # torch and embree threads do not survive fork well
-            pool = stack.enter_context(ctx.Pool(workers, initializer=_init_worker))
+            # before the progress bar, whose monitor thread would rule out forking the workers
+            pool = stack.enter_context(_worker_pool(gen, workers))
             made = pool.imap(_worker, [(config, k, 1) for k in todo])
+        bar = stack.enter_context(tqdm(total=total_frames, unit="frame", disable=quiet or not todo,
+                                       desc=f"{config.scene} {len(todo)} seq", file=sys.stderr,
+                                       dynamic_ncols=True))
         if made is not None:
             for index, frames, info, scans, t in made:
                 t0 = time.perf_counter()
@@ -663,7 +712,6 @@ def _run_locked(gen: "Generator", path: Path, shard, workers, overwrite, resume,
                 timing["writing"] += time.perf_counter() - t0
             for k_, v in gen.timing.items():
                 timing[k_] += v
-    bar.close()
     t0 = time.perf_counter()
     final = writer.finalize(expected=shard_indices(config.sequences, shard))
     timing["writing"] += time.perf_counter() - t0

@@ -328,3 +328,58 @@ def test_a_sequence_does_not_depend_on_the_callers_torch_threads():
         torch.set_num_threads(before)
     for key in made[0]:
         np.testing.assert_array_equal(made[0][key], made[1][key], err_msg=key)
+
+
+def test_workers_fork_only_without_other_python_threads():
+    import threading
+
+    from simlidar.generate import _start_method
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait)
+    t.start()
+    try:
+        assert _start_method() == "spawn"  # a thread of ours might hold a lock at the fork
+    finally:
+        stop.set()
+        t.join()
+
+
+_FORK_AFTER_POOLS = """
+import sys, threading
+import numpy as np, torch
+from pathlib import Path
+from simlidar.generate import GenerateConfig, _start_method, run
+from simlidar.raycast import EmbreeMesh, Mesh
+from simlidar.raycast.casting import _pool
+# The parent wakes the pools a forked child inherits dead: torch's OpenMP threads (2),
+# Embree's TBB workers (a build) and the caster's Python threads.
+torch.set_num_threads(2)
+(torch.randn(512, 512) @ torch.randn(512, 512)).sum()
+v = np.random.default_rng(0).random((3000, 3)).astype(np.float32)
+EmbreeMesh(Mesh(v, np.arange(3000, dtype=np.int32).reshape(-1, 3), 0, 0, 0, 0, 0))
+list(_pool(2).map(abs, range(8)))
+cfg = GenerateConfig(sequences=3, frames=2, points=32, motions=(("walk", 1.0),), noise="realistic")
+assert _start_method() == "fork"
+run(cfg, Path(sys.argv[1]) / "fork", workers=2, quiet=True)
+stop = threading.Event()
+t = threading.Thread(target=stop.wait)
+t.start()
+assert _start_method() == "spawn"
+run(cfg, Path(sys.argv[1]) / "spawn", workers=2, quiet=True)
+stop.set()
+t.join()
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="workers fork on Linux only")
+def test_forked_workers_after_the_parents_thread_pools_equal_spawned_ones(tmp_path):
+    # libgomp hangs a forked child that enters an OpenMP region with 2 threads; the workers run
+    # with one, so a parent that used both pools still gets its sequences, bit for bit
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO)] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
+    done = subprocess.run([sys.executable, "-c", _FORK_AFTER_POOLS, str(tmp_path)], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stderr
+    a, b = _arrays(tmp_path / "fork" / "dataset.h5"), _arrays(tmp_path / "spawn" / "dataset.h5")
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)

@@ -304,19 +304,30 @@ class DatasetWriter:
                                "(point_clouds zeros, body_label 0, body_part -1; placeholder_crop)")
 
     def _check_real_rows(self, a: dict, num: np.ndarray, where: str) -> None:
-        """Every row after a frame's first ``num`` (< P) is a copy of one of them (point and labels)."""
+        """Every row after a frame's first ``num`` (< P) is a copy of one of them (point and labels).
+
+        One membership test for the whole sequence on a key a row: (frame, point, body_label,
+        body_part) as bytes. Adding 0.0 folds -0.0 into 0.0, so the bytes are equal exactly where
+        the float32s compare equal (``_cast`` refused NaN). ``_copies_of_the_first_rows`` is the
+        row-by-row twin the tests hold it to.
+        """
         P = self.points
-        for t in np.flatnonzero((num > 0) & (num < P)):
-            n = int(num[t])
-            pc, bl, bp = a["point_clouds"][t], a["body_label"][t], a["body_part"][t]
-            same = ((pc[n:, None] == pc[None, :n]).all(-1) & (bl[n:, None] == bl[None, :n])
-                    & (bp[n:, None] == bp[None, :n]))  # (P - n, n)
-            bad = np.flatnonzero(~same.any(1))
-            if bad.size:
-                raise DatasetError(
-                    f"{where}: frame {int(t)}: crop row {n + int(bad[0])} is not a copy of one of the first "
-                    f"points_num = {n} rows, expected the real points first and repeats of them after "
-                    "(simlidar.crop.resample_indices makes such crops)")
+        frames = np.flatnonzero((num > 0) & (num < P))
+        if not frames.size:
+            return
+        key = np.empty((len(frames), P), dtype=[("t", "<i4"), ("p", "<f4", (3,)), ("l", "u1"), ("b", "i1")])
+        key["t"] = frames[:, None]
+        key["p"] = a["point_clouds"][frames] + np.float32(0.0)
+        key["l"], key["b"] = a["body_label"][frames], a["body_part"][frames]
+        key = key.view(np.dtype((np.void, key.dtype.itemsize)))  # (F, P) byte strings
+        real = np.arange(P) < num[frames][:, None]  # (F, P)
+        copied = np.isin(key[~real], key[real])
+        if not copied.all():
+            f, row = np.argwhere(~real)[np.flatnonzero(~copied)[0]]  # row-major: the first frame, then row
+            raise DatasetError(
+                f"{where}: frame {int(frames[f])}: crop row {int(row)} is not a copy of one of the first "
+                f"points_num = {int(num[frames[f]])} rows, expected the real points first and repeats of them "
+                "after (simlidar.crop.resample_indices makes such crops)")
 
     def _check_scans(self, scans, t: int, where: str):
         if not self.full_scans:

@@ -444,3 +444,49 @@ def test_an_empty_run_finalizes_to_a_readable_file(tmp_path):
     with open_dataset(out) as ds:
         assert len(ds) == 0 and ds.sequences == [] and list(ds.windows()) == []
         assert ds.array("point_clouds").shape == (0, P, 3)
+
+
+def _first_row_not_copied(pc, bl, bp, num, P):
+    """The writer's former check, row by row: (frame, row) of the first row after a frame's
+    first num (< P) that copies none of them, or None."""
+    for t in np.flatnonzero((num > 0) & (num < P)):
+        n = int(num[t])
+        same = ((pc[t, n:, None] == pc[t, None, :n]).all(-1) & (bl[t, n:, None] == bl[t, None, :n])
+                & (bp[t, n:, None] == bp[t, None, :n]))
+        bad = np.flatnonzero(~same.any(1))
+        if bad.size:
+            return int(t), n + int(bad[0])
+    return None
+
+
+def test_the_copied_rows_check_equals_its_row_by_row_twin():
+    rng = np.random.default_rng(3)
+    w = DatasetWriter.__new__(DatasetWriter)
+    w.points = P
+    for case in range(300):
+        T = 5
+        num = rng.integers(0, P + 3, T)
+        pc = rng.integers(-2, 3, (T, P, 3)).astype(np.float32) * 0.5  # coarse values: ties between rows
+        bl = rng.integers(0, 2, (T, P)).astype(np.uint8)
+        bp = rng.integers(-1, 3, (T, P)).astype(np.int8)
+        for t in range(T):  # the rows after num repeat earlier ones, as resample_indices makes them
+            n = min(int(num[t]), P)
+            if 0 < n < P:
+                src = rng.integers(0, n, P - n)
+                pc[t, n:], bl[t, n:], bp[t, n:] = pc[t, src], bl[t, src], bp[t, src]
+        t, r, what = int(rng.integers(T)), int(rng.integers(P)), case % 5
+        if what == 1:
+            pc[t, r, rng.integers(3)] += 0.25
+        elif what == 2:
+            bl[t, r] ^= 1
+        elif what == 3:
+            bp[t, r] = 5
+        elif what == 4:  # -0.0 equals 0.0, as float comparison has it
+            pc[t, r] = np.where(pc[t, r] == 0, np.float32(-0.0), pc[t, r])
+        want = _first_row_not_copied(pc, bl, bp, np.minimum(num, P), P)
+        a = {"point_clouds": pc, "body_label": bl, "body_part": bp}
+        if want is None:
+            w._check_real_rows(a, np.minimum(num, P), "here")
+        else:
+            with pytest.raises(DatasetError, match=rf"here: frame {want[0]}: crop row {want[1]} is not a copy"):
+                w._check_real_rows(a, np.minimum(num, P), "here")

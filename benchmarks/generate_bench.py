@@ -1,54 +1,99 @@
-"""Frames per second and real-time factor of the default generator job.
+"""Real-time factor of the default generator job, run as ``make run`` runs it.
 
-The yardstick is real time: the sensor's frame rate (10 Hz for the default OS1-128). Each
-round generates the default job's sequences 0..k-1 (default effects, region-of-interest
-casting) and writes them to a dataset file; the median over rounds is printed, the real-time
-factor last. With ``--workers 2`` both cores make sequences, as ``python -m simlidar.generate
---workers 2`` does.
+The yardstick is real time: the sensor's frame rate (10 Hz for the default OS1-128), so 384
+frames must take 38.4 s or less, 3.84 s for 10x. Each round runs the whole command in a fresh
+process, ``python -m simlidar.generate --scene street --workers 2 --overwrite`` (into a
+temporary folder), and times it from launch to exit: interpreter, imports, the workers' start,
+every frame, writing and the final file. That is what a user waits for; the command's own
+"x real time" line starts its clock after the imports and the scene are loaded.
 
-    python benchmarks/generate_bench.py [--rounds 5] [--sequences 2] [--workers 1]
+With ``--baseline DIR`` (a checkout of another tree) the rounds alternate the two trees, A B A
+B ..., and the median ratio of their wall clocks (baseline / this tree) is printed before the
+real-time factor. CPU seconds (user + system, all processes) are printed beside the wall
+clock: on a shared machine they move less with load.
+
+    python benchmarks/generate_bench.py [--rounds 5] [--baseline DIR] [-- EXTRA GENERATOR FLAGS]
+    python benchmarks/generate_bench.py -- --full-scans --workers 1 --sequences 1 --frames 30
 """
 from __future__ import annotations
 
 import argparse
+import os
+import re
+import resource
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
+HERE = Path(__file__).resolve().parents[1]
+JOB = ["--scene", "street", "--workers", "2", "--overwrite", "--quiet"]
+
+
+def _round(tree: Path, extra: list[str]) -> dict:
+    """One run of the command with ``tree`` first on the path: wall and CPU seconds, frames, shares."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tree)] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
+    with tempfile.TemporaryDirectory() as tmp:
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        done = subprocess.run([sys.executable, "-m", "simlidar.generate", *JOB, *extra, "--out", tmp],
+                              cwd=tree, env=env, capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if done.returncode != 0:
+        raise SystemExit(f"generate_bench: the command failed in {tree}: {done.stderr.strip().splitlines()[-1:]}")
+    frames = int(re.search(r"frames (\d+)", done.stdout).group(1))
+    shares = re.search(r"time: (.*)", done.stdout)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return dict(wall=wall, cpu=cpu, frames=frames, shares=shares.group(1) if shares else "")
+
 
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    extra = argv[argv.index("--") + 1:] if "--" in argv else []
+    ours = argv[:argv.index("--")] if "--" in argv else argv
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rounds", type=int, default=5)
-    ap.add_argument("--sequences", type=int, default=2, help="sequences per round (48 frames each)")
-    ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--scene", default="street")
-    args = ap.parse_args(argv)
+    ap.add_argument("--rounds", type=int, default=5, help="rounds per tree (at least 5)")
+    ap.add_argument("--baseline", type=Path, help="another checkout to alternate with this tree")
+    args = ap.parse_args(ours)
     if args.rounds < 5:
         ap.error("--rounds must be at least 5")
-    from simlidar.generate import GenerateConfig, Generator, _frame_rate, run
-
-    config = GenerateConfig(scene=args.scene, sequences=args.sequences)
-    Generator(config).sequence(0)  # warm-up: body cache, scene, ray patterns
-    fps_runs, shares = [], []
-    rate = _frame_rate(config)
+    if args.baseline is not None and not (args.baseline / "simlidar" / "generate").is_dir():
+        ap.error(f"--baseline is {args.baseline}, expected a checkout holding simlidar/generate")
+    sides = [("this tree", HERE)] + ([("baseline", args.baseline.resolve())] if args.baseline else [])
+    # A warm-up of each side, untimed: the body cache and the page cache, so round 0 is not a cold start.
+    for _, tree in sides:
+        _round(tree, extra)
+    runs = {name: [] for name, _ in sides}
     for r in range(args.rounds):
-        with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()
-            summary = run(config, Path(tmp), workers=args.workers, quiet=True)
-            elapsed = time.perf_counter() - t0
-        frames = summary["frames"]
-        fps_runs.append(frames / elapsed)
-        shares.append(summary["timing"])
-        print(f"round {r}: {frames} frames in {elapsed:.1f} s = {frames / elapsed:.1f} frames/s "
-              f"({frames / elapsed / rate:.2f}x real time)")
-    total = {k: sum(s[k] for s in shares) for k in shares[0]}
-    whole = sum(total.values()) or 1.0
-    print("time shares: " + ", ".join(f"{k} {100 * v / whole:.0f}%" for k, v in total.items()))
-    median = statistics.median(fps_runs)
-    print(f"median {median:.1f} frames/s with {args.workers} worker(s); target 5x real time = {5 * rate:.0f} frames/s")
-    print(f"real-time factor (median over {args.rounds} rounds): {median / rate:.2f}")
+        for name, tree in (sides if r % 2 == 0 else sides[::-1]):
+            res = _round(tree, extra)
+            runs[name].append(res)
+            print(f"round {r} {name}: {res['frames']} frames in {res['wall']:.2f} s wall, {res['cpu']:.1f} s CPU, "
+                  f"load {os.getloadavg()[0]:.1f}; {res['shares']}", flush=True)
+    frames = runs["this tree"][0]["frames"]
+    rate = _frame_rate_of(extra)
+    for name, _ in sides:
+        w = statistics.median(x["wall"] for x in runs[name])
+        c = statistics.median(x["cpu"] for x in runs[name])
+        print(f"{name}: median {w:.2f} s wall ({frames / w:.1f} frames/s, {frames / w / rate:.2f}x real time), "
+              f"{c:.1f} s CPU ({1000 * c / frames:.1f} ms of CPU a frame, start-up included)")
+    if args.baseline:
+        ratios = [b["wall"] / a["wall"] for a, b in zip(runs["this tree"], runs["baseline"])]
+        print(f"baseline / this tree, wall clock (median of {len(ratios)} alternated pairs): "
+              f"{statistics.median(ratios):.2f} (pairs {min(ratios):.2f}-{max(ratios):.2f})")
+    median = statistics.median(x["wall"] for x in runs["this tree"])
+    print(f"real-time factor (median over {args.rounds} rounds, whole command, target 10): {frames / median / rate:.2f}")
     return 0
+
+
+def _frame_rate_of(extra: list[str]) -> float:
+    """The job's frame rate (the real-time yardstick), from the same flags the command parses."""
+    sys.path.insert(0, str(HERE))
+    from simlidar.generate import _frame_rate, _parser, build_config
+    return _frame_rate(build_config(_parser().parse_args(JOB + extra)))
 
 
 if __name__ == "__main__":

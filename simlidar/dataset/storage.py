@@ -3,8 +3,12 @@
 """
 from __future__ import annotations
 
+import collections
 import errno
+import os
 import shutil
+import zlib
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import h5py
@@ -96,6 +100,58 @@ def _create(group, name: str, shape: tuple, dtype, compression: str | None):
     return group.create_dataset(name, shape=shape, dtype=dtype, **kw)
 
 
+# Threads that deflate the sweeps' chunks. HDF5 runs its own gzip filter in the calling thread
+# under h5py's lock, 44 ms a frame of one core for an OS1-128 sweep; zlib releases the GIL, so
+# the chunks are shuffled and deflated here in parallel and handed over as stored chunks.
+_DEFLATE_THREADS = min(4, os.cpu_count() or 1)
+_GZIP_LEVEL = 1  # level 1: most of the gain, little of the time (as _create asks of HDF5)
+
+
+def _shuffle_deflate(block: np.ndarray) -> bytes:
+    """One full chunk as HDF5's shuffle then deflate filters store it: the bytes of each
+    element regrouped by significance (byte 0 of every element, then byte 1, ...), then zlib."""
+    size = block.dtype.itemsize
+    raw = np.ascontiguousarray(block).view(np.uint8).reshape(-1, size).T.tobytes()
+    return zlib.compress(raw, _GZIP_LEVEL)
+
+
+def _write_deflated(dset, arrays) -> None:
+    """Fill the chunked, shuffled, gzip dataset ``dset`` (created by ``_create``) with the
+    concatenation of ``arrays`` (an iterable of (n_i, *tail), in order), chunk by chunk.
+
+    The same stored data as ``dset[...] = ...`` through HDF5's filters: a chunk is its rows'
+    bytes shuffled and deflated; the last one is padded to the chunk's shape with zeros, which
+    HDF5 keeps outside the dataset's extent and never returns."""
+    rows = dset.chunks[0]
+    zeros = (0,) * (len(dset.shape) - 1)
+    pending: collections.deque = collections.deque()
+    with ThreadPoolExecutor(_DEFLATE_THREADS) as pool:
+        def write_ready(keep: int) -> None:
+            while len(pending) > keep:
+                start, job = pending.popleft()
+                dset.id.write_direct_chunk((start,) + zeros, job.result())
+
+        def submit(block: np.ndarray, start: int) -> None:
+            if len(block) < rows:
+                block = np.concatenate([block, np.zeros((rows - len(block),) + block.shape[1:], block.dtype)])
+            pending.append((start, pool.submit(_shuffle_deflate, block)))
+            write_ready(2 * _DEFLATE_THREADS)  # bounded: a few chunks in flight, not the whole array
+
+        carry, start = None, 0
+        for a in arrays:
+            a = np.asarray(a, dset.dtype)
+            if carry is not None:
+                a = np.concatenate([carry, a])
+            full = len(a) // rows * rows
+            for i in range(0, full, rows):
+                submit(a[i:i + rows], start)
+                start += rows
+            carry = a[full:] if full < len(a) else None
+        if carry is not None:
+            submit(carry, start)
+        write_ready(0)
+
+
 def _padded(length: int, multiple: int) -> int:
     """Rows a sequence of ``length`` frames takes in the flat arrays (a multiple of ``multiple``)."""
     return -(-int(length) // int(multiple)) * int(multiple)
@@ -165,6 +221,9 @@ def _fill_file(f, attrs: dict, sources: list, points: int, full_scans: bool, com
         sg.create_dataset("offsets", data=np.concatenate(offsets))
         for name, (spec, dtype) in SCAN_KEYS.items():
             dset = _create(sg, name, (m,) + spec, dtype, compression)
+            if compression == "gzip" and dset.chunks is not None and _DEFLATE_THREADS > 1:
+                _write_deflated(dset, (s.scan_array(name) for s, c in zip(sources, s_counts) if c))
+                continue
             base = 0
             for s, c in zip(sources, s_counts):
                 if c:

@@ -490,3 +490,43 @@ def test_the_copied_rows_check_equals_its_row_by_row_twin():
         else:
             with pytest.raises(DatasetError, match=rf"here: frame {want[0]}: crop row {want[1]} is not a copy"):
                 w._check_real_rows(a, np.minimum(num, P), "here")
+
+
+def test_sweeps_deflated_in_threads_equal_hdf5s_own_filter(tmp_path, monkeypatch):
+    from simlidar.dataset import storage
+    rng = np.random.default_rng(5)
+    # three sources whose rows cross the 65536-row chunks of a float32 column mid-source, and a
+    # last chunk cut short; smooth values, so deflate has something to find
+    parts = [np.cumsum(rng.normal(size=(n, 3)), 0).astype(np.float32) for n in (70_000, 1, 90_001)]
+    ints = [rng.integers(-1, 24, len(p)).astype(np.int16) for p in parts]
+    made = {}
+    for threads in (1, 2):
+        monkeypatch.setattr(storage, "_DEFLATE_THREADS", threads)
+        path = tmp_path / f"t{threads}.h5"
+        with h5py.File(path, "w") as f:
+            for name, arrays in (("points", parts), ("part", ints)):
+                full = np.concatenate(arrays)
+                dset = storage._create(f, name, full.shape, full.dtype, "gzip")
+                if threads > 1:
+                    storage._write_deflated(dset, arrays)
+                else:
+                    dset[...] = full  # HDF5's own shuffle and gzip filters
+        made[threads] = path
+    with h5py.File(made[1], "r") as a, h5py.File(made[2], "r") as b:
+        for name, arrays in (("points", parts), ("part", ints)):
+            x, y = a[name], b[name]
+            assert (x.chunks, x.compression, x.compression_opts, x.shuffle) == \
+                   (y.chunks, y.compression, y.compression_opts, y.shuffle)
+            assert y.id.get_num_chunks() == x.id.get_num_chunks() >= 2
+            np.testing.assert_array_equal(y[()], np.concatenate(arrays))
+            np.testing.assert_array_equal(y[70_000:70_002], x[70_000:70_002])  # a read across sources
+            assert y.id.get_storage_size() == x.id.get_storage_size()
+
+
+def test_a_full_scan_run_reads_back_the_same_with_and_without_deflate_threads(tmp_path, monkeypatch):
+    from simlidar.dataset import storage
+    made = []
+    for threads in (1, 2):
+        monkeypatch.setattr(storage, "_DEFLATE_THREADS", threads)
+        made.append(write_run(tmp_path / f"t{threads}" / "d.h5", scans=True))
+    assert_same_content(*made)

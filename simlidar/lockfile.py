@@ -17,6 +17,26 @@ from pathlib import Path
 from simlidar.atomic import pid_alive
 
 
+# Lock descriptors this process holds. A forked child (the generator's workers) inherits them,
+# and a flock lasts while any copy is open: a child's copy would keep the lock after its parent
+# was killed, for as long as the child runs. So the child closes its copies; the parent's own
+# stays the only holder. (A child never releases a lock it did not take.)
+_HELD: set[int] = set()
+
+
+def _close_held_in_child() -> None:
+    for fd in _HELD:
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+    _HELD.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_close_held_in_child)
+
+
 class LockedError(ValueError):
     """Another live process holds the lock; the message names it and the file."""
 
@@ -67,6 +87,7 @@ class OutputLock:
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         self._fd = fd
+        _HELD.add(fd)
         return self
 
     def release(self) -> None:
@@ -77,6 +98,7 @@ class OutputLock:
             os.unlink(self.file)
         except FileNotFoundError:
             pass
+        _HELD.discard(self._fd)
         os.close(self._fd)  # closing drops the flock
         self._fd = None
 

@@ -36,6 +36,7 @@ in time resets and replays, so a scene is deterministic in t.
 """
 from __future__ import annotations
 
+import functools
 import os
 import warnings
 from dataclasses import dataclass
@@ -94,10 +95,19 @@ class Path:
     def end(self) -> np.ndarray:
         return self.waypoints[-1]
 
+    @functools.cached_property
+    def _polyline(self) -> tuple:
+        """(d (K-1, 3), seg (K-1,), cum (K,), length): the legs, their lengths and the arc length
+        at each waypoint, made once (the scene's mocap bodies ask for them at every sector).
+        The waypoints are not changed after the path is made."""
+        d = np.diff(self.waypoints, axis=0)
+        seg = np.linalg.norm(d, axis=1)
+        return d, seg, np.concatenate([[0.0], np.cumsum(seg)]), float(seg.sum())
+
     @property
     def length(self) -> float:
         """Metres along the polyline, one way."""
-        return float(np.linalg.norm(np.diff(self.waypoints, axis=0), axis=1).sum())
+        return self._polyline[3]
 
     def _arc(self, t):
         t = np.asarray(t, dtype=np.float64)
@@ -111,8 +121,7 @@ class Path:
     def position(self, t) -> np.ndarray:
         """Position (..., 3) float64, metres, at time(s) t (...,) seconds."""
         s, _ = self._arc(t)
-        seg = np.linalg.norm(np.diff(self.waypoints, axis=0), axis=1)
-        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        cum = self._polyline[2]
         out = np.stack([np.interp(s, cum, self.waypoints[:, k]) for k in range(3)], axis=-1)
         if self.ground is not None:
             out[..., 2] = self.ground(out[..., 0], out[..., 1])
@@ -121,11 +130,9 @@ class Path:
     def heading(self, t) -> np.ndarray:
         """Yaw (...,) radians of the direction of travel (about +z, 0 = +x) at time(s) t."""
         s, sign = self._arc(t)
-        d = np.diff(self.waypoints, axis=0)
-        seg = np.linalg.norm(d, axis=1)
-        cum = np.cumsum(seg)
-        k = np.clip(np.searchsorted(cum, s, side="left"), 0, len(d) - 1)
-        yaw = np.arctan2(d[k, 1], d[k, 0])
+        d, _, cum, _ = self._polyline
+        k = np.clip(np.searchsorted(cum[1:], s, side="left"), 0, len(d) - 1)
+        yaw = np.arctan2(d[k, 1], d[k, 0])  # per call, on the legs asked for: as ever
         return np.where(sign > 0, yaw, yaw + np.pi)
 
 

@@ -163,3 +163,39 @@ def test_bad_custom_fields(tmp_path):
         load_scene(xml)
     with pytest.raises(ValueError, match="unknown sensor site 'lidar_x'; valid: lidar_tripod"):
         load_scene("lab").sensor_pose("lidar_x")
+
+
+def _position_heading_twin(path, t):
+    """Path.position and heading as they were before the legs were kept: all from the waypoints."""
+    t = np.asarray(t, dtype=np.float64)
+    w = path.waypoints
+    length = float(np.linalg.norm(np.diff(w, axis=0), axis=1).sum())
+    if length == 0 or path.speed == 0:
+        s, sign = np.zeros_like(t), np.ones_like(t)
+    else:
+        s = np.mod(path.speed * t, 2 * length)
+        back = s > length
+        s, sign = np.where(back, 2 * length - s, s), np.where(back, -1.0, 1.0)
+    seg = np.linalg.norm(np.diff(w, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    pos = np.stack([np.interp(s, cum, w[:, k]) for k in range(3)], axis=-1)
+    if path.ground is not None:
+        pos[..., 2] = path.ground(pos[..., 0], pos[..., 1])
+    d = np.diff(w, axis=0)
+    k = np.clip(np.searchsorted(np.cumsum(np.linalg.norm(d, axis=1)), s, side="left"), 0, len(d) - 1)
+    yaw = np.arctan2(d[k, 1], d[k, 0])
+    return pos, np.where(sign > 0, yaw, yaw + np.pi)
+
+
+def test_path_position_and_heading_equal_their_twin_bit_for_bit():
+    from simlidar.scene import Path
+    rng = np.random.default_rng(2)
+    paths = [p for name in ("street", "crowd") for p in
+             list(load_scene(name).occluder_paths.values()) + list(load_scene(name).people_paths)]
+    paths += [Path("r", np.cumsum(rng.normal(size=(5, 3)), 0), 1.3), Path("still", np.zeros((2, 3)), 1.0)]
+    for path in paths:
+        for t in [0.0, 0.25, 3.7, 1e3, rng.uniform(0, 60, 50), rng.uniform(0, 60, (4, 3))]:
+            pos, yaw = _position_heading_twin(path, t)
+            np.testing.assert_array_equal(path.position(t), pos)
+            np.testing.assert_array_equal(path.heading(t), yaw)
+        assert path.length == float(np.linalg.norm(np.diff(path.waypoints, axis=0), axis=1).sum())

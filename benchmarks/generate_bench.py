@@ -43,7 +43,8 @@ def _round(tree: Path, extra: list[str]) -> dict:
         wall = time.perf_counter() - t0
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode != 0:
-        raise SystemExit(f"generate_bench: the command failed in {tree}: {done.stderr.strip().splitlines()[-1:]}")
+        last = (done.stderr.strip().splitlines() or ["no message"])[-1]
+        raise SystemExit(f"generate_bench: the command failed in {tree}: {last}")
     frames = int(re.search(r"frames (\d+)", done.stdout).group(1))
     shares = re.search(r"time: (.*)", done.stdout)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -59,9 +60,9 @@ def main(argv=None) -> int:
     ap.add_argument("--baseline", type=Path, help="another checkout to alternate with this tree")
     args = ap.parse_args(ours)
     if args.rounds < 5:
-        ap.error("--rounds must be at least 5")
+        return _refuse(f"--rounds is {args.rounds}: --rounds must be at least 5 (alternated pairs)")
     if args.baseline is not None and not (args.baseline / "simlidar" / "generate").is_dir():
-        ap.error(f"--baseline is {args.baseline}, expected a checkout holding simlidar/generate")
+        return _refuse(f"--baseline is {args.baseline}, expected a checkout holding simlidar/generate")
     sides = [("this tree", HERE)] + ([("baseline", args.baseline.resolve())] if args.baseline else [])
     # A warm-up of each side, untimed: the body cache and the page cache, so round 0 is not a cold start.
     for _, tree in sides:
@@ -87,6 +88,11 @@ def main(argv=None) -> int:
     median = statistics.median(x["wall"] for x in runs["this tree"])
     print(f"real-time factor (median over {args.rounds} rounds, whole command, target 10): {frames / median / rate:.2f}")
     return 0
+
+
+def _refuse(message: str) -> int:
+    print(f"generate_bench: {message}", file=sys.stderr)
+    return 2
 
 
 def _frame_rate_of(extra: list[str]) -> float:

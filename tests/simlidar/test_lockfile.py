@@ -16,10 +16,13 @@ _FORK_THEN_DIE = """
 import os, signal, sys, time
 from simlidar.lockfile import OutputLock
 OutputLock(sys.argv[1]).acquire()
+ready_r, ready_w = os.pipe()
 child = os.fork()
 if child == 0:
+    os.write(ready_w, b"1")  # past the fork handlers: the child has closed what it will close
     time.sleep(60)  # a worker still making its sequence
     os._exit(0)
+os.read(ready_r, 1)
 print(child, flush=True)
 os.kill(os.getpid(), signal.SIGKILL)
 """
@@ -31,9 +34,10 @@ def test_a_forked_child_does_not_keep_its_killed_parents_lock(tmp_path):
     # killed run's lock until they finished, so --resume was refused naming the dead parent
     out = tmp_path / "dataset.h5"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO)] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
-    proc = subprocess.Popen([sys.executable, "-c", _FORK_THEN_DIE, str(out)], env=env, stdout=subprocess.PIPE, text=True)
-    child = int(proc.stdout.readline())
-    proc.wait(timeout=60)
+    with subprocess.Popen([sys.executable, "-c", _FORK_THEN_DIE, str(out)], env=env, stdout=subprocess.PIPE,
+                          text=True) as proc:
+        child = int(proc.stdout.readline())
+        proc.wait(timeout=60)
     try:
         assert proc.returncode == -signal.SIGKILL and pid_alive(child)
         with OutputLock(out) as lock:

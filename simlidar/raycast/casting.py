@@ -101,13 +101,17 @@ class Hits:
 
 _POOLS: dict[int, ThreadPoolExecutor] = {}
 # A cast() from one of the pools' threads runs in that thread: waiting on its own pool could
-# deadlock it.
-_POOL_PREFIX = "simlidar-ray"
+# deadlock it. The generator forks its workers beside these idle threads only.
+POOL_THREAD_PREFIX = "simlidar-ray"
+# A forked child inherits the pools but not their threads: a cast there that used them would
+# queue its work forever, so the child starts with none.
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_POOLS.clear)
 
 
 def _pool(threads: int) -> ThreadPoolExecutor:
     if threads not in _POOLS:
-        _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix=_POOL_PREFIX)
+        _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix=POOL_THREAD_PREFIX)
     return _POOLS[threads]
 
 
@@ -237,7 +241,7 @@ def cast(origins, directions, max_range: float, static: EmbreeMesh | None = None
         t if isinstance(t, EmbreeMesh) else EmbreeMesh(t, deforming=True) for t in dynamic]
     sources = ([0] if static is not None else []) + list(range(1, len(dynamic) + 1))
     n = len(d32)
-    if threading.current_thread().name.startswith(_POOL_PREFIX):
+    if threading.current_thread().name.startswith(POOL_THREAD_PREFIX):
         threads = 1
     parts = max(1, min(threads, n // _MIN_RAYS_PER_PART))
     if parts == 1:

@@ -479,3 +479,32 @@ def test_labels_match_their_einsum_twins(street):
     assert np.all(cos[h.hit] <= 0)
     want = np.arccos(np.minimum(np.abs(cos), np.float32(1.0)))
     assert h.incidence.tobytes() == want.tobytes()
+
+
+def test_a_forked_child_casts_on_threads_after_the_parent_used_its_pool(tmp_path):
+    """The generator forks its workers beside the caster's idle pool threads; a child that then
+    casts on two threads must get threads of its own, not queue work for its parent's dead ones.
+    Run in a subprocess with a time limit, so a hang fails rather than stalls the suite."""
+    import subprocess
+    import sys
+    import textwrap
+    script = textwrap.dedent("""
+        import os, sys
+        import numpy as np
+        from simlidar.raycast import cast
+        from simlidar.scene import load_scene
+        street = load_scene("street")
+        r, o = street.sensor_pose("lidar_tripod")
+        rng = np.random.default_rng(0)
+        d = rng.normal(size=(40000, 3)); d[:, 2] = -abs(d[:, 2]) * 0.2
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        parent = cast(o, d, 60.0, street.static_scene(), threads=2).range
+        pid = os.fork()
+        if pid == 0:
+            child = cast(o, d, 60.0, street.static_scene(), threads=2).range
+            os._exit(0 if np.array_equal(child, parent, equal_nan=True) else 3)
+        _, status = os.waitpid(pid, 0)
+        sys.exit(os.waitstatus_to_exitcode(status))
+    """)
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr[-2000:]

@@ -47,6 +47,7 @@ from simlidar.effects.config import check_number
 from simlidar.labels import Semantic
 from simlidar.raycast import (EmbreeMesh, Mesh, MovingMesh, RoiSelector, StaticHitCache, angular_box, cast,
                               cones_near_boxes)
+from simlidar.raycast.casting import nearest
 from simlidar.raycast.mesh import column_bounds
 # Placement lives with scenario sampling; re-exported here, where callers first found it.
 from simlidar.scenario import Actor, facing_yaw, transform_smpl  # noqa: F401
@@ -1006,10 +1007,11 @@ class Capture:
         d = centroid - origin
         dist = np.linalg.norm(d, axis=1)
         movers = list(movers)
-        hits = cast(origin, d / dist[:, None], float(dist.max()) + 1.0, self._static, movers + list(people),
-                    threads=self.threads)
+        # Only the first hit's source and triangle are read: no labels (a third of a cast).
+        source, triangle = nearest(origin, d / dist[:, None], float(dist.max()) + 1.0, self._static,
+                                   movers + list(people), threads=self.threads)
         own_source = len(movers) + 1 + [id(m) for m in people].index(id(mesh))
-        seen = (hits.source == own_source) & (hits.triangle == probe)
+        seen = (source == own_source) & (triangle == probe)
         parts = self._tri_part[probe]
         total = float(area.sum())
         share = float(area[seen].sum() / total) if total > 0 else 0.0

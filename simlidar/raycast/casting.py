@@ -463,3 +463,29 @@ def _gather(origins, d32, best, src, prim, targets, sources, threads=1, override
     return Hits(rng, normal, incidence, labels["instance"], labels["semantic"], labels["part"],
                 labels["geom"], labels["material"], tuple(names or [DEFAULT_MATERIAL]), src, prim,
                 origins=origins, directions=d32)
+
+
+def nearest(origins, directions, max_range: float, static: EmbreeMesh | None = None,
+            dynamic=(), threads: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Which source and triangle each ray hits first: ``cast``'s ``source`` and ``triangle``
+    (the same arguments, the same answer bit for bit), without its labels, normals and ranges.
+
+    For callers that read only those two (the capture's visible-share probes: 4096 rays, where
+    the labels cost a third of the cast). Returns source (R,) int16 (-1 no hit, 0 the static
+    scene, k >= 1 the k-th dynamic mesh) and triangle (R,) int32 (-1 no hit).
+    """
+    if not max_range > 0:
+        raise ValueError(f"max_range must be > 0, got {max_range}")
+    threads = int(os.cpu_count() or 1) if threads is None else int(threads)
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
+    o, d32, d_in = _check_rays(origins, directions)
+    dynamic = list(dynamic or ())
+    targets = ([static] if static is not None else []) + [
+        t if isinstance(t, EmbreeMesh) else EmbreeMesh(t, deforming=True) for t in dynamic]
+    sources = ([0] if static is not None else []) + list(range(1, len(dynamic) + 1))
+    best = np.full(len(d32), np.float32(max_range), np.float32)
+    best, src, prim = _nearest(o, d32, best, targets, sources, threads)
+    if any(t.mesh.primitives for t in targets):
+        best, src, prim, _ = _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, threads, d_in)
+    return src, prim  # cast's Hits carry these two arrays as they are

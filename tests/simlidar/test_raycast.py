@@ -409,3 +409,31 @@ def test_roi_one_box_gives_what_the_many_box_path_gives():
                                   rotation=rot)
             assert len(one) > 10 and one.dtype == np.int64 and np.all(np.diff(one) > 0)
             np.testing.assert_array_equal(one, two)
+
+
+@pytest.mark.parametrize("origin", [(0.0, 0.0, 1.5), (-5.0, 4.0, 0.7)])
+def test_nearest_is_casts_source_and_triangle(primitives, origin):
+    """casting.nearest, the visible-share probes' lean route, against cast(): the same source
+    and triangle bit for bit, with static primitives (proxy shells and their re-casts), a
+    person's mesh in front of them, moving primitives (the lab's ball mid-roll) and a
+    max_range that cuts hits off."""
+    from simlidar.raycast.casting import nearest
+    dirs = fibonacci_directions(6000)
+    body = EmbreeMesh(stand_in_body(np.array([origin[0] + 1.5, origin[1] + 0.5, 0.0])), deforming=True)
+    for max_range in (50.0, 3.0):
+        want = cast(origin, dirs, max_range, primitives.static_scene(), [body], threads=2)
+        src, tri = nearest(origin, dirs, max_range, primitives.static_scene(), [body], threads=2)
+        assert np.array_equal(src, want.source) and np.array_equal(tri, want.triangle)
+        if max_range == 50.0:
+            assert (want.source == 1).sum() > 10 and (want.source == 0).sum() > 100
+    lab = load_scene("lab")
+    lab.step_to(0.8)
+    centre = lab.data.geom_xpos[mujoco.mj_name2id(lab.model, mujoco.mjtObj.mjOBJ_GEOM, "clutter_ball")]
+    o = centre + np.array([-2.0, 1.0, 0.6])
+    d = centre + 0.3 * fibonacci_directions(3000) - o
+    want = cast(o, d, 1e3, lab.static_scene(), lab.dynamic_targets(), threads=1)
+    src, tri = nearest(o, d, 1e3, lab.static_scene(), lab.dynamic_targets(), threads=1)
+    assert np.array_equal(src, want.source) and np.array_equal(tri, want.triangle)
+    assert (want.source >= 1).sum() > 10
+    with pytest.raises(ValueError, match="max_range"):
+        nearest(o, d, 0.0, lab.static_scene())

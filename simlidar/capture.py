@@ -50,7 +50,7 @@ from simlidar.raycast import (EmbreeMesh, Mesh, MovingMesh, RoiSelector, StaticH
 from simlidar.raycast.casting import nearest
 from simlidar.raycast.mesh import column_bounds
 # Placement lives with scenario sampling; re-exported here, where callers first found it.
-from simlidar.scenario import Actor, facing_yaw, transform_smpl  # noqa: F401
+from simlidar.scenario import Actor, facing_yaw, transform_smpl, world_smpl_many  # noqa: F401
 from simlidar.scene import Scene
 from simlidar.sensors import Sensor
 from simlidar.skeleton import JOINT_INDEX, NUM_JOINTS
@@ -291,8 +291,8 @@ class Capture:
 
     def people_smpl(self, times) -> tuple[np.ndarray, np.ndarray]:
         """World SMPL pose (P, N, 24, 3) and trans (P, N, 3) of every actor at times (N,) s."""
-        out = [a.world_smpl(times, self._pelvis_rest[i]) for i, a in enumerate(self.actors)]
         n = len(np.atleast_1d(times))
+        out = world_smpl_many(self.actors, [times] * len(self.actors), self._pelvis_rest)
         if not out:
             return np.zeros((0, n, NUM_JOINTS, 3)), np.zeros((0, n, 3))
         return np.stack([o[0] for o in out]), np.stack([o[1] for o in out])
@@ -568,8 +568,9 @@ class Capture:
 
     def _slice_smpl(self, sweep: "_Sweep", plans: dict) -> dict:
         """(actor, scene time) -> world SMPL pose (24, 3) and trans (3,) of every person a
-        sweep's slices pose away from their sector's time: one ``world_smpl`` an actor for
-        all of them (each time's row is its own arithmetic, the same as one call a time)."""
+        sweep's slices pose away from their sector's time: one ``world_smpl_many`` for
+        all of them (each time's and each actor's row is its own arithmetic, the same as one call
+        an actor and a time)."""
         times = {}
         for s, plan in plans.items():
             if plan is not None:
@@ -577,10 +578,12 @@ class Capture:
                     if t_g != sweep.times[s]:
                         for k in needed:
                             times.setdefault(k, {})[t_g] = None
+        ks = list(times)
+        smpl = world_smpl_many([self.actors[k] for k in ks], [np.array(list(times[k])) for k in ks],
+                               [self._pelvis_rest[k] for k in ks])
         out = {}
-        for k, ts in times.items():
-            pose, trans = self.actors[k].world_smpl(np.array(list(ts)), self._pelvis_rest[k])
-            out.update(((k, t), (pose[i], trans[i])) for i, t in enumerate(ts))
+        for k, (pose, trans) in zip(ks, smpl):
+            out.update(((k, t), (pose[i], trans[i])) for i, t in enumerate(times[k]))
         return out
 
     def _pose_sweep(self, plans: dict, sweep: "_Sweep", bodies: "_Bodies", out: "_SweepHits", pool) -> None:
@@ -894,7 +897,8 @@ class Capture:
         """World SMPL pose (K, 24, 3) and trans (K, 3) of the given actors at scene time t."""
         if not len(actors):
             return np.zeros((0, NUM_JOINTS, 3)), np.zeros((0, 3))
-        out = [self.actors[k].world_smpl(np.array([t]), self._pelvis_rest[k]) for k in actors]
+        out = world_smpl_many([self.actors[k] for k in actors], [np.array([t])] * len(actors),
+                              [self._pelvis_rest[k] for k in actors])
         return np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
 
     def _slice_length(self, person_rays, speed, period: float, n_sec: int) -> float:

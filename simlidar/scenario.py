@@ -41,7 +41,7 @@ if TYPE_CHECKING:
     from simlidar.effects import EffectsConfig
     from simlidar.scene import Path, Scene
 
-__all__ = ["EFFECTS_PRESETS", "Actor", "transform_smpl", "facing_yaw", "pelvis_rest", "on_ground",
+__all__ = ["EFFECTS_PRESETS", "Actor", "world_smpl_many", "transform_smpl", "facing_yaw", "pelvis_rest", "on_ground",
            "subject_betas", "passerby_betas", "passersby", "effects_config"]
 
 # Body shapes: standard-normal betas clipped, the higher components shrunk, so a draw stays a
@@ -134,22 +134,60 @@ class Actor:
 
     def world_smpl(self, times, pelvis_rest) -> tuple[np.ndarray, np.ndarray]:
         """SMPL pose (N, 24, 3) and trans (N, 3) in the world at scene times (N,) s."""
-        t = np.asarray(times, dtype=np.float64)
-        pose, trans = self.motion.sample(t - self.start)
-        if self.path is None:
-            return pose, trans
-        m = self.motion
+        return world_smpl_many([self], [times], [pelvis_rest])[0]
+
+
+def world_smpl_many(actors, times, pelvis_rests) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``Actor.world_smpl`` of several actors in one go: [(pose (N_k, 24, 3), trans (N_k, 3))]
+    for actor k at its scene times ``times[k]`` (N_k,) s, with ``pelvis_rests[k]`` (3,).
+
+    The walkers on paths share one ground query per ground function and one rotation
+    conversion for all their rows (a capture poses five people several times a sweep, and
+    each call's fixed cost was most of it). Each row is its own arithmetic, so every actor's
+    result equals a call of its own bit for bit (tests/simlidar/test_capture.py).
+    """
+    out: list = [None] * len(actors)
+    walk = []  # (k, pose, turn (N, 3, 3), pelvis offset (N, 3), path position (N, 3)) on paths
+    for k, (a, t, pelvis_rest) in enumerate(zip(actors, times, pelvis_rests)):
+        t = np.asarray(t, dtype=np.float64)
+        pose, trans = a.motion.sample(t - a.start)
+        if a.path is None:
+            out[k] = (pose, trans)
+            continue
+        m = a.motion
         p0 = m.trans[0] + pelvis_rest
-        drift, yaw0 = self._drift_and_facing
-        rel = trans + pelvis_rest - (p0 + np.outer(np.clip(t - self.start, 0, m.duration), drift))
+        drift, yaw0 = a._drift_and_facing
+        rel = trans + pelvis_rest - (p0 + np.outer(np.clip(t - a.start, 0, m.duration), drift))
         rel[:, 2] = trans[:, 2] + pelvis_rest[2]  # height of the pelvis above the ground
-        tp = t + self.path_offset
-        turn = rot.rot_z(self.path.heading(tp) - yaw0)  # (N, 3, 3)
-        pelvis = self.path.position(tp) + np.einsum("nij,nj->ni", turn, rel)
-        root = rot.axis_angle_to_matrix(pose[:, 0])
+        tp = t + a.path_offset
+        turn = rot.rot_z(a.path.heading(tp) - yaw0)  # (N, 3, 3)
+        walk.append((k, pose, turn, rel, a.path.flat_position(tp)))
+    if not walk:
+        return out
+    by_ground: list = []  # [(ground, walkers)]: the paths of one scene share its ground function
+    for j, (k, *_) in enumerate(walk):
+        g = actors[k].path.ground
+        if g is not None:
+            group = next((js for g2, js in by_ground if g2 == g), None)
+            if group is None:
+                by_ground.append((g, group := []))
+            group.append(j)
+    for ground, js in by_ground:
+        xy = np.concatenate([walk[j][4][:, :2] for j in js])
+        z = np.split(ground(xy[:, 0], xy[:, 1]), np.cumsum([len(walk[j][4]) for j in js])[:-1])
+        for j, z_j in zip(js, z):
+            walk[j][4][:, 2] = z_j
+    root = rot.axis_angle_to_matrix(np.concatenate([w[1][:, 0] for w in walk]))
+    turned = rot.matrix_to_axis_angle(np.concatenate([w[2] for w in walk]) @ root)
+    at = 0
+    for k, pose, turn, rel, position in walk:
+        n = len(pose)
+        pelvis = position + np.einsum("nij,nj->ni", turn, rel)
         pose = pose.copy()
-        pose[:, 0] = rot.matrix_to_axis_angle(turn @ root)
-        return pose, pelvis - pelvis_rest
+        pose[:, 0] = turned[at:at + n]
+        at += n
+        out[k] = (pose, pelvis - pelvis_rests[k])
+    return out
 
 
 # ----------------------------------------------------------------------------- sampling

@@ -36,6 +36,7 @@ in time resets and replays, so a scene is deterministic in t.
 """
 from __future__ import annotations
 
+import functools
 import os
 import warnings
 from dataclasses import dataclass
@@ -97,7 +98,7 @@ class Path:
     @property
     def length(self) -> float:
         """Metres along the polyline, one way."""
-        return float(np.linalg.norm(np.diff(self.waypoints, axis=0), axis=1).sum())
+        return float(self._segments[0].sum())
 
     def _arc(self, t):
         t = np.asarray(t, dtype=np.float64)
@@ -110,20 +111,31 @@ class Path:
 
     def position(self, t) -> np.ndarray:
         """Position (..., 3) float64, metres, at time(s) t (...,) seconds."""
-        s, _ = self._arc(t)
-        seg = np.linalg.norm(np.diff(self.waypoints, axis=0), axis=1)
-        cum = np.concatenate([[0.0], np.cumsum(seg)])
-        out = np.stack([np.interp(s, cum, self.waypoints[:, k]) for k in range(3)], axis=-1)
+        out = self.flat_position(t)
         if self.ground is not None:
             out[..., 2] = self.ground(out[..., 0], out[..., 1])
         return out
+
+    def flat_position(self, t) -> np.ndarray:
+        """``position`` before the ground is read under it: z is the polyline's own (a caller
+        posing several walkers asks the ground once for all of them)."""
+        s, _ = self._arc(t)
+        _, cum = self._segments
+        return np.stack([np.interp(s, cum, self.waypoints[:, k]) for k in range(3)], axis=-1)
+
+    @functools.cached_property
+    def _segments(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each segment's length (K - 1,) and the arc length at each waypoint (K,), metres:
+        made once, where every position and heading made them anew (a capture asks a path
+        a few times a sweep)."""
+        seg = np.linalg.norm(np.diff(self.waypoints, axis=0), axis=1)
+        return seg, np.concatenate([[0.0], np.cumsum(seg)])
 
     def heading(self, t) -> np.ndarray:
         """Yaw (...,) radians of the direction of travel (about +z, 0 = +x) at time(s) t."""
         s, sign = self._arc(t)
         d = np.diff(self.waypoints, axis=0)
-        seg = np.linalg.norm(d, axis=1)
-        cum = np.cumsum(seg)
+        cum = self._segments[1][1:]
         k = np.clip(np.searchsorted(cum, s, side="left"), 0, len(d) - 1)
         yaw = np.arctan2(d[k, 1], d[k, 0])
         return np.where(sign > 0, yaw, yaw + np.pi)

@@ -384,6 +384,35 @@ def test_world_smpl_rows_are_their_own_arithmetic():
         assert np.array_equal(p2, pose[[3, 20]]) and np.array_equal(t2, trans[[3, 20]])
 
 
+def test_world_smpl_many_equals_one_call_an_actor():
+    """scenario.world_smpl_many (the capture's people at the sector times and the slices: one
+    ground query and one rotation conversion for all walkers) gives each actor what its own
+    world_smpl gives, bit for bit: several paths of the street and one path twice (one ground
+    query for all of them), an actor off any path, different times and counts per actor, and
+    one of them alone (the reference: its ground query and conversions its own)."""
+    from simlidar import motions
+    from simlidar.scenario import world_smpl_many
+    street = load_scene("street")
+    rng = np.random.default_rng(4)
+    walk = motions.make("walk", rng, fps=30.0, duration=3.0, speed=1.3)
+    paths = street.people_paths
+    actors = [Actor(walk, 1)] + [Actor(walk, 2 + i, path=p, path_offset=0.9 * i) for i, p in enumerate(paths)]
+    actors.append(Actor(walk, 9, path=paths[0], path_offset=5.1, start=0.4))
+    pelvis = [np.array([0.0, 0.01 * i, 0.9]) for i in range(len(actors))]
+    times = [np.sort(rng.uniform(-0.5, 4.0, n)) for n in rng.integers(1, 12, len(actors))]
+    many = world_smpl_many(actors, times, pelvis)
+    for a, t, pr, (pose, trans) in zip(actors, times, pelvis, many):
+        p1, t1 = a.world_smpl(t, pr)
+        assert np.array_equal(p1, pose) and np.array_equal(t1, trans)
+        for i in range(len(t)):  # one time alone, too
+            p2, t2 = a.world_smpl(t[i:i + 1], pr)
+            assert np.array_equal(p2[0], pose[i]) and np.array_equal(t2[0], trans[i])
+    # The walkers stand on the street's ground, and turn with their paths.
+    lifted = [trans for a, (_, trans) in zip(actors, many) if a.path is not None]
+    assert len(lifted) >= 3 and all(np.isfinite(x).all() for x in lifted)
+    assert world_smpl_many([], [], []) == []
+
+
 def test_a_sector_ruled_out_for_a_person_holds_none_of_its_rays():
     """Capture._may_point_at skips a person's ray selection in a sector when the box of its
     boxes at every sector time lies in azimuths the sector has no ray in: then select finds

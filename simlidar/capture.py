@@ -115,6 +115,7 @@ class PerRayDraws:
     def __init__(self, rng: np.random.Generator, total: int, index, shared: list | None = None):
         self.rng, self.total, self.index = rng, int(total), np.asarray(index)
         self.shared = [] if shared is None else shared
+        self._private = shared is None  # nobody else reads these draws: no copy to hand out
         self.calls = 0
         self._every = None  # every ray in order (a full sweep's effects): known at the first draw
 
@@ -128,7 +129,9 @@ class PerRayDraws:
         self.calls += 1
         if self._every is None:
             self._every = len(self.index) == self.total and np.array_equal(self.index, np.arange(self.total))
-        return full.copy() if self._every else full[self.index]  # as drawn: no gather
+        if self._every:  # as drawn: no gather; a copy only where another stand-in reads them too
+            return full if self._private else full.copy()
+        return full[self.index]
 
     def random(self, size):
         return self._draw("random", size)
@@ -872,16 +875,22 @@ class Capture:
         eff = fx.draw_point_effects(np.where(hit, beams.range, np.inf), terms, self.effects,
                                     PerRayDraws(effect_rng, pattern.n_rays, beams.rays), sensor=self.sensor)
         keep_c = np.flatnonzero(eff.keep & hit)  # one index for a dozen gathers, not a mask each
-        keep = beams.rays[keep_c]  # indices into the pattern's rays
-        r_meas = np.asarray(eff.ranges)[keep_c].astype(np.float32)
-        points = pattern.directions[keep] * r_meas[:, None]
+        keep = beams.rays.take(keep_c)  # indices into the pattern's rays
+        # take, not [], for the 120k rows a sweep keeps: the same elements, and the (R, 3)
+        # directions' rows 4x faster (1.5 -> 0.4 ms); no astype copies of float32 arrays.
+        r_meas = np.asarray(eff.ranges).take(keep_c).astype(np.float32, copy=False)
+        points = pattern.directions.take(keep, axis=0)
+        points *= r_meas[:, None]  # as float32 directions * float32 ranges made a new array
         r_gt, o_gt = stamp_pose
-        return Scan(points=points.astype(np.float32), range=r_meas, intensity=eff.intensity[keep_c].astype(np.float32),
-                    ring=pattern.ring[keep], column=pattern.column[keep], time_offset=pattern.time_offset[keep],
-                    instance=beams.ids["instance"][keep_c], semantic=beams.ids["semantic"][keep_c],
-                    part=beams.ids["part"][keep_c], mixed=beams.mixed[keep_c],
-                    triangle=beams.ids["triangle"][keep_c],
-                    label_offset=np.abs(r_meas - beams.label_range[keep_c]).astype(np.float32),
+        ids = beams.ids
+        return Scan(points=points.astype(np.float32, copy=False), range=r_meas,
+                    intensity=eff.intensity.take(keep_c).astype(np.float32, copy=False),
+                    ring=pattern.ring.take(keep), column=pattern.column.take(keep),
+                    time_offset=pattern.time_offset.take(keep),
+                    instance=ids["instance"].take(keep_c), semantic=ids["semantic"].take(keep_c),
+                    part=ids["part"].take(keep_c), mixed=beams.mixed.take(keep_c),
+                    triangle=ids["triangle"].take(keep_c),
+                    label_offset=np.abs(r_meas - beams.label_range.take(keep_c)).astype(np.float32),
                     timestamp=sweep.stamp, sensor_rotation=r_gt, sensor_origin=o_gt, rays_cast=rays_cast)
 
     def _terms(self, sweep: "_Sweep", beams: "_Beams") -> "fx.PointTerms":

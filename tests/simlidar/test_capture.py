@@ -486,3 +486,21 @@ def test_slice_groups_equal_their_set_operation_twin(seed):
         assert len(got) == len(want)
         for (r1, t1, n1), (r2, t2, n2) in zip(got, want):
             assert r1.dtype == r2.dtype and np.array_equal(r1, r2) and t1 == t2 and n1 == n2
+
+
+def test_per_ray_draws_are_the_rays_rows_of_one_full_draw():
+    """PerRayDraws: every ray's draw is its row of one draw for all rays, whoever asks; a
+    stand-in whose draws nobody else reads hands them out uncopied, one sharing them copies
+    (a caller writing into its draws leaves the other's as drawn)."""
+    from simlidar.capture import PerRayDraws
+    want = np.random.default_rng(7).standard_normal((50, 3))
+    every = PerRayDraws(np.random.default_rng(7), 50, np.arange(50))
+    assert np.array_equal(every.standard_normal((50, 3)), want)
+    shared = []
+    a = PerRayDraws(np.random.default_rng(7), 50, np.arange(50), shared)
+    b = PerRayDraws(np.random.default_rng(7), 50, np.arange(10, 20), shared)
+    got = a.standard_normal((50, 3))
+    got[:] = 0.0
+    assert np.array_equal(b.standard_normal((10, 3)), want[10:20])
+    with pytest.raises(ValueError, match="rays"):
+        PerRayDraws(np.random.default_rng(7), 50, np.arange(5)).random(6)

@@ -671,7 +671,8 @@ class Capture:
                 # A beam whose cone meets no mover's or person's box returns what the static
                 # scene alone gives it, the same every sweep: its combined return is kept
                 # (exact: the cast, the combining and the labels are per beam).
-                near = cones_near_boxes(pose[1], self._beam_axes(sweep, pose)[rays_g], max(self._divergence()) / 2,
+                axes = self._beam_axes(sweep, pose).take(rays_g, axis=0)  # take: a sector's rows, 3x faster
+                near = cones_near_boxes(pose[1], axes, max(self._divergence()) / 2,
                                         [t.world_bounds() for t in movers + people], unit=True)
                 if not near.all():
                     out.cached.append(self._static_beams(rays_g[~near], sweep, pose, draws, states))

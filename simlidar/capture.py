@@ -735,6 +735,10 @@ class Capture:
         store = self._still_beams[1]
         fresh = rays[~store.known[rays]]
         if len(fresh):
+            # Every beam not kept yet, not only these: as people move, beams they covered turn
+            # static-only a few dozen a sweep, and each sweep's fill of those cost 1-3 ms. The
+            # first sweep casts every ray anyway; a beam's return is its own arithmetic.
+            fresh = np.flatnonzero(~store.known)
             o_f, d_f = self._rays_of(fresh, sweep, pose, None, draws, states.still)
             beams = self._combine([_Piece.of(fresh, self._cast(fresh, sweep, states, o_f, d_f, []),
                                              self.effects.divergence.sub_rays)])

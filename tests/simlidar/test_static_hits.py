@@ -94,6 +94,8 @@ def test_a_still_sensor_captures_the_same_with_and_without_the_cache(body, stree
     # Later sweeps take most beams as kept; people's beams are cast every sweep.
     assert kept.served > 2 * 0.8 * cap_a.sensor.points_per_frame
     assert kept.served < 3 * cap_a.sensor.points_per_frame
+    # Every beam's static-only return is kept from the first sweep on, the people's too.
+    assert kept.known.all()
     assert all((s.instance == 1).sum() > 100 for s in a)
     for sa, sb in zip(a, b):
         assert sa.rays_cast == sb.rays_cast

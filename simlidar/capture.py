@@ -947,12 +947,14 @@ class Capture:
         groups, places = [], []
         # A ray a hair below a slice's edge (float32 rounding) counts as on it, as in sector_of.
         slot = np.floor(time_offset[near].astype(np.float64) / slice_s + _BOUNDARY_SLACK).astype(np.int64)
+        # The slices each person has a ray in: one membership test a person, not one a slice.
+        slots_of = [set(np.unique(slot[np.isin(near, r, assume_unique=True)]).tolist()) if len(r) else set()
+                    for r in person_rays]
         for q in np.unique(slot):
-            rays_g = near[slot == q]
-            needed = [k for k in range(n_act)
-                      if len(person_rays[k]) and np.isin(rays_g, person_rays[k], assume_unique=True).any()]
-            groups.append((rays_g, t0 + (q + 0.5) * slice_s, needed))
-            places.append(pos[slot == q])
+            in_q = slot == q
+            needed = [k for k in range(n_act) if q in slots_of[k]]
+            groups.append((near[in_q], t0 + (q + 0.5) * slice_s, needed))
+            places.append(pos[in_q])
         far_mask = np.ones(len(rays), bool)
         far_mask[pos] = False
         far = rays[far_mask]

@@ -103,14 +103,15 @@ class StaticHitCache:
         dynamic = [t if isinstance(t, EmbreeMesh) else EmbreeMesh(t, deforming=True) for t in dynamic]
         targets = [self.static] + dynamic
         sources = list(range(len(targets)))
-        # An index gathers a copy already; a slice is a view and is copied, as it is written to.
-        own = (lambda a: a.copy()) if isinstance(run, slice) else (lambda a: a)
+        # A slice is a view and is copied, as it is written to; an index gathers a copy (take:
+        # the same rows as [], faster for the (R, 3) normals).
+        own = (lambda a: a[run].copy()) if isinstance(run, slice) else (lambda a: a.take(run, axis=0))
         # The dynamic meshes against what the static scene's first pass left, as in cast.
-        best = own(self.threshold[run])
-        src, prim = own(self.first_src[run]), own(self.first_prim[run])
+        best = own(self.threshold)
+        src, prim = own(self.first_src), own(self.first_prim)
         if dynamic:
             best, src, prim = rc._nearest(o, d32, best, dynamic, sources[1:], threads, src=src, prim=prim)
-        out = {f: own(self.hits[f][run]) for f in _HIT_FIELDS}
+        out = {f: own(self.hits[f]) for f in _HIT_FIELDS}
         plain = self.plain[run]
         won = np.flatnonzero((src > 0) & plain)
         if len(won):

@@ -41,8 +41,8 @@ if TYPE_CHECKING:
     from simlidar.effects import EffectsConfig
     from simlidar.scene import Path, Scene
 
-__all__ = ["EFFECTS_PRESETS", "Actor", "world_smpl_many", "transform_smpl", "facing_yaw", "pelvis_rest", "on_ground",
-           "subject_betas", "passerby_betas", "passersby", "effects_config"]
+__all__ = ["EFFECTS_PRESETS", "Actor", "world_smpl_many", "transform_smpl", "facing_yaw", "pelvis_rest",
+           "on_ground", "subject_betas", "passerby_betas", "passersby", "effects_config"]
 
 # Body shapes: standard-normal betas clipped, the higher components shrunk, so a draw stays a
 # plausible adult; the subject spans a wider range than the passers-by around it.

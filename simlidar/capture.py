@@ -614,7 +614,18 @@ class Capture:
         if not keys:
             self._tick("posing", tic)
             return
-        verts = self._skin(ks, np.stack(pose_b), np.stack(trans_b))
+        # A person posed the same in two places (a slice across a sector's edge, the stamp at a
+        # slice's time) is skinned once: the skinning's float32 inputs are bit-equal, and a row
+        # is its own arithmetic (tests/simlidar/test_body.py).
+        pose32, trans32 = np.stack(pose_b).astype(np.float32), np.stack(trans_b).astype(np.float32)
+        sig = [(k, p.tobytes(), t.tobytes()) for k, p, t in zip(ks, pose32, trans32)]
+        row, once = {}, []  # signature -> its row in the batch; each row's first entry
+        for i, key in enumerate(sig):
+            if key not in row:
+                row[key] = len(once)
+                once.append(i)
+        skinned = self._skin([ks[i] for i in once], pose32[once], trans32[once])
+        verts = [skinned[row[key]] for key in sig]
         tic = self._tick("posing", tic)
         for (s, gi, k), v in zip(keys, verts):
             if s is None:

@@ -504,3 +504,44 @@ def test_per_ray_draws_are_the_rays_rows_of_one_full_draw():
     assert np.array_equal(b.standard_normal((10, 3)), want[10:20])
     with pytest.raises(ValueError, match="rays"):
         PerRayDraws(np.random.default_rng(7), 50, np.arange(5)).random(6)
+
+
+def test_a_sweep_skins_each_distinct_pose_once(body, street):
+    """Capture._pose_sweep skins a person posed bit for bit the same in two places (a slice
+    across a sector's edge, the stamp at a slice's time) once: no two rows of a batch share an
+    actor, a pose and a trans, and a walking subject's sliced sweep asks for such repeats.
+    (The output is unchanged: the golden captures.)"""
+    from simlidar import motions
+    from simlidar.labels import person_instance
+    rng = np.random.default_rng(0)
+    street.step_to(0.0)
+    r, o = street.sensor_pose("lidar_tripod")
+    actors = [Actor(_standing(body, o[:2] + 5.0 * r[:2, 1], velocity=1.5 * r[:2, 0]), 1)] + [
+        Actor(motions.make("walk", rng, fps=30.0, duration=2.0, speed=1.3), person_instance(i + 2), path=p)
+        for i, p in enumerate(street.people_paths)]
+    cap = Capture(street, get_sensor("ouster-os1-64", "512x10"), body, actors, mount="lidar_tripod",
+                  effects=fx.effects_preset("realistic"), start_time=3.0)
+    asked, skinned = [], []
+    skin = cap._skin
+
+    def counting(k_list, pose, trans):
+        rows = [(k, p.tobytes(), t.tobytes()) for k, p, t in zip(k_list, np.asarray(pose), np.asarray(trans))]
+        skinned.append(rows)
+        return skin(k_list, pose, trans)
+
+    cap._skin = counting
+    build = cap._person_built
+
+    def asking(built, k, t, verts, pool=None):
+        asked.append((k, t))
+        return build(built, k, t, verts, pool)
+
+    cap._person_built = asking
+    for k in range(3):
+        scan = cap.capture(k, np.random.default_rng(k))
+        assert (scan.instance == 1).sum() > 50
+    for rows in skinned:
+        assert len(set(rows)) == len(rows)
+    # Every actor's body at the stamp (truth for all) and every slice's: more bodies than
+    # rows skinned, over the sweeps.
+    assert len(asked) + 3 * len(actors) > sum(len(rows) for rows in skinned)

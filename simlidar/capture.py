@@ -492,6 +492,9 @@ class Capture:
         # the thread's handover then cost 2 ms a frame (clean preset, 42.4 -> 46.1 ms).
         plans = {s: self._plan_sector(s, sweep, bodies, states, selector, roi_only, roi_actors)
                  for s in sweep.order if s < n_sec}
+        tic = time.perf_counter()
+        states.mover_poses = self._mover_poses(plans, sweep, states.mover_tracks)
+        self._tick("casting", tic)  # where each sector posed its movers before
         casts = [g for p in plans.values() if p is not None for g in p.groups]
         overlap = len(casts) > 1 and any(g[2] for g in casts)
         with ThreadPoolExecutor(max_workers=1) if overlap else contextlib.nullcontext() as pool:
@@ -661,7 +664,7 @@ class Capture:
         n_sub = self.effects.divergence.sub_rays
         # The movers at every firing time of the sector, once; each cast takes its rays' poses
         # (a pose depends on its own time alone, so the same numbers as posing them per cast).
-        movers_s = self._movers_at(rays, sweep, dyn, states.mover_tracks)
+        movers_s = self._movers_at(rays, sweep, dyn, states.mover_tracks, states.mover_poses)
         self._tick("casting", tic)
         for gi, (rays_g, t_g, needed) in enumerate(groups):
             tic = time.perf_counter()
@@ -809,19 +812,38 @@ class Capture:
         return (np.repeat(o_ray, cfg.sub_rays, axis=0),
                 np.einsum("kij,ksj->ksi", r_ray, d_sensor).reshape(-1, 3))
 
-    def _movers_at(self, rays_g, sweep: "_Sweep", movers, tracks) -> list:
-        """The sector's movers, each that moves seen by every ray at its pose when the ray fired."""
+    def _movers_at(self, rays_g, sweep: "_Sweep", movers, tracks, poses=None) -> list:
+        """The sector's movers, each that moves seen by every ray at its pose when the ray fired.
+
+        poses : ``_SceneStates.mover_poses`` (None or empty: posed here), whose rows are taken
+        """
         if not any(t is not None for t in tracks):
             return list(movers)
         # Rays fire at a few distinct times (a column's beams together): one pose each.
         times, slot = self._firing_times(rays_g, sweep)
         out = []
-        for m, track in zip(movers, tracks):
+        for j, (m, track) in enumerate(zip(movers, tracks)):
             if track is None:
                 out.append(m)
+            elif poses:
+                t_all, r_all, o_all = poses[j]
+                at = np.searchsorted(t_all, times)  # times is a subset of t_all: exact places
+                out.append(MovingMesh(m, r_all[at], o_all[at], slot, checked=True))
             else:
                 out.append(MovingMesh(m, *track.at(times), slot, checked=True))
         return out
+
+    def _mover_poses(self, plans: dict, sweep: "_Sweep", tracks) -> dict:
+        """Each moving mover's poses at every firing time of the sweep's plans, in one
+        ``_PoseTrack.at`` a mover where it made one a sector (a pose is its own time's
+        arithmetic, so each sector takes the same numbers): j -> (times, rotations, translations)."""
+        if not any(t is not None for t in tracks):
+            return {}
+        per = [self._firing_times(p.rays, sweep)[0] for p in plans.values() if p is not None]
+        if not per:
+            return {}
+        t_all = np.unique(np.concatenate(per))
+        return {j: (t_all, *track.at(t_all)) for j, track in enumerate(tracks) if track is not None}
 
     def _firing_times(self, rays, sweep: "_Sweep") -> tuple[np.ndarray, np.ndarray]:
         """The distinct firing times (T,) s of rays (K,) and each sub-ray's (K * S,) among them:
@@ -1135,6 +1157,9 @@ class _SceneStates:
     mover_tracks: list  # per mover, its _PoseTrack when it moves (None: still); [] when frozen
     stamp_pose: tuple
     still: bool = False  # the sensor stands still: static hits are reused across sweeps
+    # per moving mover, its poses at every firing time the sweep casts: (times (T,), rotations
+    # (T, 3, 3), translations (T, 3)), made once a sweep (Capture._mover_poses)
+    mover_poses: dict = field(default_factory=dict)
 
 
 @dataclass

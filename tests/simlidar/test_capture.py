@@ -545,3 +545,20 @@ def test_a_sweep_skins_each_distinct_pose_once(body, street):
     # Every actor's body at the stamp (truth for all) and every slice's: more bodies than
     # rows skinned, over the sweeps.
     assert len(asked) + 3 * len(actors) > sum(len(rows) for rows in skinned)
+
+
+def test_pose_track_rows_are_their_own_arithmetic():
+    """The movers are posed once a sweep at all its firing times (Capture._mover_poses) where
+    each sector posed them at its own: a _PoseTrack's pose at a time equals, bit for bit, the
+    one it gives that time among others, turning and moving, inside and outside its times."""
+    from simlidar.capture import _PoseTrack
+    from simlidar.rotations import axis_angle_to_matrix
+    rng = np.random.default_rng(5)
+    times = np.linspace(2.0, 2.1, 9)
+    rotations = axis_angle_to_matrix(rng.normal(0, 0.3, (9, 3)))
+    track = _PoseTrack(times, rotations, rng.uniform(-5, 5, (9, 3)))
+    t_all = np.unique(rng.uniform(1.99, 2.11, 1024))
+    r_all, o_all = track.at(t_all)
+    for pick in (np.arange(100, 214), np.array([0]), np.sort(rng.choice(1024, 37, replace=False))):
+        r, o = track.at(t_all[pick])
+        assert np.array_equal(r, r_all[pick]) and np.array_equal(o, o_all[pick])

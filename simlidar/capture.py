@@ -47,9 +47,10 @@ from simlidar.effects.config import check_number
 from simlidar.labels import Semantic
 from simlidar.raycast import (EmbreeMesh, Mesh, MovingMesh, RoiSelector, StaticHitCache, angular_box, cast,
                               cones_near_boxes)
+from simlidar.raycast.casting import nearest
 from simlidar.raycast.mesh import column_bounds
 # Placement lives with scenario sampling; re-exported here, where callers first found it.
-from simlidar.scenario import Actor, facing_yaw, transform_smpl  # noqa: F401
+from simlidar.scenario import Actor, facing_yaw, transform_smpl, world_smpl_many  # noqa: F401
 from simlidar.scene import Scene
 from simlidar.sensors import Sensor
 from simlidar.skeleton import JOINT_INDEX, NUM_JOINTS
@@ -114,6 +115,7 @@ class PerRayDraws:
     def __init__(self, rng: np.random.Generator, total: int, index, shared: list | None = None):
         self.rng, self.total, self.index = rng, int(total), np.asarray(index)
         self.shared = [] if shared is None else shared
+        self._private = shared is None  # nobody else reads these draws: no copy to hand out
         self.calls = 0
         self._every = None  # every ray in order (a full sweep's effects): known at the first draw
 
@@ -127,7 +129,9 @@ class PerRayDraws:
         self.calls += 1
         if self._every is None:
             self._every = len(self.index) == self.total and np.array_equal(self.index, np.arange(self.total))
-        return full.copy() if self._every else full[self.index]  # as drawn: no gather
+        if self._every:  # as drawn: no gather; a copy only where another stand-in reads them too
+            return full if self._private else full.copy()
+        return full[self.index]
 
     def random(self, size):
         return self._draw("random", size)
@@ -290,8 +294,8 @@ class Capture:
 
     def people_smpl(self, times) -> tuple[np.ndarray, np.ndarray]:
         """World SMPL pose (P, N, 24, 3) and trans (P, N, 3) of every actor at times (N,) s."""
-        out = [a.world_smpl(times, self._pelvis_rest[i]) for i, a in enumerate(self.actors)]
         n = len(np.atleast_1d(times))
+        out = world_smpl_many(self.actors, [times] * len(self.actors), self._pelvis_rest)
         if not out:
             return np.zeros((0, n, NUM_JOINTS, 3)), np.zeros((0, n, 3))
         return np.stack([o[0] for o in out]), np.stack([o[1] for o in out])
@@ -488,6 +492,9 @@ class Capture:
         # the thread's handover then cost 2 ms a frame (clean preset, 42.4 -> 46.1 ms).
         plans = {s: self._plan_sector(s, sweep, bodies, states, selector, roi_only, roi_actors)
                  for s in sweep.order if s < n_sec}
+        tic = time.perf_counter()
+        states.mover_poses = self._mover_poses(plans, sweep, states.mover_tracks)
+        self._tick("casting", tic)  # where each sector posed its movers before
         casts = [g for p in plans.values() if p is not None for g in p.groups]
         overlap = len(casts) > 1 and any(g[2] for g in casts)
         with ThreadPoolExecutor(max_workers=1) if overlap else contextlib.nullcontext() as pool:
@@ -567,8 +574,9 @@ class Capture:
 
     def _slice_smpl(self, sweep: "_Sweep", plans: dict) -> dict:
         """(actor, scene time) -> world SMPL pose (24, 3) and trans (3,) of every person a
-        sweep's slices pose away from their sector's time: one ``world_smpl`` an actor for
-        all of them (each time's row is its own arithmetic, the same as one call a time)."""
+        sweep's slices pose away from their sector's time: one ``world_smpl_many`` for
+        all of them (each time's and each actor's row is its own arithmetic, the same as one call
+        an actor and a time)."""
         times = {}
         for s, plan in plans.items():
             if plan is not None:
@@ -576,10 +584,12 @@ class Capture:
                     if t_g != sweep.times[s]:
                         for k in needed:
                             times.setdefault(k, {})[t_g] = None
+        ks = list(times)
+        smpl = world_smpl_many([self.actors[k] for k in ks], [np.array(list(times[k])) for k in ks],
+                               [self._pelvis_rest[k] for k in ks])
         out = {}
-        for k, ts in times.items():
-            pose, trans = self.actors[k].world_smpl(np.array(list(ts)), self._pelvis_rest[k])
-            out.update(((k, t), (pose[i], trans[i])) for i, t in enumerate(ts))
+        for k, (pose, trans) in zip(ks, smpl):
+            out.update(((k, t), (pose[i], trans[i])) for i, t in enumerate(times[k]))
         return out
 
     def _pose_sweep(self, plans: dict, sweep: "_Sweep", bodies: "_Bodies", out: "_SweepHits", pool) -> None:
@@ -607,7 +617,18 @@ class Capture:
         if not keys:
             self._tick("posing", tic)
             return
-        verts = self._skin(ks, np.stack(pose_b), np.stack(trans_b))
+        # A person posed the same in two places (a slice across a sector's edge, the stamp at a
+        # slice's time) is skinned once: the skinning's float32 inputs are bit-equal, and a row
+        # is its own arithmetic (tests/simlidar/test_body.py).
+        pose32, trans32 = np.stack(pose_b).astype(np.float32), np.stack(trans_b).astype(np.float32)
+        sig = [(k, p.tobytes(), t.tobytes()) for k, p, t in zip(ks, pose32, trans32)]
+        row, once = {}, []  # signature -> its row in the batch; each row's first entry
+        for i, key in enumerate(sig):
+            if key not in row:
+                row[key] = len(once)
+                once.append(i)
+        skinned = self._skin([ks[i] for i in once], pose32[once], trans32[once])
+        verts = [skinned[row[key]] for key in sig]
         tic = self._tick("posing", tic)
         for (s, gi, k), v in zip(keys, verts):
             if s is None:
@@ -643,7 +664,7 @@ class Capture:
         n_sub = self.effects.divergence.sub_rays
         # The movers at every firing time of the sector, once; each cast takes its rays' poses
         # (a pose depends on its own time alone, so the same numbers as posing them per cast).
-        movers_s = self._movers_at(rays, sweep, dyn, states.mover_tracks)
+        movers_s = self._movers_at(rays, sweep, dyn, states.mover_tracks, states.mover_poses)
         self._tick("casting", tic)
         for gi, (rays_g, t_g, needed) in enumerate(groups):
             tic = time.perf_counter()
@@ -664,7 +685,8 @@ class Capture:
                 # A beam whose cone meets no mover's or person's box returns what the static
                 # scene alone gives it, the same every sweep: its combined return is kept
                 # (exact: the cast, the combining and the labels are per beam).
-                near = cones_near_boxes(pose[1], self._beam_axes(sweep, pose)[rays_g], max(self._divergence()) / 2,
+                axes = self._beam_axes(sweep, pose).take(rays_g, axis=0)  # take: a sector's rows, 3x faster
+                near = cones_near_boxes(pose[1], axes, max(self._divergence()) / 2,
                                         [t.world_bounds() for t in movers + people], unit=True)
                 if not near.all():
                     out.cached.append(self._static_beams(rays_g[~near], sweep, pose, draws, states))
@@ -727,6 +749,10 @@ class Capture:
         store = self._still_beams[1]
         fresh = rays[~store.known[rays]]
         if len(fresh):
+            # Every beam not kept yet, not only these: as people move, beams they covered turn
+            # static-only a few dozen a sweep, and each sweep's fill of those cost 1-3 ms. The
+            # first sweep casts every ray anyway; a beam's return is its own arithmetic.
+            fresh = np.flatnonzero(~store.known)
             o_f, d_f = self._rays_of(fresh, sweep, pose, None, draws, states.still)
             beams = self._combine([_Piece.of(fresh, self._cast(fresh, sweep, states, o_f, d_f, []),
                                              self.effects.divergence.sub_rays)])
@@ -786,19 +812,38 @@ class Capture:
         return (np.repeat(o_ray, cfg.sub_rays, axis=0),
                 np.einsum("kij,ksj->ksi", r_ray, d_sensor).reshape(-1, 3))
 
-    def _movers_at(self, rays_g, sweep: "_Sweep", movers, tracks) -> list:
-        """The sector's movers, each that moves seen by every ray at its pose when the ray fired."""
+    def _movers_at(self, rays_g, sweep: "_Sweep", movers, tracks, poses=None) -> list:
+        """The sector's movers, each that moves seen by every ray at its pose when the ray fired.
+
+        poses : ``_SceneStates.mover_poses`` (None or empty: posed here), whose rows are taken
+        """
         if not any(t is not None for t in tracks):
             return list(movers)
         # Rays fire at a few distinct times (a column's beams together): one pose each.
         times, slot = self._firing_times(rays_g, sweep)
         out = []
-        for m, track in zip(movers, tracks):
+        for j, (m, track) in enumerate(zip(movers, tracks)):
             if track is None:
                 out.append(m)
+            elif poses:
+                t_all, r_all, o_all = poses[j]
+                at = np.searchsorted(t_all, times)  # times is a subset of t_all: exact places
+                out.append(MovingMesh(m, r_all[at], o_all[at], slot, checked=True))
             else:
                 out.append(MovingMesh(m, *track.at(times), slot, checked=True))
         return out
+
+    def _mover_poses(self, plans: dict, sweep: "_Sweep", tracks) -> dict:
+        """Each moving mover's poses at every firing time of the sweep's plans, in one
+        ``_PoseTrack.at`` a mover where it made one a sector (a pose is its own time's
+        arithmetic, so each sector takes the same numbers): j -> (times, rotations, translations)."""
+        if not any(t is not None for t in tracks):
+            return {}
+        per = [self._firing_times(p.rays, sweep)[0] for p in plans.values() if p is not None]
+        if not per:
+            return {}
+        t_all = np.unique(np.concatenate(per))
+        return {j: (t_all, *track.at(t_all)) for j, track in enumerate(tracks) if track is not None}
 
     def _firing_times(self, rays, sweep: "_Sweep") -> tuple[np.ndarray, np.ndarray]:
         """The distinct firing times (T,) s of rays (K,) and each sub-ray's (K * S,) among them:
@@ -868,16 +913,22 @@ class Capture:
         eff = fx.draw_point_effects(np.where(hit, beams.range, np.inf), terms, self.effects,
                                     PerRayDraws(effect_rng, pattern.n_rays, beams.rays), sensor=self.sensor)
         keep_c = np.flatnonzero(eff.keep & hit)  # one index for a dozen gathers, not a mask each
-        keep = beams.rays[keep_c]  # indices into the pattern's rays
-        r_meas = np.asarray(eff.ranges)[keep_c].astype(np.float32)
-        points = pattern.directions[keep] * r_meas[:, None]
+        keep = beams.rays.take(keep_c)  # indices into the pattern's rays
+        # take, not [], for the 120k rows a sweep keeps: the same elements, and the (R, 3)
+        # directions' rows 4x faster (1.5 -> 0.4 ms); no astype copies of float32 arrays.
+        r_meas = np.asarray(eff.ranges).take(keep_c).astype(np.float32, copy=False)
+        points = pattern.directions.take(keep, axis=0)
+        points *= r_meas[:, None]  # as float32 directions * float32 ranges made a new array
         r_gt, o_gt = stamp_pose
-        return Scan(points=points.astype(np.float32), range=r_meas, intensity=eff.intensity[keep_c].astype(np.float32),
-                    ring=pattern.ring[keep], column=pattern.column[keep], time_offset=pattern.time_offset[keep],
-                    instance=beams.ids["instance"][keep_c], semantic=beams.ids["semantic"][keep_c],
-                    part=beams.ids["part"][keep_c], mixed=beams.mixed[keep_c],
-                    triangle=beams.ids["triangle"][keep_c],
-                    label_offset=np.abs(r_meas - beams.label_range[keep_c]).astype(np.float32),
+        ids = beams.ids
+        return Scan(points=points.astype(np.float32, copy=False), range=r_meas,
+                    intensity=eff.intensity.take(keep_c).astype(np.float32, copy=False),
+                    ring=pattern.ring.take(keep), column=pattern.column.take(keep),
+                    time_offset=pattern.time_offset.take(keep),
+                    instance=ids["instance"].take(keep_c), semantic=ids["semantic"].take(keep_c),
+                    part=ids["part"].take(keep_c), mixed=beams.mixed.take(keep_c),
+                    triangle=ids["triangle"].take(keep_c),
+                    label_offset=np.abs(r_meas - beams.label_range.take(keep_c)).astype(np.float32),
                     timestamp=sweep.stamp, sensor_rotation=r_gt, sensor_origin=o_gt, rays_cast=rays_cast)
 
     def _terms(self, sweep: "_Sweep", beams: "_Beams") -> "fx.PointTerms":
@@ -893,7 +944,8 @@ class Capture:
         """World SMPL pose (K, 24, 3) and trans (K, 3) of the given actors at scene time t."""
         if not len(actors):
             return np.zeros((0, NUM_JOINTS, 3)), np.zeros((0, 3))
-        out = [self.actors[k].world_smpl(np.array([t]), self._pelvis_rest[k]) for k in actors]
+        out = world_smpl_many([self.actors[k] for k in actors], [np.array([t])] * len(actors),
+                              [self._pelvis_rest[k] for k in actors])
         return np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
 
     def _slice_length(self, person_rays, speed, period: float, n_sec: int) -> float:
@@ -928,12 +980,14 @@ class Capture:
         groups, places = [], []
         # A ray a hair below a slice's edge (float32 rounding) counts as on it, as in sector_of.
         slot = np.floor(time_offset[near].astype(np.float64) / slice_s + _BOUNDARY_SLACK).astype(np.int64)
+        # The slices each person has a ray in: one membership test a person, not one a slice.
+        slots_of = [set(np.unique(slot[np.isin(near, r, assume_unique=True)]).tolist()) if len(r) else set()
+                    for r in person_rays]
         for q in np.unique(slot):
-            rays_g = near[slot == q]
-            needed = [k for k in range(n_act)
-                      if len(person_rays[k]) and np.isin(rays_g, person_rays[k], assume_unique=True).any()]
-            groups.append((rays_g, t0 + (q + 0.5) * slice_s, needed))
-            places.append(pos[slot == q])
+            in_q = slot == q
+            needed = [k for k in range(n_act) if q in slots_of[k]]
+            groups.append((near[in_q], t0 + (q + 0.5) * slice_s, needed))
+            places.append(pos[in_q])
         far_mask = np.ones(len(rays), bool)
         far_mask[pos] = False
         far = rays[far_mask]
@@ -1006,10 +1060,11 @@ class Capture:
         d = centroid - origin
         dist = np.linalg.norm(d, axis=1)
         movers = list(movers)
-        hits = cast(origin, d / dist[:, None], float(dist.max()) + 1.0, self._static, movers + list(people),
-                    threads=self.threads)
+        # Only the first hit's source and triangle are read: no labels (a third of a cast).
+        source, triangle = nearest(origin, d / dist[:, None], float(dist.max()) + 1.0, self._static,
+                                   movers + list(people), threads=self.threads)
         own_source = len(movers) + 1 + [id(m) for m in people].index(id(mesh))
-        seen = (hits.source == own_source) & (hits.triangle == probe)
+        seen = (source == own_source) & (triangle == probe)
         parts = self._tri_part[probe]
         total = float(area.sum())
         share = float(area[seen].sum() / total) if total > 0 else 0.0
@@ -1102,6 +1157,9 @@ class _SceneStates:
     mover_tracks: list  # per mover, its _PoseTrack when it moves (None: still); [] when frozen
     stamp_pose: tuple
     still: bool = False  # the sensor stands still: static hits are reused across sweeps
+    # per moving mover, its poses at every firing time the sweep casts: (times (T,), rotations
+    # (T, 3, 3), translations (T, 3)), made once a sweep (Capture._mover_poses)
+    mover_poses: dict = field(default_factory=dict)
 
 
 @dataclass

@@ -120,12 +120,17 @@ class Path:
 
     def position(self, t) -> np.ndarray:
         """Position (..., 3) float64, metres, at time(s) t (...,) seconds."""
-        s, _ = self._arc(t)
-        cum = self._polyline[2]
-        out = np.stack([np.interp(s, cum, self.waypoints[:, k]) for k in range(3)], axis=-1)
+        out = self.flat_position(t)
         if self.ground is not None:
             out[..., 2] = self.ground(out[..., 0], out[..., 1])
         return out
+
+    def flat_position(self, t) -> np.ndarray:
+        """``position`` before the ground is read under it: z is the polyline's own (a caller
+        posing several walkers asks the ground once for all of them)."""
+        s, _ = self._arc(t)
+        cum = self._polyline[2]
+        return np.stack([np.interp(s, cum, self.waypoints[:, k]) for k in range(3)], axis=-1)
 
     def heading(self, t) -> np.ndarray:
         """Yaw (...,) radians of the direction of travel (about +z, 0 = +x) at time(s) t."""

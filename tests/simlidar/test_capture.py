@@ -384,6 +384,35 @@ def test_world_smpl_rows_are_their_own_arithmetic():
         assert np.array_equal(p2, pose[[3, 20]]) and np.array_equal(t2, trans[[3, 20]])
 
 
+def test_world_smpl_many_equals_one_call_an_actor():
+    """scenario.world_smpl_many (the capture's people at the sector times and the slices: one
+    ground query and one rotation conversion for all walkers) gives each actor what its own
+    world_smpl gives, bit for bit: several paths of the street and one path twice (one ground
+    query for all of them), an actor off any path, different times and counts per actor, and
+    one of them alone (the reference: its ground query and conversions its own)."""
+    from simlidar import motions
+    from simlidar.scenario import world_smpl_many
+    street = load_scene("street")
+    rng = np.random.default_rng(4)
+    walk = motions.make("walk", rng, fps=30.0, duration=3.0, speed=1.3)
+    paths = street.people_paths
+    actors = [Actor(walk, 1)] + [Actor(walk, 2 + i, path=p, path_offset=0.9 * i) for i, p in enumerate(paths)]
+    actors.append(Actor(walk, 9, path=paths[0], path_offset=5.1, start=0.4))
+    pelvis = [np.array([0.0, 0.01 * i, 0.9]) for i in range(len(actors))]
+    times = [np.sort(rng.uniform(-0.5, 4.0, n)) for n in rng.integers(1, 12, len(actors))]
+    many = world_smpl_many(actors, times, pelvis)
+    for a, t, pr, (pose, trans) in zip(actors, times, pelvis, many):
+        p1, t1 = a.world_smpl(t, pr)
+        assert np.array_equal(p1, pose) and np.array_equal(t1, trans)
+        for i in range(len(t)):  # one time alone, too
+            p2, t2 = a.world_smpl(t[i:i + 1], pr)
+            assert np.array_equal(p2[0], pose[i]) and np.array_equal(t2[0], trans[i])
+    # The walkers stand on the street's ground, and turn with their paths.
+    lifted = [trans for a, (_, trans) in zip(actors, many) if a.path is not None]
+    assert len(lifted) >= 3 and all(np.isfinite(x).all() for x in lifted)
+    assert world_smpl_many([], [], []) == []
+
+
 def test_a_sector_ruled_out_for_a_person_holds_none_of_its_rays():
     """Capture._may_point_at skips a person's ray selection in a sector when the box of its
     boxes at every sector time lies in azimuths the sector has no ray in: then select finds
@@ -457,3 +486,79 @@ def test_slice_groups_equal_their_set_operation_twin(seed):
         assert len(got) == len(want)
         for (r1, t1, n1), (r2, t2, n2) in zip(got, want):
             assert r1.dtype == r2.dtype and np.array_equal(r1, r2) and t1 == t2 and n1 == n2
+
+
+def test_per_ray_draws_are_the_rays_rows_of_one_full_draw():
+    """PerRayDraws: every ray's draw is its row of one draw for all rays, whoever asks; a
+    stand-in whose draws nobody else reads hands them out uncopied, one sharing them copies
+    (a caller writing into its draws leaves the other's as drawn)."""
+    from simlidar.capture import PerRayDraws
+    want = np.random.default_rng(7).standard_normal((50, 3))
+    every = PerRayDraws(np.random.default_rng(7), 50, np.arange(50))
+    assert np.array_equal(every.standard_normal((50, 3)), want)
+    shared = []
+    a = PerRayDraws(np.random.default_rng(7), 50, np.arange(50), shared)
+    b = PerRayDraws(np.random.default_rng(7), 50, np.arange(10, 20), shared)
+    got = a.standard_normal((50, 3))
+    got[:] = 0.0
+    assert np.array_equal(b.standard_normal((10, 3)), want[10:20])
+    with pytest.raises(ValueError, match="rays"):
+        PerRayDraws(np.random.default_rng(7), 50, np.arange(5)).random(6)
+
+
+def test_a_sweep_skins_each_distinct_pose_once(body, street):
+    """Capture._pose_sweep skins a person posed bit for bit the same in two places (a slice
+    across a sector's edge, the stamp at a slice's time) once: no two rows of a batch share an
+    actor, a pose and a trans, and a walking subject's sliced sweep asks for such repeats.
+    (The output is unchanged: the golden captures.)"""
+    from simlidar import motions
+    from simlidar.labels import person_instance
+    rng = np.random.default_rng(0)
+    street.step_to(0.0)
+    r, o = street.sensor_pose("lidar_tripod")
+    actors = [Actor(_standing(body, o[:2] + 5.0 * r[:2, 1], velocity=1.5 * r[:2, 0]), 1)] + [
+        Actor(motions.make("walk", rng, fps=30.0, duration=2.0, speed=1.3), person_instance(i + 2), path=p)
+        for i, p in enumerate(street.people_paths)]
+    cap = Capture(street, get_sensor("ouster-os1-64", "512x10"), body, actors, mount="lidar_tripod",
+                  effects=fx.effects_preset("realistic"), start_time=3.0)
+    asked, skinned = [], []
+    skin = cap._skin
+
+    def counting(k_list, pose, trans):
+        rows = [(k, p.tobytes(), t.tobytes()) for k, p, t in zip(k_list, np.asarray(pose), np.asarray(trans))]
+        skinned.append(rows)
+        return skin(k_list, pose, trans)
+
+    cap._skin = counting
+    build = cap._person_built
+
+    def asking(built, k, t, verts, pool=None):
+        asked.append((k, t))
+        return build(built, k, t, verts, pool)
+
+    cap._person_built = asking
+    for k in range(3):
+        scan = cap.capture(k, np.random.default_rng(k))
+        assert (scan.instance == 1).sum() > 50
+    for rows in skinned:
+        assert len(set(rows)) == len(rows)
+    # Every actor's body at the stamp (truth for all) and every slice's: more bodies than
+    # rows skinned, over the sweeps.
+    assert len(asked) + 3 * len(actors) > sum(len(rows) for rows in skinned)
+
+
+def test_pose_track_rows_are_their_own_arithmetic():
+    """The movers are posed once a sweep at all its firing times (Capture._mover_poses) where
+    each sector posed them at its own: a _PoseTrack's pose at a time equals, bit for bit, the
+    one it gives that time among others, turning and moving, inside and outside its times."""
+    from simlidar.capture import _PoseTrack
+    from simlidar.rotations import axis_angle_to_matrix
+    rng = np.random.default_rng(5)
+    times = np.linspace(2.0, 2.1, 9)
+    rotations = axis_angle_to_matrix(rng.normal(0, 0.3, (9, 3)))
+    track = _PoseTrack(times, rotations, rng.uniform(-5, 5, (9, 3)))
+    t_all = np.unique(rng.uniform(1.99, 2.11, 1024))
+    r_all, o_all = track.at(t_all)
+    for pick in (np.arange(100, 214), np.array([0]), np.sort(rng.choice(1024, 37, replace=False))):
+        r, o = track.at(t_all[pick])
+        assert np.array_equal(r, r_all[pick]) and np.array_equal(o, o_all[pick])

@@ -106,13 +106,29 @@ def _create(group, name: str, shape: tuple, dtype, compression: str | None):
 _DEFLATE_THREADS = min(4, os.cpu_count() or 1)
 _GZIP_LEVEL = 1  # level 1: most of the gain, little of the time (as _create asks of HDF5)
 
+# The deflate coder. ISA-L's writes the same zlib streams (RFC 1950, read by HDF5's gzip filter
+# and by any zlib) about 9x faster than zlib's level 1 on this CPU, 1-4 % larger (24 MB of
+# shuffled sweep points: 441 ms against 50 ms). Where its wheel is missing, zlib serves, and the
+# stored chunks are then byte for byte HDF5's own.
+try:
+    from isal import isal_zlib as _deflate_coder
+except ImportError:  # pragma: no cover - the wheel is a dependency; this is the fallback
+    _deflate_coder = zlib
+
+
+def _deflate_here() -> bool:
+    """Whether the sweeps are deflated by ``_write_deflated`` rather than HDF5's filter: with
+    threads to spread zlib over, or with the faster coder even on one core."""
+    return _DEFLATE_THREADS > 1 or _deflate_coder is not zlib
+
 
 def _shuffle_deflate(block: np.ndarray) -> bytes:
-    """One full chunk as HDF5's shuffle then deflate filters store it: the bytes of each
-    element regrouped by significance (byte 0 of every element, then byte 1, ...), then zlib."""
+    """One full chunk as HDF5's shuffle then deflate filters read it: the bytes of each
+    element regrouped by significance (byte 0 of every element, then byte 1, ...), then a zlib
+    stream (``_deflate_coder``)."""
     size = block.dtype.itemsize
     raw = np.ascontiguousarray(block).view(np.uint8).reshape(-1, size).T.tobytes()
-    return zlib.compress(raw, _GZIP_LEVEL)
+    return _deflate_coder.compress(raw, _GZIP_LEVEL)
 
 
 def _write_deflated(dset, arrays) -> None:
@@ -221,7 +237,7 @@ def _fill_file(f, attrs: dict, sources: list, points: int, full_scans: bool, com
         sg.create_dataset("offsets", data=np.concatenate(offsets))
         for name, (spec, dtype) in SCAN_KEYS.items():
             dset = _create(sg, name, (m,) + spec, dtype, compression)
-            if compression == "gzip" and dset.chunks is not None and _DEFLATE_THREADS > 1:
+            if compression == "gzip" and dset.chunks is not None and _deflate_here():
                 _write_deflated(dset, (s.scan_array(name) for s, c in zip(sources, s_counts) if c))
                 continue
             base = 0

@@ -492,8 +492,15 @@ def test_the_copied_rows_check_equals_its_row_by_row_twin():
                 w._check_real_rows(a, np.minimum(num, P), "here")
 
 
-def test_sweeps_deflated_in_threads_equal_hdf5s_own_filter(tmp_path, monkeypatch):
+@pytest.mark.parametrize("coder", ["default", "zlib"])
+def test_sweeps_deflated_in_threads_equal_hdf5s_own_filter(tmp_path, monkeypatch, coder):
+    """Chunks deflated by _write_deflated against HDF5's own shuffle and gzip filters: the same
+    layout and filter settings, every stored chunk inflating (with plain zlib, as HDF5 does) to
+    the same bytes, the same arrays read back; with zlib as the coder, the same stored bytes."""
+    import zlib
     from simlidar.dataset import storage
+    if coder == "zlib":
+        monkeypatch.setattr(storage, "_deflate_coder", zlib)
     rng = np.random.default_rng(5)
     # three sources whose rows cross the 65536-row chunks of a float32 column mid-source, and a
     # last chunk cut short; smooth values, so deflate has something to find
@@ -518,9 +525,18 @@ def test_sweeps_deflated_in_threads_equal_hdf5s_own_filter(tmp_path, monkeypatch
             assert (x.chunks, x.compression, x.compression_opts, x.shuffle) == \
                    (y.chunks, y.compression, y.compression_opts, y.shuffle)
             assert y.id.get_num_chunks() == x.id.get_num_chunks() >= 2
+            for k in range(x.id.get_num_chunks()):
+                offset = x.id.get_chunk_info(k).chunk_offset
+                mask_x, stored_x = x.id.read_direct_chunk(offset)
+                mask_y, stored_y = y.id.read_direct_chunk(offset)
+                assert mask_x == mask_y == 0
+                assert zlib.decompress(stored_y) == zlib.decompress(stored_x)
+                if coder == "zlib":
+                    assert stored_y == stored_x
             np.testing.assert_array_equal(y[()], np.concatenate(arrays))
             np.testing.assert_array_equal(y[70_000:70_002], x[70_000:70_002])  # a read across sources
-            assert y.id.get_storage_size() == x.id.get_storage_size()
+            if coder == "zlib":
+                assert y.id.get_storage_size() == x.id.get_storage_size()
 
 
 def test_a_full_scan_run_reads_back_the_same_with_and_without_deflate_threads(tmp_path, monkeypatch):

@@ -493,7 +493,8 @@ class Capture:
         plans = {s: self._plan_sector(s, sweep, bodies, states, selector, roi_only, roi_actors)
                  for s in sweep.order if s < n_sec}
         tic = time.perf_counter()
-        states.mover_poses = self._mover_poses(plans, sweep, states.mover_tracks)
+        states.mover_poses = self._mover_poses(plans, sweep, states.mover_tracks,
+                                               states.movers[sweep.order[0]])
         self._tick("casting", tic)  # where each sector posed its movers before
         casts = [g for p in plans.values() if p is not None for g in p.groups]
         overlap = len(casts) > 1 and any(g[2] for g in casts)
@@ -826,24 +827,26 @@ class Capture:
             if track is None:
                 out.append(m)
             elif poses:
-                t_all, r_all, o_all = poses[j]
+                t_all, swept = poses[j]
                 at = np.searchsorted(t_all, times)  # times is a subset of t_all: exact places
-                out.append(MovingMesh(m, r_all[at], o_all[at], slot, checked=True))
+                out.append(swept.at_poses(at, at[slot]))
             else:
                 out.append(MovingMesh(m, *track.at(times), slot, checked=True))
         return out
 
-    def _mover_poses(self, plans: dict, sweep: "_Sweep", tracks) -> dict:
+    def _mover_poses(self, plans: dict, sweep: "_Sweep", tracks, movers) -> dict:
         """Each moving mover's poses at every firing time of the sweep's plans, in one
         ``_PoseTrack.at`` a mover where it made one a sector (a pose is its own time's
-        arithmetic, so each sector takes the same numbers): j -> (times, rotations, translations)."""
+        arithmetic, so each sector takes the same numbers): j -> (times (T,), a MovingMesh of
+        movers[j]'s built scene at those T poses, whose rows each sector takes with at_poses)."""
         if not any(t is not None for t in tracks):
             return {}
         per = [self._firing_times(p.rays, sweep)[0] for p in plans.values() if p is not None]
         if not per:
             return {}
         t_all = np.unique(np.concatenate(per))
-        return {j: (t_all, *track.at(t_all)) for j, track in enumerate(tracks) if track is not None}
+        return {j: (t_all, MovingMesh(movers[j], *track.at(t_all), np.zeros(0, np.intp)))
+                for j, track in enumerate(tracks) if track is not None}
 
     def _firing_times(self, rays, sweep: "_Sweep") -> tuple[np.ndarray, np.ndarray]:
         """The distinct firing times (T,) s of rays (K,) and each sub-ray's (K * S,) among them:
@@ -1157,8 +1160,8 @@ class _SceneStates:
     mover_tracks: list  # per mover, its _PoseTrack when it moves (None: still); [] when frozen
     stamp_pose: tuple
     still: bool = False  # the sensor stands still: static hits are reused across sweeps
-    # per moving mover, its poses at every firing time the sweep casts: (times (T,), rotations
-    # (T, 3, 3), translations (T, 3)), made once a sweep (Capture._mover_poses)
+    # per moving mover, its poses at every firing time the sweep casts: (times (T,), a
+    # MovingMesh at those T poses), made once a sweep (Capture._mover_poses)
     mover_poses: dict = field(default_factory=dict)
 
 

@@ -49,7 +49,9 @@ class MovingMesh(EmbreeMesh):
             # The box of the mesh's own box at every pose: it holds the mesh at each.
             corners = np.array(np.meshgrid(*zip(self.lo, self.hi), indexing="ij")).reshape(3, -1).T
             w = np.einsum("tij,cj->tci", self.rotations, corners) + self.translations[:, None]
-            self._bounds = np.stack([w.min((0, 1)), w.max((0, 1))])
+            # Each pose's box, kept for at_poses: a min of mins is the min, bit for bit.
+            self._pose_boxes = np.stack([w.min(1), w.max(1)], axis=1)  # (T, 2, 3)
+            self._bounds = np.stack([self._pose_boxes[:, 0].min(0), self._pose_boxes[:, 1].max(0)])
 
     def world_bounds(self) -> np.ndarray:
         """(2, 3) float64, metres: a world AABB holding the mesh at every pose."""
@@ -63,6 +65,26 @@ class MovingMesh(EmbreeMesh):
         out = MovingMesh.__new__(MovingMesh)
         out.__dict__.update(self.__dict__)
         out.slot = self.slot[rays]
+        return out
+
+    def at_poses(self, poses, slot) -> "MovingMesh":
+        """The mesh for a cast that sees some of its poses: poses (K,) int, the rows of this
+        mesh's table the cast's rays fire at (its box is theirs alone: the same numbers as a
+        MovingMesh made of those rows); slot (R,) int, each ray's row of this table.
+
+        A sweep's movers are posed once at all its firing times and each sector takes its
+        rows here, where a MovingMesh made per sector cost 0.3 ms (its corners transformed
+        again; 9 sectors a sweep)."""
+        poses = np.asarray(poses, np.intp)
+        if len(poses) == 0:
+            raise ValueError("at_poses needs at least one pose")
+        out = MovingMesh.__new__(MovingMesh)
+        out.__dict__.update(self.__dict__)
+        out.slot = np.asarray(slot, np.intp)
+        out.rotation, out.translation = self.rotations[poses[0]], self.translations[poses[0]]
+        if self.scene is not None:
+            b = self._pose_boxes[poses]
+            out._bounds = np.stack([b[:, 0].min(0), b[:, 1].max(0)])
         return out
 
     def to_local(self, origins, directions, rays=None):

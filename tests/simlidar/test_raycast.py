@@ -449,6 +449,39 @@ def test_a_cast_split_over_threads_equals_one_thread_bit_for_bit(scene_name, mon
             assert split == one, [k for k in one if split[k] != one[k]]
 
 
+def test_moving_mesh_at_poses_equals_one_made_of_those_poses():
+    """A sweep's mover posed at all its firing times, then taken at a sector's rows
+    (MovingMesh.at_poses), is the MovingMesh made of those rows alone: the same box bit for
+    bit, the same rays in its frame, the same hits of a cast."""
+    from simlidar.raycast import MovingMesh
+    from simlidar.rotations import axis_angle_to_matrix
+    scene = load_scene("street")
+    scene.step_to(0.8)
+    car = scene.dynamic_targets()[0]
+    rng = np.random.default_rng(4)
+    n = 40
+    rotations = axis_angle_to_matrix(np.c_[np.zeros((n, 2)), np.linspace(0, 0.4, n)]) @ car.rotation
+    translations = car.translation + np.linspace(0, 1.2, n)[:, None] * [1.0, 0.2, 0.0]
+    swept = MovingMesh(car, rotations, translations, np.zeros(0, np.intp))
+    _, origin = scene.sensor_pose("lidar_tripod")
+    box = swept.world_bounds()  # rays aimed into the box the car sweeps, most of them hit it
+    aim = rng.uniform(box[0], box[1], (3000, 3)) - origin
+    dirs = (aim / np.linalg.norm(aim, axis=1, keepdims=True)).astype(np.float32)
+    for poses in (np.arange(7, 19), np.array([3]), np.sort(rng.choice(n, 9, replace=False))):
+        slot = rng.integers(0, len(poses), len(dirs))
+        own = MovingMesh(car, rotations[poses], translations[poses], slot)
+        taken = swept.at_poses(poses, poses[slot])
+        assert own.world_bounds().tobytes() == taken.world_bounds().tobytes()
+        assert own.rotation.tobytes() == taken.rotation.tobytes()
+        rays = np.arange(0, len(dirs), 3)
+        for a, b in zip(own.to_local(origin, dirs[rays], rays), taken.to_local(origin, dirs[rays], rays)):
+            assert a.tobytes() == b.tobytes()
+        static = scene.static_scene()
+        one = _hits_bytes(cast(origin, dirs, 60.0, static, [own]))
+        assert (np.frombuffer(one["source"], np.int16) == 1).sum() > 300
+        assert _hits_bytes(cast(origin, dirs, 60.0, static, [taken])) == one
+
+
 def test_rows_matmul_gives_a_row_what_it_gets_among_many():
     """numpy's single-row product (gemv) may round otherwise than the many-row one (gemm):
     rows_matmul gives one row, two rows or a subset what the full product gives them."""

@@ -34,7 +34,7 @@ import numpy as np
 
 from simlidar import rotations as rot
 from simlidar.effects import EFFECTS_PRESETS
-from simlidar.motions.record import Motion
+from simlidar.motions.record import Motion, sample_many
 
 if TYPE_CHECKING:
     from simlidar.body import Body
@@ -141,16 +141,17 @@ def world_smpl_many(actors, times, pelvis_rests) -> list[tuple[np.ndarray, np.nd
     """``Actor.world_smpl`` of several actors in one go: [(pose (N_k, 24, 3), trans (N_k, 3))]
     for actor k at its scene times ``times[k]`` (N_k,) s, with ``pelvis_rests[k]`` (3,).
 
-    The walkers on paths share one ground query per ground function and one rotation
-    conversion for all their rows (a capture poses five people several times a sweep, and
+    The motions are sampled in one batch (``sample_many``), and the walkers on paths share
+    one ground query per ground function and one rotation conversion for all their rows (a capture poses five people several times a sweep, and
     each call's fixed cost was most of it). Each row is its own arithmetic, so every actor's
     result equals a call of its own bit for bit (tests/simlidar/test_capture.py).
     """
     out: list = [None] * len(actors)
     walk = []  # (k, pose, turn (N, 3, 3), pelvis offset (N, 3), path position (N, 3)) on paths
+    times = [np.asarray(t, dtype=np.float64) for t in times]
+    sampled = sample_many([a.motion for a in actors], [t - a.start for a, t in zip(actors, times)])
     for k, (a, t, pelvis_rest) in enumerate(zip(actors, times, pelvis_rests)):
-        t = np.asarray(t, dtype=np.float64)
-        pose, trans = a.motion.sample(t - a.start)
+        pose, trans = sampled[k]
         if a.path is None:
             out[k] = (pose, trans)
             continue

@@ -105,25 +105,7 @@ class Motion:
         Returns pose (N, 24, 3) axis-angle (slerp per joint between the two neighbouring
         frames) and trans (N, 3) metres (linear).
         """
-        t = np.atleast_1d(np.asarray(times, dtype=np.float64))
-        if t.ndim != 1:
-            raise ValueError(f"times: got shape {np.shape(times)}, expected (N,) seconds")
-        if not np.all(np.isfinite(t)):
-            raise ValueError("times: contains NaN or inf, expected finite seconds")
-        T = self.num_frames
-        if T == 1:
-            return np.repeat(self.pose, len(t), 0), np.repeat(self.trans, len(t), 0)
-        f = np.clip(t * self.fps, 0.0, T - 1)
-        i0 = np.minimum(np.floor(f).astype(np.int64), T - 2)
-        w = f - i0
-        # Only the frames either side of each time: the capture samples a few times per sweep
-        # from motions of hundreds of frames.
-        q_a = rot.axis_angle_to_quat(self.pose[i0])                 # (N, 24, 4)
-        q_b = rot.axis_angle_to_quat(self.pose[i0 + 1])
-        q_mid = rot.slerp(q_a, q_b, w[:, None])                     # (N, 24, 4)
-        pose = rot.quat_to_axis_angle(q_mid)
-        trans = (1.0 - w)[:, None] * self.trans[i0] + w[:, None] * self.trans[i0 + 1]
-        return pose, trans
+        return sample_many([self], [times])[0]
 
     def resample(self, fps: float) -> "Motion":
         """The same motion at another frame rate (slerp for rotations, linear for trans).
@@ -183,3 +165,44 @@ class Motion:
 
 
 # --------------------------------------------------------------------- AMASS
+
+
+def sample_many(motions, times) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``Motion.sample`` of several motions in one go: [(pose (N_k, 24, 3), trans (N_k, 3))]
+    of motion k at its times ``times[k]`` (N_k,) seconds from its first frame.
+
+    The rotations of every motion's rows go through one slerp: a capture samples five people
+    a few times each, twice a sweep, and each call's fixed cost (the quaternion conversions'
+    dozen array operations) was most of it. Each row is its own elementwise arithmetic, so
+    every motion's result equals a call of its own bit for bit (tests/simlidar/test_motion.py).
+    """
+    out: list = [None] * len(motions)
+    rows = []  # (k, frame before (N,), frame after (N,), weight (N,)) of motions of 2+ frames
+    for k, (m, times_k) in enumerate(zip(motions, times)):
+        t = np.atleast_1d(np.asarray(times_k, dtype=np.float64))
+        if t.ndim != 1:
+            raise ValueError(f"times: got shape {np.shape(times_k)}, expected (N,) seconds")
+        if not np.all(np.isfinite(t)):
+            raise ValueError("times: contains NaN or inf, expected finite seconds")
+        T = m.num_frames
+        if T == 1:
+            out[k] = np.repeat(m.pose, len(t), 0), np.repeat(m.trans, len(t), 0)
+            continue
+        f = np.clip(t * m.fps, 0.0, T - 1)
+        i0 = np.minimum(np.floor(f).astype(np.int64), T - 2)
+        w = f - i0
+        out[k] = (1.0 - w)[:, None] * m.trans[i0] + w[:, None] * m.trans[i0 + 1]
+        rows.append((k, i0, w))
+    if not rows:
+        return out
+    # Only the frames either side of each time: the capture samples a few times per sweep
+    # from motions of hundreds of frames.
+    q_a = rot.axis_angle_to_quat(np.concatenate([motions[k].pose[i0] for k, i0, _ in rows]))  # (N, 24, 4)
+    q_b = rot.axis_angle_to_quat(np.concatenate([motions[k].pose[i0 + 1] for k, i0, _ in rows]))
+    w = np.concatenate([w for *_, w in rows])
+    pose = rot.quat_to_axis_angle(rot.slerp(q_a, q_b, w[:, None]))  # (N, 24, 3)
+    at = 0
+    for k, i0, _ in rows:
+        out[k] = (pose[at:at + len(i0)], out[k])
+        at += len(i0)
+    return out

@@ -64,6 +64,44 @@ def test_sample_hits_frames_and_interpolates_at_constant_angular_speed():
     np.testing.assert_allclose(tr, m.trans[[0, -1]])
 
 
+def _sample_one_by_one(m, times):
+    """Motion.sample as it was before sample_many batched it: the exact twin."""
+    t = np.atleast_1d(np.asarray(times, dtype=np.float64))
+    T = m.num_frames
+    if T == 1:
+        return np.repeat(m.pose, len(t), 0), np.repeat(m.trans, len(t), 0)
+    f = np.clip(t * m.fps, 0.0, T - 1)
+    i0 = np.minimum(np.floor(f).astype(np.int64), T - 2)
+    w = f - i0
+    q_mid = rot.slerp(rot.axis_angle_to_quat(m.pose[i0]), rot.axis_angle_to_quat(m.pose[i0 + 1]), w[:, None])
+    return rot.quat_to_axis_angle(q_mid), (1.0 - w)[:, None] * m.trans[i0] + w[:, None] * m.trans[i0 + 1]
+
+
+def test_sample_many_equals_each_motion_sampled_alone_bit_for_bit():
+    """One batch of several motions' rows (the capture's people, a few times each) gives each
+    motion what sampling it alone gave: rotations near zero and near pi, a one-frame motion,
+    times outside the motion, one time and many."""
+    from simlidar.motions.record import sample_many
+    rng = np.random.default_rng(8)
+    motions = []
+    for T, scale in ((40, 0.5), (7, 3.1), (1, 1.0), (300, 1e-7), (2, 2.0)):
+        pose = rng.normal(0, scale, (T, 24, 3))
+        pose[:, 3] = 0.0  # a joint at rest
+        motions.append(Motion(pose, rng.normal(0, 1, (T, 3)), fps=float(rng.integers(10, 60))))
+    for sizes in ((1, 1, 1, 1, 1), (9, 3, 2, 40, 1), (0, 5, 0, 1, 17)):
+        times = [rng.uniform(-0.5, m.duration + 0.5, n) for m, n in zip(motions, sizes)]
+        batch = sample_many(motions, times)
+        for m, t, (pose, trans) in zip(motions, times, batch):
+            want_pose, want_trans = _sample_one_by_one(m, t)
+            assert pose.tobytes() == want_pose.tobytes() and pose.shape == want_pose.shape
+            assert trans.tobytes() == want_trans.tobytes()
+            alone = m.sample(t)
+            assert alone[0].tobytes() == pose.tobytes() and alone[1].tobytes() == trans.tobytes()
+    assert sample_many([], []) == []
+    with pytest.raises(ValueError, match="times"):
+        sample_many(motions[:1], [np.array([0.0, np.nan])])
+
+
 def test_resample_keeps_duration_and_matches_analytic_motion():
     m = _motion(T=31, fps=30.0)
     r = m.resample(100.0)

@@ -829,7 +829,7 @@ class Capture:
             elif poses:
                 t_all, swept = poses[j]
                 at = np.searchsorted(t_all, times)  # times is a subset of t_all: exact places
-                out.append(swept.at_poses(at, at[slot]))
+                out.append(swept.at_poses(at, slot))
             else:
                 out.append(MovingMesh(m, *track.at(times), slot, checked=True))
         return out

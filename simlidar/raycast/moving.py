@@ -68,23 +68,24 @@ class MovingMesh(EmbreeMesh):
         return out
 
     def at_poses(self, poses, slot) -> "MovingMesh":
-        """The mesh for a cast that sees some of its poses: poses (K,) int, the rows of this
-        mesh's table the cast's rays fire at (its box is theirs alone: the same numbers as a
-        MovingMesh made of those rows); slot (R,) int, each ray's row of this table.
+        """``MovingMesh(built, rotations[poses], translations[poses], slot)`` without its
+        work: poses (K,) int, rows of this mesh's table; slot (R,) int, each ray's index into
+        poses. The box is of those poses' boxes, kept from this mesh's (bit for bit: a min of
+        mins is the min).
 
         A sweep's movers are posed once at all its firing times and each sector takes its
-        rows here, where a MovingMesh made per sector cost 0.3 ms (its corners transformed
-        again; 9 sectors a sweep)."""
+        rows here, where a MovingMesh made per sector transformed its box corners again."""
         poses = np.asarray(poses, np.intp)
         if len(poses) == 0:
             raise ValueError("at_poses needs at least one pose")
         out = MovingMesh.__new__(MovingMesh)
         out.__dict__.update(self.__dict__)
+        out.rotations, out.translations = self.rotations[poses], self.translations[poses]
         out.slot = np.asarray(slot, np.intp)
-        out.rotation, out.translation = self.rotations[poses[0]], self.translations[poses[0]]
+        out.rotation, out.translation = out.rotations[0], out.translations[0]
         if self.scene is not None:
-            b = self._pose_boxes[poses]
-            out._bounds = np.stack([b[:, 0].min(0), b[:, 1].max(0)])
+            out._pose_boxes = self._pose_boxes[poses]
+            out._bounds = np.stack([out._pose_boxes[:, 0].min(0), out._pose_boxes[:, 1].max(0)])
         return out
 
     def to_local(self, origins, directions, rays=None):

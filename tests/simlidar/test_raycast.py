@@ -470,7 +470,7 @@ def test_moving_mesh_at_poses_equals_one_made_of_those_poses():
     for poses in (np.arange(7, 19), np.array([3]), np.sort(rng.choice(n, 9, replace=False))):
         slot = rng.integers(0, len(poses), len(dirs))
         own = MovingMesh(car, rotations[poses], translations[poses], slot)
-        taken = swept.at_poses(poses, poses[slot])
+        taken = swept.at_poses(poses, slot)
         assert own.world_bounds().tobytes() == taken.world_bounds().tobytes()
         assert own.rotation.tobytes() == taken.rotation.tobytes()
         rays = np.arange(0, len(dirs), 3)

@@ -164,9 +164,6 @@ class Motion:
             raise ValueError(f"path: cannot read {path} as a Motion .npz ({exc})") from None
 
 
-# --------------------------------------------------------------------- AMASS
-
-
 def sample_many(motions, times) -> list[tuple[np.ndarray, np.ndarray]]:
     """``Motion.sample`` of several motions in one go: [(pose (N_k, 24, 3), trans (N_k, 3))]
     of motion k at its times ``times[k]`` (N_k,) seconds from its first frame.
@@ -177,7 +174,7 @@ def sample_many(motions, times) -> list[tuple[np.ndarray, np.ndarray]]:
     every motion's result equals a call of its own bit for bit (tests/simlidar/test_motion.py).
     """
     out: list = [None] * len(motions)
-    rows = []  # (k, frame before (N,), frame after (N,), weight (N,)) of motions of 2+ frames
+    rows = []  # (k, frame before each time (N,), its weight (N,)) of the motions of 2+ frames
     for k, (m, times_k) in enumerate(zip(motions, times)):
         t = np.atleast_1d(np.asarray(times_k, dtype=np.float64))
         if t.ndim != 1:
@@ -206,3 +203,6 @@ def sample_many(motions, times) -> list[tuple[np.ndarray, np.ndarray]]:
         out[k] = (pose[at:at + len(i0)], out[k])
         at += len(i0)
     return out
+
+
+# --------------------------------------------------------------------- AMASS

@@ -213,6 +213,22 @@ def _check_rays(origins, directions):
     return o, np.ascontiguousarray(d, dtype=np.float32), d
 
 
+def _cast_arguments(origins, directions, max_range, static, dynamic, threads):
+    """``cast``'s and ``nearest``'s arguments checked and prepared: (threads, origins, float32
+    unit directions, the caller's directions, targets, their source numbers)."""
+    if not max_range > 0:
+        raise ValueError(f"max_range must be > 0, got {max_range}")
+    threads = int(os.cpu_count() or 1) if threads is None else int(threads)
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
+    o, d32, d_in = _check_rays(origins, directions)
+    dynamic = list(dynamic or ())
+    targets = ([static] if static is not None else []) + [
+        t if isinstance(t, EmbreeMesh) else EmbreeMesh(t, deforming=True) for t in dynamic]
+    sources = ([0] if static is not None else []) + list(range(1, len(dynamic) + 1))
+    return threads, o, d32, d_in, targets, sources
+
+
 def cast(origins, directions, max_range: float, static: EmbreeMesh | None = None,
          dynamic=(), threads: int | None = None) -> Hits:
     """Nearest hits of rays against a static scene and dynamic meshes.
@@ -230,16 +246,8 @@ def cast(origins, directions, max_range: float, static: EmbreeMesh | None = None
     -------
     Hits, one entry per ray; the nearest of all sources wins (the static scene on a tie).
     """
-    if not max_range > 0:
-        raise ValueError(f"max_range must be > 0, got {max_range}")
-    threads = int(os.cpu_count() or 1) if threads is None else int(threads)
-    if threads < 1:
-        raise ValueError(f"threads must be >= 1, got {threads}")
-    o, d32, d_in = _check_rays(origins, directions)
-    dynamic = list(dynamic or ())
-    targets = ([static] if static is not None else []) + [
-        t if isinstance(t, EmbreeMesh) else EmbreeMesh(t, deforming=True) for t in dynamic]
-    sources = ([0] if static is not None else []) + list(range(1, len(dynamic) + 1))
+    threads, o, d32, d_in, targets, sources = _cast_arguments(origins, directions, max_range, static,
+                                                              dynamic, threads)
     n = len(d32)
     if threading.current_thread().name.startswith(POOL_THREAD_PREFIX):
         threads = 1
@@ -623,16 +631,8 @@ def nearest(origins, directions, max_range: float, static: EmbreeMesh | None = N
     the labels cost a third of the cast). Returns source (R,) int16 (-1 no hit, 0 the static
     scene, k >= 1 the k-th dynamic mesh) and triangle (R,) int32 (-1 no hit).
     """
-    if not max_range > 0:
-        raise ValueError(f"max_range must be > 0, got {max_range}")
-    threads = int(os.cpu_count() or 1) if threads is None else int(threads)
-    if threads < 1:
-        raise ValueError(f"threads must be >= 1, got {threads}")
-    o, d32, d_in = _check_rays(origins, directions)
-    dynamic = list(dynamic or ())
-    targets = ([static] if static is not None else []) + [
-        t if isinstance(t, EmbreeMesh) else EmbreeMesh(t, deforming=True) for t in dynamic]
-    sources = ([0] if static is not None else []) + list(range(1, len(dynamic) + 1))
+    threads, o, d32, d_in, targets, sources = _cast_arguments(origins, directions, max_range, static,
+                                                              dynamic, threads)
     best = np.full(len(d32), np.float32(max_range), np.float32)
     best, src, prim = _nearest(o, d32, best, targets, sources, threads)
     if any(t.mesh.primitives for t in targets):

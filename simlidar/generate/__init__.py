@@ -577,7 +577,7 @@ def _start_method() -> str:
     enters an OpenMP region with 2 threads hangs, one thread never enters one), TBB's
     (Embree's builds; the child's own thread does the work, same hits) and a
     ThreadPoolExecutor of the caster's (used only with threads > 1; its threads are idle while
-    this, the main thread, runs). What fork cannot make sound is another Python thread holding
+    this, the main thread, runs, and a forked child starts with none: ``casting._POOLS``). What fork cannot make sound is another Python thread holding
     a lock at the fork (a progress bar's monitor, a caller's thread): then spawn. Linux only:
     macOS forbids fork after its frameworks start threads.
     """

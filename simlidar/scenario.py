@@ -142,8 +142,8 @@ def world_smpl_many(actors, times, pelvis_rests) -> list[tuple[np.ndarray, np.nd
     for actor k at its scene times ``times[k]`` (N_k,) s, with ``pelvis_rests[k]`` (3,).
 
     The motions are sampled in one batch (``sample_many``), and the walkers on paths share
-    one ground query per ground function and one rotation conversion for all their rows (a capture poses five people several times a sweep, and
-    each call's fixed cost was most of it). Each row is its own arithmetic, so every actor's
+    one ground query per ground function and one rotation conversion for all their rows (a
+    capture poses five people several times a sweep, and each call's fixed cost was most of it). Each row is its own arithmetic, so every actor's
     result equals a call of its own bit for bit (tests/simlidar/test_capture.py).
     """
     out: list = [None] * len(actors)
@@ -165,15 +165,11 @@ def world_smpl_many(actors, times, pelvis_rests) -> list[tuple[np.ndarray, np.nd
         walk.append((k, pose, turn, rel, a.path.flat_position(tp)))
     if not walk:
         return out
-    by_ground: list = []  # [(ground, walkers)]: the paths of one scene share its ground function
+    by_ground: dict = {}  # ground function -> walkers: the paths of one scene share their scene's
     for j, (k, *_) in enumerate(walk):
-        g = actors[k].path.ground
-        if g is not None:
-            group = next((js for g2, js in by_ground if g2 == g), None)
-            if group is None:
-                by_ground.append((g, group := []))
-            group.append(j)
-    for ground, js in by_ground:
+        if actors[k].path.ground is not None:
+            by_ground.setdefault(actors[k].path.ground, []).append(j)
+    for ground, js in by_ground.items():
         xy = np.concatenate([walk[j][4][:, :2] for j in js])
         z = np.split(ground(xy[:, 0], xy[:, 1]), np.cumsum([len(walk[j][4]) for j in js])[:-1])
         for j, z_j in zip(js, z):

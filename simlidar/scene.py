@@ -97,17 +97,17 @@ class Path:
 
     @functools.cached_property
     def _polyline(self) -> tuple:
-        """(d (K-1, 3), seg (K-1,), cum (K,), length): the legs, their lengths and the arc length
-        at each waypoint, made once (the scene's mocap bodies ask for them at every sector).
-        The waypoints are not changed after the path is made."""
+        """(d (K-1, 3), cum (K,), length): the legs, the arc length at each waypoint and the
+        whole, made once (the scene's mocap bodies ask for them at every sector). The waypoints
+        are not changed after the path is made."""
         d = np.diff(self.waypoints, axis=0)
         seg = np.linalg.norm(d, axis=1)
-        return d, seg, np.concatenate([[0.0], np.cumsum(seg)]), float(seg.sum())
+        return d, np.concatenate([[0.0], np.cumsum(seg)]), float(seg.sum())
 
     @property
     def length(self) -> float:
         """Metres along the polyline, one way."""
-        return self._polyline[3]
+        return self._polyline[2]
 
     def _arc(self, t):
         t = np.asarray(t, dtype=np.float64)
@@ -129,13 +129,13 @@ class Path:
         """``position`` before the ground is read under it: z is the polyline's own (a caller
         posing several walkers asks the ground once for all of them)."""
         s, _ = self._arc(t)
-        cum = self._polyline[2]
+        cum = self._polyline[1]
         return np.stack([np.interp(s, cum, self.waypoints[:, k]) for k in range(3)], axis=-1)
 
     def heading(self, t) -> np.ndarray:
         """Yaw (...,) radians of the direction of travel (about +z, 0 = +x) at time(s) t."""
         s, sign = self._arc(t)
-        d, _, cum, _ = self._polyline
+        d, cum, _ = self._polyline
         k = np.clip(np.searchsorted(cum[1:], s, side="left"), 0, len(d) - 1)
         yaw = np.arctan2(d[k, 1], d[k, 0])  # per call, on the legs asked for: as ever
         return np.where(sign > 0, yaw, yaw + np.pi)

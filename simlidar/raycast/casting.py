@@ -326,13 +326,18 @@ def _cast_split(o, d32, d_in, max_range, targets, sources, threads: int, parts: 
 
 def _cast_part(o, d32, d_in, max_range, targets, sources, threads: int = 1) -> Hits:
     """cast() of rays in the calling thread, Embree's casts split over threads."""
+    best, src, prim, override = _refined_nearest(o, d32, d_in, max_range, targets, sources, threads)
+    return _gather(o, d32, best, src, prim, targets, sources, threads, override)
+
+
+def _refined_nearest(o, d32, d_in, max_range, targets, sources, threads):
+    """The nearest hits within max_range, proxies replaced by their exact primitives:
+    best, src, prim and the override of _exact_primitives (None without primitives)."""
     best = np.full(len(d32), np.float32(max_range), np.float32)
     best, src, prim = _nearest(o, d32, best, targets, sources, threads)
-    override = None
-    if any(t.mesh.primitives for t in targets):
-        best, src, prim, override = _exact_primitives(o, d32, best, src, prim, targets, sources,
-                                                      max_range, threads, d_in)
-    return _gather(o, d32, best, src, prim, targets, sources, threads, override)
+    if not any(t.mesh.primitives for t in targets):
+        return best, src, prim, None
+    return _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, threads, d_in)
 
 
 def _nearest(o, d32, best, targets, sources, threads, ray_ids=None, src=None, prim=None):
@@ -633,8 +638,5 @@ def nearest(origins, directions, max_range: float, static: EmbreeMesh | None = N
     """
     threads, o, d32, d_in, targets, sources = _cast_arguments(origins, directions, max_range, static,
                                                               dynamic, threads)
-    best = np.full(len(d32), np.float32(max_range), np.float32)
-    best, src, prim = _nearest(o, d32, best, targets, sources, threads)
-    if any(t.mesh.primitives for t in targets):
-        best, src, prim, _ = _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, threads, d_in)
+    _, src, prim, _ = _refined_nearest(o, d32, d_in, max_range, targets, sources, threads)
     return src, prim  # cast's Hits carry these two arrays as they are

@@ -552,8 +552,10 @@ def _worker(payload):
 _WORKER_GEN = {}
 
 
-def _init_worker():
+def _init_worker(parent_pid=None):
     """Pool initializer, run once in each worker process (whose global state it is)."""
+    from simlidar.generate.signals import worker_signals
+    worker_signals(parent_pid)
     import torch
     torch.set_num_threads(1)  # one process per core: torch's own threads would only contend
 
@@ -612,7 +614,7 @@ def _worker_pool(gen: "Generator", workers: int):
             # Python 3.12+ warns at any fork of a process holding native threads; the pools it
             # means are the idle ones named in _start_method, which the workers never use.
             warnings.filterwarnings("ignore", category=DeprecationWarning, message=".*fork.*")
-            return mp.get_context(method).Pool(workers, initializer=_init_worker)
+            return mp.get_context(method).Pool(workers, initializer=_init_worker, initargs=(os.getpid(),))
     finally:
         _WORKER_GEN.clear()  # the children hold their copy; the parent keeps no reference
 
@@ -739,22 +741,28 @@ def _frame_rate(config: GenerateConfig) -> float:
 
 
 def main(argv=None) -> int:
+    from simlidar.generate.signals import Terminated, sigterm_as_interrupt
+
     args = _parser().parse_args(argv)
     try:
         from simlidar.dataset import parse_shard
         config, job = build_job(args)
         shard = parse_shard(job["shard"])
         out = Path(job["out"]) if job["out"] else Path("data") / Path(config.scene).stem
-        if args.cluster:
-            from simlidar.cluster import Cluster
-            with Cluster(args.cluster, job["workers"]) as cluster:
-                summary = run(config, out, shard, job["workers"], job["overwrite"], job["resume"], job["quiet"],
-                              cluster)
-        else:
-            summary = run(config, out, shard, job["workers"], job["overwrite"], job["resume"], job["quiet"])
+        with sigterm_as_interrupt():
+            if args.cluster:
+                from simlidar.cluster import Cluster
+                with Cluster(args.cluster, job["workers"]) as cluster:
+                    summary = run(config, out, shard, job["workers"], job["overwrite"], job["resume"],
+                                  job["quiet"], cluster)
+            else:
+                summary = run(config, out, shard, job["workers"], job["overwrite"], job["resume"], job["quiet"])
     except (ValueError, OSError) as exc:
         print(f"simlidar.generate: {exc}", file=sys.stderr)
         return 2
+    except Terminated:
+        print("simlidar.generate: terminated (SIGTERM); run again with --resume to continue", file=sys.stderr)
+        return 128 + 15
     except KeyboardInterrupt:
         print("simlidar.generate: interrupted; run again with --resume to continue", file=sys.stderr)
         return 130

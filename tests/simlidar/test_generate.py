@@ -116,6 +116,64 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(tmp_path):
     assert not parts.exists()
 
 
+def _children(pid):
+    """Live processes whose parent is pid (Linux /proc)."""
+    kids = []
+    for d in Path("/proc").iterdir():
+        try:
+            state, ppid = (d / "stat").read_text().rsplit(")", 1)[1].split()[:2] if d.name.isdigit() else ("X", -1)
+        except OSError:
+            continue
+        if int(ppid) == pid and state not in "ZX":
+            kids.append(int(d.name))
+    return kids
+
+
+def _alive(pid):
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] not in "ZX"
+    except OSError:
+        return False
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the workers' parent-death signal is Linux's")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL, signal.SIGINT])
+def test_a_stopped_run_leaves_no_worker_and_prints_no_traceback(tmp_path, sig):
+    """SIGTERM and SIGKILL to the parent alone (a scheduler, the OOM killer); SIGINT to the
+    whole process group, as Ctrl-C in a terminal sends it."""
+    out = tmp_path / "cut"
+    args = [sys.executable, "-m", "simlidar.generate", "--sequences", "8", "--frames", "12", "--points", "64",
+            "--motions", "walk", "--quiet", "--noise", "clean", "--workers", "2", "--out", str(out)]
+    proc = subprocess.Popen(args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    parts = out / ".dataset.h5.parts"
+    deadline = time.time() + 240
+    while time.time() < deadline and not (parts.exists() and any(parts.glob("seq-*.h5"))):
+        time.sleep(0.05)
+    workers = _children(proc.pid)
+    assert len(workers) >= 2, "the run should be making sequences in its two workers"
+    if sig == signal.SIGINT:
+        os.killpg(proc.pid, sig)
+    else:
+        os.kill(proc.pid, sig)
+    _, err = proc.communicate(timeout=120)  # returns once every holder of the pipes is gone
+    deadline = time.time() + 10
+    while time.time() < deadline and any(_alive(w) for w in workers):
+        time.sleep(0.05)
+    assert not any(_alive(w) for w in workers), "a worker outlived its parent"
+    assert "Traceback" not in err, err
+    if sig == signal.SIGTERM:
+        assert proc.returncode == 128 + 15
+        assert err.strip().splitlines()[-1] == (
+            "simlidar.generate: terminated (SIGTERM); run again with --resume to continue")
+    if sig == signal.SIGINT:
+        assert proc.returncode == 130
+        assert err.strip().splitlines() == [
+            "simlidar.generate: interrupted; run again with --resume to continue"]
+    assert not (out / "dataset.h5").exists()
+
+
 @pytest.mark.parametrize("extra,needle", [
     (["--scene", "moon"], "street"),
     (["--speed", "3,1"], "speed"),

@@ -27,8 +27,8 @@ Command line::
   result is the same as a run never stopped. A flag that contradicts the stored run is refused.
 - ``--max-minutes M`` (M > 0): stop after the step that passes M minutes (the schedule still
   spans ``optim.epochs``; ``--resume`` finishes it). ``--stop-after E``: stop after epoch E
-  (1-based). Ctrl-C: stop after the step in progress, saving ``last.pt`` there (exit 130; a
-  second Ctrl-C stops at once), so ``--resume`` continues exactly.
+  (1-based). Ctrl-C or SIGTERM: stop after the step in progress, saving ``last.pt`` there (exit
+  130 or 143; a second signal stops at once), so ``--resume`` continues exactly.
 - Faults: a non-finite loss (or gradient) stops the run in one line before that step reaches
   the weights, keeping the last good ``last.pt`` / ``best.pt``; so does a non-finite validation
   MPJPE, which never becomes ``best.pt``. A start sweeps the temporaries a killed run's writers
@@ -308,17 +308,25 @@ def _make_config(args) -> TrainConfig:
 
 
 class _Interrupt:
-    """A SIGINT handler (see :func:`main`): while ``armed`` (the training loop) Ctrl-C only sets
-    ``asked``, so the loop stops after the current step with last.pt holding an exact place to
-    resume from; before that, or on a second Ctrl-C, it interrupts at once."""
+    """The SIGINT and SIGTERM handler (see :func:`main`): while ``armed`` (the training loop)
+    Ctrl-C or SIGTERM (a batch scheduler's stop or preemption) only sets ``asked``, so the loop
+    stops after the current step with last.pt holding an exact place to resume from; before
+    that, or on a second signal, it interrupts at once."""
 
     def __init__(self):
         self.asked, self.armed = False, False
+        self.signum = signal.SIGINT
 
     def __call__(self, signum, frame):
+        self.signum = signum
         if self.asked or not self.armed:
             raise KeyboardInterrupt
         self.asked = True
+
+    @property
+    def why(self) -> str:
+        """How the stop was asked for, as the closing line names it."""
+        return "terminated (SIGTERM)" if self.signum == signal.SIGTERM else "interrupted (Ctrl-C)"
 
 
 @dataclass
@@ -541,7 +549,7 @@ class _Trainer:
             batches = self._epoch_batches()
             if self._train_epoch(batches):  # stopped mid-epoch: the place is kept, no validation
                 self._save(self.last_path, at.epoch, at.batch0, float("nan"))
-                why = "interrupted (Ctrl-C)" if self.interrupt.asked else "stopped by --max-minutes"
+                why = self.interrupt.why if self.interrupt.asked else "stopped by --max-minutes"
                 if self.main_rank:
                     print(f"{why} in epoch {at.epoch + 1} after batch {at.batch0}; {self.last_path} saved, "
                           "--resume continues", file=sys.stderr if self.interrupt.asked else sys.stdout)
@@ -670,7 +678,7 @@ class _Trainer:
         epoch, world, device = self.at.epoch, self.world, self.device
         if _all_any(self.interrupt.asked, world, device) and epoch < self.cfg.optim.epochs:
             if self.main_rank:
-                print(f"interrupted (Ctrl-C) after epoch {epoch}; {self.last_path} saved, --resume continues",
+                print(f"{self.interrupt.why} after epoch {epoch}; {self.last_path} saved, --resume continues",
                       file=sys.stderr)
             return True
         if self.args.stop_after is not None and epoch >= self.args.stop_after and epoch < self.cfg.optim.epochs:
@@ -742,20 +750,23 @@ def _reset_log(path: pathlib.Path, fields: list, done_epochs: int | None) -> Non
 
 
 def main(argv=None) -> int:
-    """The command; Ctrl-C while training stops after the step in progress (exit 130)."""
+    """The command; Ctrl-C or SIGTERM while training stops after the step in progress (exit 130
+    or 143)."""
     status = {}
     interrupt = _Interrupt()
 
     def go(args):
         status.update(run(args, interrupt=interrupt))
     in_main = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGINT, interrupt) if in_main else None
+    stops = (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.signal(s, interrupt) for s in stops} if in_main else {}
     try:
         rc = run_command(_parser(), go, argv)
     finally:
-        if in_main:
-            signal.signal(signal.SIGINT, previous)
-    return 130 if rc == 0 and status.get("interrupted") else rc
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    stopped_by_signal = (rc == 0 and status.get("interrupted")) or rc == 130
+    return 128 + int(interrupt.signum) if stopped_by_signal else rc
 
 
 if __name__ == "__main__":

@@ -217,7 +217,10 @@ def test_pretrain_runs_ten_steps(tmp_path):
 # ----------------------------------------------------------------------------- Ctrl-C, kills, resume
 
 @pytest.mark.slow
-def test_ctrl_c_saves_the_place_and_resume_is_identical(tiny, tmp_path):
+@pytest.mark.parametrize("sig,code,why", [(signal.SIGINT, 130, "interrupted (Ctrl-C)"),
+                                          (signal.SIGTERM, 143, "terminated (SIGTERM)")])
+def test_ctrl_c_saves_the_place_and_resume_is_identical(tiny, tmp_path, sig, code, why):
+    """Ctrl-C, and SIGTERM as a batch scheduler sends it before a preemption."""
     out, ref = tmp_path / "c", tmp_path / "ref"
     args = [sys.executable, "-m", "bmlicap.train", "--data", str(tiny), "--epochs", "2", "--quiet",
             "--seed", "3"] + TINY
@@ -228,10 +231,11 @@ def test_ctrl_c_saves_the_place_and_resume_is_identical(tiny, tmp_path):
     for line in p.stdout:  # training has begun: its first step is under way
         if line.startswith("training:"):
             break
-    p.send_signal(signal.SIGINT)
+    p.send_signal(sig)
     _, err = p.communicate(timeout=300)
-    assert p.returncode == 130, err
+    assert p.returncode == code, err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and "--resume continues" in err, err
+    assert err.startswith(why), err
     ck = torch.load(out / "last.pt", weights_only=True)
     assert (ck["epoch"], ck["batch"]) != (2, 0)  # stopped before the end
     r = subprocess.run([sys.executable, "-m", "bmlicap.train", "--out", str(out), "--resume", "--quiet"], env=ENV,

@@ -110,72 +110,110 @@ def intersect(kind: str, size, origins: np.ndarray, directions: np.ndarray):
     origins, directions : (N, 3) float64 (directions unit)
     returns t (N,) float64 metres (inf where the ray misses; hits at t > 0 only) and
     normals (N, 3) float64, unit, outward (nan where it misses)
+
+    A cast refines a few thousand rays over a handful of kinds (and re-casts a few dozen),
+    so the cost is numpy's per-call overhead, not arithmetic: each step takes every
+    component, or every candidate surface of a ray, in one call. The arithmetic of each
+    element is the plain formula's, operation for operation (a test holds the results equal,
+    bit for bit, to that formula written term by term).
     """
+    if kind not in KINDS:
+        raise ValueError(f"primitive kind {kind!r}: expected one of {', '.join(KINDS)}")
     o = np.asarray(origins, dtype=np.float64)
     d = np.asarray(directions, dtype=np.float64)
     size = np.broadcast_to(np.asarray(size, dtype=np.float64), o.shape)
-    if kind in ("sphere", "ellipsoid"):
-        axes = np.repeat(size[:, :1], 3, axis=1) if kind == "sphere" else size
-        t = _quadric(o, d, axes)
-        p = o + np.where(np.isfinite(t), t, np.nan)[:, None] * d  # nan normals at misses
-        n = p / axes ** 2
-        return t, n / np.linalg.norm(n, axis=1, keepdims=True)
-    if kind not in ("capsule", "cylinder"):
-        raise ValueError(f"primitive kind {kind!r}: expected one of {', '.join(KINDS)}")
-    r, h = size[:, 0], size[:, 1]
-    rr = np.stack([r, r, np.full(len(o), np.inf)], axis=1)
-    # The side of the infinite cylinder, kept where |z| <= h.
-    t_side = _quadric(o, d, rr)
-    with np.errstate(invalid="ignore"):
-        z = o[:, 2] + t_side * d[:, 2]
-        t_side = np.where(np.abs(z) <= h, t_side, np.inf)
-    cands = [t_side]
-    for sign in (1.0, -1.0):
-        zc = sign * h
-        if kind == "capsule":  # the spheres at the segment's ends
-            shifted = o.copy()
-            shifted[:, 2] -= zc
-            cands.append(_quadric(shifted, d, np.repeat(r[:, None], 3, axis=1)))
-        else:  # the flat caps
-            with np.errstate(divide="ignore", invalid="ignore"):
-                tc = (zc - o[:, 2]) / d[:, 2]
-                px, py = o[:, 0] + tc * d[:, 0], o[:, 1] + tc * d[:, 1]
-                ok = (tc > 0) & (px * px + py * py <= r * r)
-            cands.append(np.where(ok, tc, np.inf))
-    stack = np.stack(cands)
-    which = np.argmin(stack, axis=0)
-    t = stack[which, np.arange(len(o))]
-    p = o + np.where(np.isfinite(t), t, np.nan)[:, None] * d
-    n = np.stack([p[:, 0], p[:, 1], np.zeros(len(o))], axis=1) / r[:, None]  # the side
-    for k, sign in ((1, 1.0), (2, -1.0)):
-        end = which == k
-        if kind == "capsule":
-            n[end] = p[end] - np.stack([0 * h[end], 0 * h[end], sign * h[end]], axis=1)
-            n[end] /= r[end, None]
-        else:
-            n[end] = [0.0, 0.0, sign]
-    n[~np.isfinite(t)] = np.nan
-    return t, n
-
-
-def _quadric(o: np.ndarray, d: np.ndarray, axes: np.ndarray) -> np.ndarray:
-    """(N,) first t > 0 where the ray meets sum((x / axes)^2) = 1; axes (N, 3) (inf drops
-    a term)."""
-    a = np.zeros(len(o))
-    b = np.zeros(len(o))
-    c = np.full(len(o), -1.0)
-    for k in range(3):  # component by component: a few small arrays, no (N, 3) temporaries
-        inv = np.where(np.isfinite(axes[:, k]), 1.0 / axes[:, k], 0.0)
-        ok, dk = o[:, k] * inv, d[:, k] * inv
-        a += dk * dk
-        b += ok * dk
-        c += ok * ok
-    disc = b * b - a * c
     with np.errstate(invalid="ignore", divide="ignore"):
-        root = np.sqrt(disc)
-        # The nearer root, in the form that does not cancel (b and the root of like sign).
-        q = -(b + np.copysign(root, b))
-        t1, t2 = q / a, c / q
-        lo, hi = np.minimum(t1, t2), np.maximum(t1, t2)
-        t = np.where(lo > 0, lo, np.where(hi > 0, hi, np.inf))
-    return np.where((disc >= 0) & (a > 0), t, np.inf)
+        if kind in ("sphere", "ellipsoid"):
+            return _ellipsoid_hits(kind, size, o, d)
+        return _round_hits(kind, size, o, d)
+
+
+def _ellipsoid_hits(kind, size, o, d):
+    """intersect() for spheres and ellipsoids: sum((x / axes)^2) = 1."""
+    if kind == "sphere":
+        r = size[:, :1]
+        inv, axes2 = 1.0 / r, r * r  # (N, 1): each axis the radius
+    else:
+        inv, axes2 = 1.0 / size, size * size
+    ok, dk = o * inv, d * inv
+    dd, od, oo = dk * dk, ok * dk, ok * ok
+    # The sums term by term from zero (a), zero (b) and -1 (c), as the plain formula makes them.
+    a = dd[:, 0] + dd[:, 1]
+    a += dd[:, 2]
+    b = od[:, 0] + od[:, 1]
+    b += od[:, 2]
+    b += 0.0  # 0 + x: a sum of -0 terms is +0 there
+    c = oo[:, 0] - 1.0
+    c += oo[:, 1]
+    c += oo[:, 2]
+    t = _first_root(a, b, c)
+    p = o + np.where(np.isfinite(t), t, np.nan)[:, None] * d  # nan normals at misses
+    n = p / axes2
+    return t, n / np.sqrt(np.add.reduce(n * n, axis=1, keepdims=True))  # np.linalg.norm's
+
+
+def _round_hits(kind, size, o, d):
+    """intersect() for capsules and cylinders: the side of the infinite cylinder kept where
+    |z| <= h, and the two ends (spheres or flat caps), the nearest of the three."""
+    r, h = size[:, 0], size[:, 1]
+    n_rays = len(o)
+    inv = 1.0 / r
+    # The side: x and y of the quadric with axes (r, r, inf); z's term is zero.
+    ok, dk = o[:, :2] * inv[:, None], d[:, :2] * inv[:, None]
+    dd, od, oo = dk * dk, ok * dk, ok * ok
+    a = dd[:, 0] + dd[:, 1]
+    b = od[:, 0] + od[:, 1]
+    c = oo[:, 0] - 1.0
+    c += oo[:, 1]
+    cand = np.empty((3, n_rays))  # side, the end at +h, the end at -h
+    if kind == "capsule":
+        # The spheres at the segment's ends share the side's x and y terms; row 0 (the side)
+        # adds zero terms, which leave a, b + 0 and c as they are.
+        dz = np.zeros((3, n_rays))
+        dz[1:] = d[:, 2] * inv
+        oz = np.zeros((3, n_rays))
+        oz[1] = (o[:, 2] - h) * inv
+        oz[2] = (o[:, 2] + h) * inv
+        cand[:] = _first_root(a + dz * dz, (b + oz * dz) + 0.0, c + oz * oz)
+    else:
+        cand[0] = _first_root(a, b + 0.0, c)
+        # The flat caps at z = +h and -h, both at once.
+        zc = np.stack([h, -h])
+        tc = (zc - o[:, 2]) / d[:, 2]
+        px, py = o[:, 0] + tc * d[:, 0], o[:, 1] + tc * d[:, 1]
+        cand[1:] = np.where((tc > 0) & (px * px + py * py <= r * r), tc, np.inf)
+    z = o[:, 2] + cand[0] * d[:, 2]
+    cand[0] = np.where(np.abs(z) <= h, cand[0], np.inf)
+    # No candidate is nan: the first of equal ones wins, as argmin picks it.
+    which = cand.argmin(axis=0)
+    t = cand.min(axis=0)
+    fin = np.isfinite(t)
+    p = o + np.where(fin, t, np.nan)[:, None] * d
+    n = np.empty((n_rays, 3))
+    if kind == "capsule":
+        # The side's normal is (x, y, 0) / r; an end sphere's (x, y, z -+ h) / r.
+        n[:, :2] = p[:, :2] / r[:, None]
+        zc = np.stack([h, h, -h])  # row 0 unused: the side's z is 0
+        zc = np.take_along_axis(zc, which[None], axis=0)[0]
+        n[:, 2] = np.where(which == 0, 0.0, (p[:, 2] - zc) / r)
+    else:
+        n[:, :2] = np.where((which == 0)[:, None], p[:, :2] / r[:, None], 0.0)
+        n[:, 2] = _CAP_NORMAL_Z.take(which)
+    return t, np.where(fin[:, None], n, np.nan)
+
+
+# The z of a cylinder's normal on its side, its top cap and its bottom cap.
+_CAP_NORMAL_Z = np.array([0.0, 1.0, -1.0])
+
+
+def _first_root(a, b, c):
+    """First t > 0 with a t^2 + 2 b t + c = 0 (inf where none or a <= 0), element-wise."""
+    disc = b * b - a * c
+    root = np.sqrt(disc)
+    # The nearer root, in the form that does not cancel (b and the root of like sign).
+    q = -(b + np.copysign(root, b))
+    t1, t2 = q / a, c / q
+    lo, hi = np.minimum(t1, t2), np.maximum(t1, t2)
+    t = np.where(lo > 0, lo, np.where(hi > 0, hi, np.inf))
+    # disc < 0 (or nan) already gave inf: its root is nan, and so are t1 and t2.
+    return np.where(a > 0, t, np.inf)

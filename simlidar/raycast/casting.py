@@ -409,7 +409,8 @@ _PRIMITIVE_TABLES: dict[int, tuple] = {}
 
 
 def _primitive_table(mesh: Mesh) -> dict:
-    """The mesh's primitives as arrays (kind index, size, rotation, translation), made once."""
+    """The mesh's primitives as arrays (kind index, size, rotation, translation), and
+    "proxy" (F,) bool, whether each triangle is a primitive's proxy; made once."""
     hit = _PRIMITIVE_TABLES.get(id(mesh))
     if hit is not None and hit[0]() is mesh:
         return hit[1]
@@ -417,7 +418,8 @@ def _primitive_table(mesh: Mesh) -> dict:
     table = {"kind": np.array([_primitives.KINDS.index(x.kind) for x in p], np.int64),
              "size": np.array([np.asarray(x.size, float)[:3] for x in p]).reshape(-1, 3),
              "rotation": np.array([x.rotation for x in p], float).reshape(-1, 3, 3),
-             "translation": np.array([x.translation for x in p], float).reshape(-1, 3)}
+             "translation": np.array([x.translation for x in p], float).reshape(-1, 3),
+             "proxy": mesh.primitive >= 0}
     _PRIMITIVE_TABLES[id(mesh)] = (weakref.ref(mesh, lambda _r, k=id(mesh): _PRIMITIVE_TABLES.pop(k, None)),
                                    table)
     return table
@@ -435,10 +437,17 @@ def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, thre
     recast_log : list or None, gets the rays cast again, one array per pass
     returns best, src, prim and the override (rays (K,), world normals (K, 3) float32) of
     the normals of the rays that hit a primitive
+
+    A sweep has a few thousand rays on proxies and a few dozen re-cast, so each pass is
+    numpy's per-call overhead: the rays of a mesh go into their primitives' frames in one
+    step, only the analytic hits go kind by kind (each kind's batch of rays as before: the
+    normals' norm is a reduction), and the re-cast rays come in the order they always did
+    (by kind, then as found).
     """
     single = o.ndim == 1
-    start = {}  # ray -> metres along it where its current cast began (re-cast rays only)
+    d_src = d_in if d_in is not None and d_in.dtype == np.float64 else d32
     pending = first  # None: every ray (the first pass)
+    began = None  # (K,) metres along each pending ray where its current cast began; None: 0
     over_rays, over_normals = [], []
     for _ in range(_MAX_PROXY_PASSES):
         recast = []
@@ -446,39 +455,48 @@ def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, thre
             m = t.mesh
             if not m.primitives:
                 continue
+            table = _primitive_table(m)
             if pending is None:
                 # The primitive of every ray's triangle in one pass (clipped: a ray won by
                 # another source may index past this mesh; its source drops it).
-                rays = np.flatnonzero((src == k) & (m.primitive.take(prim, mode="clip") >= 0))
+                keep = (src == k) & table["proxy"].take(prim, mode="clip")
+                rays, s0 = np.flatnonzero(keep), None
             else:
-                rays = pending[src[pending] == k]
-                rays = rays[m.primitive.take(prim.take(rays)) >= 0]
-            pid = m.primitive.take(prim.take(rays))
+                keep = (src.take(pending) == k) & table["proxy"].take(prim.take(pending), mode="clip")
+                rays, s0 = pending[keep], None if began is None else began[keep]
             if len(rays) == 0:
                 continue
-            s0 = (np.array([start.get(int(r), 0.0) for r in rays]) if start
-                  else np.zeros(len(rays)))
-            d = (d_in if d_in is not None and d_in.dtype == np.float64 else d32)[rays].astype(np.float64)
-            lo_o, lo_d = t.to_local((o if single else o[rays]) + s0[:, None] * d, d, rays)
-            # One batch per kind: every ray taken into its own primitive's frame at once.
-            table = _primitive_table(m)
+            pid = m.primitive.take(prim.take(rays))
+            d = d_src[rays].astype(np.float64)
+            base = o if single else o[rays]
+            # A start of 0 still adds 0 * d: that turns a -0 of o into +0, as it always did.
+            lo_o, lo_d = t.to_local(base + (0.0 * d if s0 is None else s0[:, None] * d), d, rays)
+            rot = table["rotation"][pid]  # (K, 3, 3) primitive -> mesh
+            po = np.einsum("gij,gi->gj", rot, lo_o - table["translation"][pid])
+            pd = np.einsum("gij,gi->gj", rot, lo_d)
             kinds = table["kind"].take(pid)
-            for kind_id in np.unique(kinds):
-                grp = np.flatnonzero(kinds == kind_id)
-                q = pid[grp]
-                rot_q = table["rotation"][q]  # (G, 3, 3) primitive -> mesh
-                po = np.einsum("gij,gi->gj", rot_q, lo_o[grp] - table["translation"][q])
-                pd = np.einsum("gij,gi->gj", rot_q, lo_d[grp])
-                th, nrm = _primitives.intersect(_primitives.KINDS[kind_id], table["size"][q], po, pd)
-                total = s0[grp] + th
-                hit = total < max_range
-                r = rays[grp]
-                best[r[hit]] = total[hit]
-                world_n = np.einsum("gij,gj->gi", rot_q[hit], nrm[hit])
-                over_rays.append(r[hit])
-                over_normals.append(world_n if t.identity else t.normals_to_world(world_n, r[hit])
-                                    if t.per_ray else rows_matmul(world_n, t.rotation.T))
-                recast.append(r[~hit])
+            present = np.flatnonzero(np.bincount(kinds, minlength=len(_primitives.KINDS)))
+            if len(present) == 1:
+                th, nrm = _primitives.intersect(_primitives.KINDS[present[0]], table["size"][pid], po, pd)
+            else:
+                th, nrm = np.empty(len(rays)), np.empty((len(rays), 3))
+                for kind_id in present:
+                    grp = np.flatnonzero(kinds == kind_id)
+                    th[grp], nrm[grp] = _primitives.intersect(_primitives.KINDS[kind_id],
+                                                              table["size"][pid[grp]], po[grp], pd[grp])
+            total = th if s0 is None else s0 + th  # (0 + th is th: th > 0)
+            hit = total < max_range
+            r = rays[hit]
+            best[r] = total[hit]
+            world_n = np.einsum("gij,gj->gi", rot[hit], nrm[hit])
+            over_rays.append(r)
+            over_normals.append(world_n if t.identity else t.normals_to_world(world_n, r)
+                                if t.per_ray else rows_matmul(world_n, t.rotation.T))
+            miss = ~hit
+            if len(present) > 1:
+                miss = np.flatnonzero(miss)
+                miss = miss[np.argsort(kinds[miss], kind="stable")]
+            recast.append(rays[miss])
         recast = np.concatenate(recast) if recast else np.zeros(0, np.intp)
         if len(recast) == 0:
             break
@@ -487,14 +505,13 @@ def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, thre
         # Beyond the proxy face just hit: float32 hits are good to ~1e-7 of the range.
         b = best[recast].astype(np.float64)
         s_new = b + 1e-4 + 1e-6 * b
-        start.update(zip(recast.tolist(), s_new.tolist()))
         d = d32[recast]
         o2 = (o if single else o[recast]) + s_new[:, None] * d
         b2 = np.maximum(max_range - s_new, 1e-6).astype(np.float32)
         b2, s2, p2 = _nearest(o2, np.ascontiguousarray(d), b2, targets, sources, threads, ray_ids=recast)
         best[recast] = np.where(s2 >= 0, s_new + b2, max_range)
         src[recast], prim[recast] = s2, p2
-        pending = recast
+        pending, began = recast, s_new
     # (Rays still on a proxy after every pass, never seen, keep that proxy hit.)
     override = None
     if over_rays:

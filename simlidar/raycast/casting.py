@@ -195,15 +195,17 @@ def _check_rays(origins, directions):
         raise ValueError(f"origins must be (3,) or (R, 3) with R = {len(d)}, got {o.shape}")
     if d.dtype == np.float32:
         # Component by component: the float32 sums einsum makes (a test holds them equal), in
-        # a third of its time. (In float64 einsum rounds otherwise, so it stays.)
-        n2 = d[:, 0] * d[:, 0]
-        n2 += d[:, 1] * d[:, 1]
-        n2 += d[:, 2] * d[:, 2]
+        # a third of its time, the squares in one pass. (In float64 einsum rounds otherwise,
+        # so it stays.)
+        sq = d * d
+        n2 = sq[:, 0] + sq[:, 1]
+        n2 += sq[:, 2]
     else:
         n2 = np.einsum("ij,ij->i", d, d)
     # Squared norms within the tolerance of 1 are finite and non-zero: for unit rays (every
-    # sweep) one pass over them answers all three checks.
-    err = float(np.abs(n2 - 1.0).max()) if len(d) else 0.0
+    # sweep) their extremes answer all three checks. (x - 1 rounds monotonically, so the
+    # largest |n2 - 1| is at the largest or the smallest n2; a nan stays a nan.)
+    err = max(float(n2.max() - 1.0), float(1.0 - n2.min())) if len(d) else 0.0
     unit = err <= _UNIT_TOLERANCE
     if not (unit or (np.all(n2 > 0) and np.all(np.isfinite(n2)))) or not np.all(np.isfinite(o)):
         raise ValueError("directions must be finite and non-zero, origins finite")
@@ -524,13 +526,19 @@ _LABELS = (("instance", np.int32, NO_HIT), ("semantic", np.int16, int(Semantic.U
            ("part", np.int16, NO_PART), ("geom", np.int32, -1), ("material", np.int16, -1))
 
 
+# A float32 normal as one item, for 1-D gathers of whole rows.
+_NORMAL_ROW = np.dtype((np.void, 12))
+
+
 def _label_tables(t: EmbreeMesh, remap: tuple[int, ...]) -> dict[str, np.ndarray]:
     """Per-triangle tables of a mesh built once (the static scene), a no-hit row last: each
     label of _LABELS (F + 1,) in its Hits dtype, the material already taken into the cast's
     names by ``remap``, and "normal" (F + 1, 3) float32 local normals; made once per remap.
 
     One table a field: a gather writes each Hits array straight from its own table, where a
-    packed (F + 1, 5) table cost a second pass to split and narrow its columns.
+    packed (F + 1, 5) table cost a second pass to split and narrow its columns. The normals'
+    table is viewed as (F + 1,) rows of 12 bytes, "normal_rows": numpy's take of a 1-D array
+    beats its take along axis 0 of the (F + 1, 3) one (the same bytes).
     """
     key = ("tables", remap)
     cache = t._normal_cache
@@ -547,6 +555,7 @@ def _label_tables(t: EmbreeMesh, remap: tuple[int, ...]) -> dict[str, np.ndarray
         normals[:f] = t.normals
         normals[f] = np.nan
         tables["normal"] = normals
+        tables["normal_rows"] = normals.view(_NORMAL_ROW)[:, 0]
         cache[key] = tables
     return cache[key]
 
@@ -594,10 +603,14 @@ def _gather(origins, d32, best, src, prim, targets, sources, threads=1, override
     if bulk is not None:
         t = targets[bulk]
         tables = _label_tables(t, tuple(names.index(x) for x in t.mesh.material_names))
-        row = np.where(src == 0, prim, len(t.mesh.faces))
+        # intp rows: take() converts other indices to intp, once per table.
+        row = np.where(src == 0, prim, np.intp(len(t.mesh.faces)))
         for name, _, _ in _LABELS:
             tables[name].take(row, out=out[name])
-        tables["normal"].take(row, axis=0, out=normal)
+        if normal.flags.c_contiguous:
+            tables["normal_rows"].take(row, out=normal.view(_NORMAL_ROW)[:, 0])
+        else:
+            tables["normal"].take(row, axis=0, out=normal)
     else:
         normal[:] = np.nan
         for name, _, none in _LABELS:
@@ -625,10 +638,10 @@ def _gather(origins, d32, best, src, prim, targets, sources, threads=1, override
     rng[:] = np.inf
     np.copyto(rng, best, where=hit)
     # The dot product component by component: the same float32 sums as einsum's (a test
-    # holds them equal), in a third of its time.
-    cos = normal[:, 0] * d32[:, 0]
-    cos += normal[:, 1] * d32[:, 1]
-    cos += normal[:, 2] * d32[:, 2]
+    # holds them equal), in a third of its time; the products in one pass over whole rows.
+    prod = normal * d32
+    cos = prod[:, 0] + prod[:, 1]
+    cos += prod[:, 2]
     # Face the ray: Embree hits both sides, the label of a surface does not depend on it.
     flip = np.flatnonzero(cos > 0)
     normal[flip] = -normal[flip]

@@ -411,14 +411,21 @@ _PRIMITIVE_TABLES: dict[int, tuple] = {}
 
 
 def _primitive_table(mesh: Mesh) -> dict:
-    """The mesh's primitives as arrays (kind index, size, rotation, translation), and
-    "proxy" (F,) bool, whether each triangle is a primitive's proxy; made once."""
+    """The mesh's primitives as arrays (kind index, size, rotation, translation; spheres as
+    ellipsoids), and "proxy" (F,) bool, whether each triangle is a primitive's proxy; made
+    once."""
     hit = _PRIMITIVE_TABLES.get(id(mesh))
     if hit is not None and hit[0]() is mesh:
         return hit[1]
     p = mesh.primitives
-    table = {"kind": np.array([_primitives.KINDS.index(x.kind) for x in p], np.int64),
-             "size": np.array([np.asarray(x.size, float)[:3] for x in p]).reshape(-1, 3),
+    size = np.array([np.asarray(x.size, float)[:3] for x in p]).reshape(-1, 3)
+    kind = np.array([_primitives.KINDS.index(x.kind) for x in p], np.int64)
+    # A sphere goes with the ellipsoids, as the ellipsoid of three equal axes: intersect()
+    # gives the same bits for both (a test holds them equal), one batch fewer.
+    sphere = kind == _primitives.KINDS.index("sphere")
+    size[sphere] = size[sphere, :1]
+    kind[sphere] = _primitives.KINDS.index("ellipsoid")
+    table = {"kind": kind, "size": size,
              "rotation": np.array([x.rotation for x in p], float).reshape(-1, 3, 3),
              "translation": np.array([x.translation for x in p], float).reshape(-1, 3),
              "proxy": mesh.primitive >= 0}
@@ -442,9 +449,10 @@ def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, thre
 
     A sweep has a few thousand rays on proxies and a few dozen re-cast, so each pass is
     numpy's per-call overhead: the rays of a mesh go into their primitives' frames in one
-    step, only the analytic hits go kind by kind (each kind's batch of rays as before: the
-    normals' norm is a reduction), and the re-cast rays come in the order they always did
-    (by kind, then as found).
+    step, only the analytic hits go kind by kind (spheres with the ellipsoids). A ray's result
+    does not depend on the rays that come with it (element-wise arithmetic, einsum's and
+    add.reduce's three-term rows, Embree's one ray at a time: tests hold batches and single
+    rays equal), so neither the batches nor the re-casts' order show in the output.
     """
     single = o.ndim == 1
     d_src = d_in if d_in is not None and d_in.dtype == np.float64 else d32
@@ -477,28 +485,29 @@ def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, thre
             po = np.einsum("gij,gi->gj", rot, lo_o - table["translation"][pid])
             pd = np.einsum("gij,gi->gj", rot, lo_d)
             kinds = table["kind"].take(pid)
-            present = np.flatnonzero(np.bincount(kinds, minlength=len(_primitives.KINDS)))
-            if len(present) == 1:
-                th, nrm = _primitives.intersect(_primitives.KINDS[present[0]], table["size"][pid], po, pd)
+            counts = np.bincount(kinds, minlength=len(_primitives.KINDS))
+            if np.count_nonzero(counts) == 1:
+                order = None
+                th, nrm = _primitives.intersect(_primitives.KINDS[kinds[0]], table["size"][pid], po, pd)
             else:
+                # The rays by kind, each kind's a slice of this order.
+                order = np.argsort(kinds, kind="stable")
                 th, nrm = np.empty(len(rays)), np.empty((len(rays), 3))
-                for kind_id in present:
-                    grp = np.flatnonzero(kinds == kind_id)
+                ends = np.cumsum(counts)
+                for kind_id in np.flatnonzero(counts):
+                    grp = order[ends[kind_id] - counts[kind_id]:ends[kind_id]]
                     th[grp], nrm[grp] = _primitives.intersect(_primitives.KINDS[kind_id],
                                                               table["size"][pid[grp]], po[grp], pd[grp])
             total = th if s0 is None else s0 + th  # (0 + th is th: th > 0)
             hit = total < max_range
             r = rays[hit]
             best[r] = total[hit]
-            world_n = np.einsum("gij,gj->gi", rot[hit], nrm[hit])
+            # Every row's normal, then the hits' (a row's einsum does not depend on the others).
+            world_n = np.einsum("gij,gj->gi", rot, nrm)[hit]
             over_rays.append(r)
             over_normals.append(world_n if t.identity else t.normals_to_world(world_n, r)
                                 if t.per_ray else rows_matmul(world_n, t.rotation.T))
-            miss = ~hit
-            if len(present) > 1:
-                miss = np.flatnonzero(miss)
-                miss = miss[np.argsort(kinds[miss], kind="stable")]
-            recast.append(rays[miss])
+            recast.append(rays[~hit])
         recast = np.concatenate(recast) if recast else np.zeros(0, np.intp)
         if len(recast) == 0:
             break

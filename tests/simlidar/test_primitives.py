@@ -138,3 +138,24 @@ def test_intersect_hits_lie_on_the_surface(kind):
 def test_intersect_names_a_bad_kind():
     with pytest.raises(ValueError, match="primitive kind 'cone'"):
         intersect("cone", [1.0, 1.0, 1.0], np.zeros((1, 3)), np.array([[1.0, 0, 0]]))
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_a_rays_hit_does_not_depend_on_its_batch(kind):
+    """cast() refines its rays in batches that differ with the scene and the threads: each
+    ray's t and normal are the same bits alone, in any subset, and in the whole batch."""
+    rng = np.random.default_rng(20 + KINDS.index(kind))
+    size, o, d = _rays(rng, 3000)
+    t, nrm = intersect(kind, size, o, d)
+    for idx in (rng.choice(3000, 17, replace=False), np.arange(5, 9), [1234]):
+        t_sub, n_sub = intersect(kind, size[idx], o[idx], d[idx])
+        assert t_sub.tobytes() == t[idx].tobytes() and n_sub.tobytes() == nrm[idx].tobytes()
+
+
+def test_a_sphere_is_the_ellipsoid_of_equal_axes_bit_for_bit():
+    """cast() refines spheres in the ellipsoids' batch, with axes (r, r, r)."""
+    rng = np.random.default_rng(30)
+    size, o, d = _rays(rng, 3000)
+    t, nrm = intersect("sphere", size, o, d)
+    t_e, n_e = intersect("ellipsoid", np.repeat(size[:, :1], 3, axis=1), o, d)
+    assert t.tobytes() == t_e.tobytes() and nrm.tobytes() == n_e.tobytes()

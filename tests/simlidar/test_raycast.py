@@ -569,3 +569,34 @@ def test_nearest_is_casts_source_and_triangle(primitives, origin):
     assert (want.source >= 1).sum() > 10
     with pytest.raises(ValueError, match="max_range"):
         nearest(o, d, 0.0, lab.static_scene())
+
+
+def test_refining_some_proxy_rays_gives_them_the_bits_of_refining_all(primitives):
+    """_exact_primitives batches rays by mesh and kind, and re-casts the ones that slip
+    through a proxy's shell: a ray refined with a few others (or alone) gets the range,
+    source, triangle and normal it gets among all of them, on every kind of primitive."""
+    from simlidar.raycast import casting as rc
+    static = primitives.static_scene()
+    o, d32, d_in = rc._check_rays(np.array([0.3, -0.2, 1.4]), fibonacci_directions(40000))
+    first = rc._nearest(o, d32, np.full(len(d32), np.float32(50.0), np.float32), [static], [0], 1)
+    on_proxy = np.flatnonzero((first[1] == 0) & (static.mesh.primitive[np.maximum(first[2], 0)] >= 0))
+    kinds = {static.mesh.primitives[static.mesh.primitive[first[2][r]]].kind for r in on_proxy}
+    assert kinds == {"sphere", "capsule", "cylinder", "ellipsoid"}
+
+    def refine(rays):
+        log = []
+        best, src, prim, (over, normals) = rc._exact_primitives(
+            o, d32, *(a.copy() for a in first), [static], [0], 50.0, 1, d_in, first=rays, recast_log=log)
+        by_ray = {int(r): n.tobytes() for r, n in zip(over, normals)}
+        return best, src, prim, by_ray, log
+
+    all_best, all_src, all_prim, all_normals, log = refine(on_proxy)
+    assert log and len(all_normals) > 1000  # some rays slipped through a shell and were cast again
+    rng = np.random.default_rng(3)
+    slipped = np.concatenate(log)
+    for rays in (np.sort(rng.choice(on_proxy, 40, replace=False)), on_proxy[:1], slipped[:1],
+                 np.sort(np.concatenate([slipped[:3], on_proxy[::97]]))):
+        best, src, prim, normals, _ = refine(rays)
+        assert best[rays].tobytes() == all_best[rays].tobytes()
+        assert src[rays].tobytes() == all_src[rays].tobytes() and prim[rays].tobytes() == all_prim[rays].tobytes()
+        assert normals == {int(r): all_normals[int(r)] for r in rays if int(r) in all_normals}

@@ -362,7 +362,9 @@ def _nearest(o, d32, best, targets, sources, threads, ray_ids=None, src=None, pr
         if k == 0 and target.identity:
             # The first source: its answer is the answer so far, no merging needed.
             best, prim = _run(target.scene, o32, d32, best, threads)
-            src = np.where(prim >= 0, np.int16(0), np.int16(-1))
+            # 0 where hit, -1 where not: Embree's primID is -1 or >= 0, and its sign bit
+            # shifted down gives just that, in a quarter of np.where's time.
+            src = np.right_shift(prim, 31, out=np.empty(n, np.int16), casting="unsafe")
             continue
         if target.per_ray:
             # Only rays entering the box swept by all its poses are taken into their own
@@ -479,10 +481,19 @@ def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, thre
             pid = m.primitive.take(prim.take(rays))
             d = d_src[rays].astype(np.float64)
             base = o if single else o[rays]
-            # A start of 0 still adds 0 * d: that turns a -0 of o into +0, as it always did.
-            lo_o, lo_d = t.to_local(base + (0.0 * d if s0 is None else s0[:, None] * d), d, rays)
             rot = table["rotation"][pid]  # (K, 3, 3) primitive -> mesh
-            po = np.einsum("gij,gi->gj", rot, lo_o - table["translation"][pid])
+            if single and s0 is None and not t.per_ray and not np.signbit(o[o == 0]).any():
+                # Every ray starts at the one origin, the same row in the mesh's frame: its
+                # origin in each primitive's frame is made once a primitive, not once a ray.
+                # (A start of 0 adds 0 * d, which turns a -0 of o into +0 or not by d's sign:
+                # only an origin without -0 gives every ray the same row.)
+                lo_o, _ = t.to_local(o + 0.0 * d[:1], d[:1], rays[:1])
+                lo_d = t.to_local(base, d, rays)[1]
+                po = np.einsum("gij,gi->gj", table["rotation"], lo_o - table["translation"]).take(pid, axis=0)
+            else:
+                # A start of 0 still adds 0 * d: that turns a -0 of o into +0, as it always did.
+                lo_o, lo_d = t.to_local(base + (0.0 * d if s0 is None else s0[:, None] * d), d, rays)
+                po = np.einsum("gij,gi->gj", rot, lo_o - table["translation"][pid])
             pd = np.einsum("gij,gi->gj", rot, lo_d)
             kinds = table["kind"].take(pid)
             counts = np.bincount(kinds, minlength=len(_primitives.KINDS))

@@ -281,6 +281,11 @@ def _cast_split(o, d32, d_in, max_range, targets, sources, threads: int, parts: 
     - refined here while the pool labels, then the changed rays labelled again: 1.40-1.43x;
     - the calling thread's run made smaller (36 or 44 %), so that it refines its rays while the
       other thread still casts: 1.45-1.52x.
+    Again with the cheaper refinement (2026-12-22, 25 rounds in one process, medians, load
+    1.6-2.9): refined here 1.51x; each run refined by its own thread as soon as it is cast,
+    all labelling after all runs (the refinement beside the other thread's Embree, not its
+    labelling) 1.39x; that with 2 or 3 runs a thread handed out to whichever thread is free
+    1.37x and 1.47x; refined here, 2 runs a thread handed out so 1.45x.
     A ray's hit and labels depend on it alone, so the split does not show in the output.
     """
     n = len(d32)
@@ -290,7 +295,7 @@ def _cast_split(o, d32, d_in, max_range, targets, sources, threads: int, parts: 
     bounds = np.linspace(0, n, parts + 1).astype(int)
     spans = [slice(bounds[k], bounds[k + 1]) for k in range(parts)]
     local = [[t.take(p) if t.per_ray else t for t in targets] for p in spans]
-    refined = [(k, t.mesh.primitive) for k, t in zip(sources, targets) if t.mesh.primitives]
+    refined = [(k, _primitive_table(t.mesh)["proxy"]) for k, t in zip(sources, targets) if t.mesh.primitives]
     on_proxy = [None] * parts
 
     def nearest(j):
@@ -300,8 +305,8 @@ def _cast_split(o, d32, d_in, max_range, targets, sources, threads: int, parts: 
         if refined:
             # The rays on a proxy, found here where the pass over all rays splits too.
             mask = np.zeros(len(s), bool)
-            for k, primitive in refined:
-                mask |= (s == k) & (primitive.take(q, mode="clip") >= 0)
+            for k, proxy in refined:
+                mask |= (s == k) & proxy.take(q, mode="clip")
             on_proxy[j] = np.flatnonzero(mask) + p.start
 
     _each(nearest, parts, threads)
@@ -560,7 +565,7 @@ def _label_tables(t: EmbreeMesh, remap: tuple[int, ...]) -> dict[str, np.ndarray
     table is viewed as (F + 1,) rows of 12 bytes, "normal_rows": numpy's take of a 1-D array
     beats its take along axis 0 of the (F + 1, 3) one (the same bytes).
     """
-    key = ("tables", remap)
+    key = ("label tables", remap)
     cache = t._normal_cache
     if key not in cache:
         m = t.mesh

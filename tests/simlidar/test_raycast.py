@@ -600,3 +600,27 @@ def test_refining_some_proxy_rays_gives_them_the_bits_of_refining_all(primitives
         assert best[rays].tobytes() == all_best[rays].tobytes()
         assert src[rays].tobytes() == all_src[rays].tobytes() and prim[rays].tobytes() == all_prim[rays].tobytes()
         assert normals == {int(r): all_normals[int(r)] for r in rays if int(r) in all_normals}
+
+
+def test_each_runs_every_part_once_over_its_workers():
+    """cast()'s split runs each of its runs once, in the calling thread or the pool's, and a
+    failing run's error reaches the caller."""
+    import threading
+    from simlidar.raycast import casting as rc
+    for parts, threads in ((1, 2), (4, 2), (7, 3), (2, 5)):
+        done, names = [], set()
+
+        def work(k):
+            done.append(k)
+            names.add(threading.current_thread().name)
+
+        rc._each(work, parts, threads)
+        assert sorted(done) == list(range(parts))
+        assert all(n == threading.current_thread().name or n.startswith(rc.POOL_THREAD_PREFIX) for n in names)
+
+    def fail(k):
+        if k == 3:
+            raise RuntimeError("run 3")
+
+    with pytest.raises(RuntimeError, match="run 3"):
+        rc._each(fail, 6, 2)

@@ -419,7 +419,8 @@ _PRIMITIVE_TABLES: dict[int, tuple] = {}
 
 def _primitive_table(mesh: Mesh) -> dict:
     """The mesh's primitives as arrays (kind index, size, rotation, translation; spheres as
-    ellipsoids), and "proxy" (F,) bool, whether each triangle is a primitive's proxy; made
+    ellipsoids), and "proxy" (F + 1,) bool, whether each triangle is a primitive's proxy, and
+    False last (for triangle -1, no hit, and the clipped indices of other meshes); made
     once."""
     hit = _PRIMITIVE_TABLES.get(id(mesh))
     if hit is not None and hit[0]() is mesh:
@@ -435,7 +436,7 @@ def _primitive_table(mesh: Mesh) -> dict:
     table = {"kind": kind, "size": size,
              "rotation": np.array([x.rotation for x in p], float).reshape(-1, 3, 3),
              "translation": np.array([x.translation for x in p], float).reshape(-1, 3),
-             "proxy": mesh.primitive >= 0}
+             "proxy": np.append(mesh.primitive >= 0, False)}
     _PRIMITIVE_TABLES[id(mesh)] = (weakref.ref(mesh, lambda _r, k=id(mesh): _PRIMITIVE_TABLES.pop(k, None)),
                                    table)
     return table
@@ -475,8 +476,10 @@ def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, thre
             table = _primitive_table(m)
             if pending is None:
                 # The primitive of every ray's triangle in one pass (clipped: a ray won by
-                # another source may index past this mesh; its source drops it).
-                keep = (src == k) & table["proxy"].take(prim, mode="clip")
+                # another source may index past this mesh; its source drops it). Alone, the
+                # mesh's own triangles and -1 (the False row) are all there is.
+                keep = (table["proxy"].take(prim) if len(targets) == 1
+                        else (src == k) & table["proxy"].take(prim, mode="clip"))
                 rays, s0 = np.flatnonzero(keep), None
             else:
                 keep = (src.take(pending) == k) & table["proxy"].take(prim.take(pending), mode="clip")
@@ -628,8 +631,10 @@ def _gather(origins, d32, best, src, prim, targets, sources, threads=1, override
     if bulk is not None:
         t = targets[bulk]
         tables = _label_tables(t, tuple(names.index(x) for x in t.mesh.material_names))
-        # intp rows: take() converts other indices to intp, once per table.
-        row = np.where(src == 0, prim, np.intp(len(t.mesh.faces)))
+        # intp rows: take() converts other indices to intp, once per table. Alone, the
+        # scene's misses have triangle -1, which take() reads as the last row: the no-hit row.
+        row = (prim.astype(np.intp) if len(targets) == 1
+               else np.where(src == 0, prim, np.intp(len(t.mesh.faces))))
         for name, _, _ in _LABELS:
             tables[name].take(row, out=out[name])
         if normal.flags.c_contiguous:

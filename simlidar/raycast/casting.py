@@ -195,15 +195,17 @@ def _check_rays(origins, directions):
         raise ValueError(f"origins must be (3,) or (R, 3) with R = {len(d)}, got {o.shape}")
     if d.dtype == np.float32:
         # Component by component: the float32 sums einsum makes (a test holds them equal), in
-        # a third of its time. (In float64 einsum rounds otherwise, so it stays.)
-        n2 = d[:, 0] * d[:, 0]
-        n2 += d[:, 1] * d[:, 1]
-        n2 += d[:, 2] * d[:, 2]
+        # a third of its time, the squares in one pass. (In float64 einsum rounds otherwise,
+        # so it stays.)
+        sq = d * d
+        n2 = sq[:, 0] + sq[:, 1]
+        n2 += sq[:, 2]
     else:
         n2 = np.einsum("ij,ij->i", d, d)
     # Squared norms within the tolerance of 1 are finite and non-zero: for unit rays (every
-    # sweep) one pass over them answers all three checks.
-    err = float(np.abs(n2 - 1.0).max()) if len(d) else 0.0
+    # sweep) their extremes answer all three checks. (x - 1 rounds monotonically, so the
+    # largest |n2 - 1| is at the largest or the smallest n2; a nan stays a nan.)
+    err = max(float(n2.max() - 1.0), float(1.0 - n2.min())) if len(d) else 0.0
     unit = err <= _UNIT_TOLERANCE
     if not (unit or (np.all(n2 > 0) and np.all(np.isfinite(n2)))) or not np.all(np.isfinite(o)):
         raise ValueError("directions must be finite and non-zero, origins finite")
@@ -279,6 +281,11 @@ def _cast_split(o, d32, d_in, max_range, targets, sources, threads: int, parts: 
     - refined here while the pool labels, then the changed rays labelled again: 1.40-1.43x;
     - the calling thread's run made smaller (36 or 44 %), so that it refines its rays while the
       other thread still casts: 1.45-1.52x.
+    Again with the cheaper refinement (2026-12-22, 25 rounds in one process, medians, load
+    1.6-2.9): refined here 1.51x; each run refined by its own thread as soon as it is cast,
+    all labelling after all runs (the refinement beside the other thread's Embree, not its
+    labelling) 1.39x; that with 2 or 3 runs a thread handed out to whichever thread is free
+    1.37x and 1.47x; refined here, 2 runs a thread handed out so 1.45x.
     A ray's hit and labels depend on it alone, so the split does not show in the output.
     """
     n = len(d32)
@@ -288,7 +295,7 @@ def _cast_split(o, d32, d_in, max_range, targets, sources, threads: int, parts: 
     bounds = np.linspace(0, n, parts + 1).astype(int)
     spans = [slice(bounds[k], bounds[k + 1]) for k in range(parts)]
     local = [[t.take(p) if t.per_ray else t for t in targets] for p in spans]
-    refined = [(k, t.mesh.primitive) for k, t in zip(sources, targets) if t.mesh.primitives]
+    refined = [(k, _primitive_table(t.mesh)["proxy"]) for k, t in zip(sources, targets) if t.mesh.primitives]
     on_proxy = [None] * parts
 
     def nearest(j):
@@ -298,8 +305,8 @@ def _cast_split(o, d32, d_in, max_range, targets, sources, threads: int, parts: 
         if refined:
             # The rays on a proxy, found here where the pass over all rays splits too.
             mask = np.zeros(len(s), bool)
-            for k, primitive in refined:
-                mask |= (s == k) & (primitive.take(q, mode="clip") >= 0)
+            for k, proxy in refined:
+                mask |= (s == k) & proxy.take(q, mode="clip")
             on_proxy[j] = np.flatnonzero(mask) + p.start
 
     _each(nearest, parts, threads)
@@ -360,7 +367,9 @@ def _nearest(o, d32, best, targets, sources, threads, ray_ids=None, src=None, pr
         if k == 0 and target.identity:
             # The first source: its answer is the answer so far, no merging needed.
             best, prim = _run(target.scene, o32, d32, best, threads)
-            src = np.where(prim >= 0, np.int16(0), np.int16(-1))
+            # 0 where hit, -1 where not: Embree's primID is -1 or >= 0, and its sign bit
+            # shifted down gives just that, in a quarter of np.where's time.
+            src = np.right_shift(prim, 31, out=np.empty(n, np.int16), casting="unsafe")
             continue
         if target.per_ray:
             # Only rays entering the box swept by all its poses are taken into their own
@@ -409,15 +418,25 @@ _PRIMITIVE_TABLES: dict[int, tuple] = {}
 
 
 def _primitive_table(mesh: Mesh) -> dict:
-    """The mesh's primitives as arrays (kind index, size, rotation, translation), made once."""
+    """The mesh's primitives as arrays (kind index, size, rotation, translation; spheres as
+    ellipsoids), and "proxy" (F + 1,) bool, whether each triangle is a primitive's proxy, and
+    False last (for triangle -1, no hit, and the clipped indices of other meshes); made
+    once."""
     hit = _PRIMITIVE_TABLES.get(id(mesh))
     if hit is not None and hit[0]() is mesh:
         return hit[1]
     p = mesh.primitives
-    table = {"kind": np.array([_primitives.KINDS.index(x.kind) for x in p], np.int64),
-             "size": np.array([np.asarray(x.size, float)[:3] for x in p]).reshape(-1, 3),
+    size = np.array([np.asarray(x.size, float)[:3] for x in p]).reshape(-1, 3)
+    kind = np.array([_primitives.KINDS.index(x.kind) for x in p], np.int64)
+    # A sphere goes with the ellipsoids, as the ellipsoid of three equal axes: intersect()
+    # gives the same bits for both (a test holds them equal), one batch fewer.
+    sphere = kind == _primitives.KINDS.index("sphere")
+    size[sphere] = size[sphere, :1]
+    kind[sphere] = _primitives.KINDS.index("ellipsoid")
+    table = {"kind": kind, "size": size,
              "rotation": np.array([x.rotation for x in p], float).reshape(-1, 3, 3),
-             "translation": np.array([x.translation for x in p], float).reshape(-1, 3)}
+             "translation": np.array([x.translation for x in p], float).reshape(-1, 3),
+             "proxy": np.append(mesh.primitive >= 0, False)}
     _PRIMITIVE_TABLES[id(mesh)] = (weakref.ref(mesh, lambda _r, k=id(mesh): _PRIMITIVE_TABLES.pop(k, None)),
                                    table)
     return table
@@ -435,10 +454,18 @@ def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, thre
     recast_log : list or None, gets the rays cast again, one array per pass
     returns best, src, prim and the override (rays (K,), world normals (K, 3) float32) of
     the normals of the rays that hit a primitive
+
+    A sweep has a few thousand rays on proxies and a few dozen re-cast, so each pass is
+    numpy's per-call overhead: the rays of a mesh go into their primitives' frames in one
+    step, only the analytic hits go kind by kind (spheres with the ellipsoids). A ray's result
+    does not depend on the rays that come with it (element-wise arithmetic, einsum's and
+    add.reduce's three-term rows, Embree's one ray at a time: tests hold batches and single
+    rays equal), so neither the batches nor the re-casts' order show in the output.
     """
     single = o.ndim == 1
-    start = {}  # ray -> metres along it where its current cast began (re-cast rays only)
+    d_src = d_in if d_in is not None and d_in.dtype == np.float64 else d32
     pending = first  # None: every ray (the first pass)
+    began = None  # (K,) metres along each pending ray where its current cast began; None: 0
     over_rays, over_normals = [], []
     for _ in range(_MAX_PROXY_PASSES):
         recast = []
@@ -446,39 +473,60 @@ def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, thre
             m = t.mesh
             if not m.primitives:
                 continue
+            table = _primitive_table(m)
             if pending is None:
                 # The primitive of every ray's triangle in one pass (clipped: a ray won by
-                # another source may index past this mesh; its source drops it).
-                rays = np.flatnonzero((src == k) & (m.primitive.take(prim, mode="clip") >= 0))
+                # another source may index past this mesh; its source drops it). Alone, the
+                # mesh's own triangles and -1 (the False row) are all there is.
+                keep = (table["proxy"].take(prim) if len(targets) == 1
+                        else (src == k) & table["proxy"].take(prim, mode="clip"))
+                rays, s0 = np.flatnonzero(keep), None
             else:
-                rays = pending[src[pending] == k]
-                rays = rays[m.primitive.take(prim.take(rays)) >= 0]
-            pid = m.primitive.take(prim.take(rays))
+                keep = (src.take(pending) == k) & table["proxy"].take(prim.take(pending), mode="clip")
+                rays, s0 = pending[keep], None if began is None else began[keep]
             if len(rays) == 0:
                 continue
-            s0 = (np.array([start.get(int(r), 0.0) for r in rays]) if start
-                  else np.zeros(len(rays)))
-            d = (d_in if d_in is not None and d_in.dtype == np.float64 else d32)[rays].astype(np.float64)
-            lo_o, lo_d = t.to_local((o if single else o[rays]) + s0[:, None] * d, d, rays)
-            # One batch per kind: every ray taken into its own primitive's frame at once.
-            table = _primitive_table(m)
+            pid = m.primitive.take(prim.take(rays))
+            d = d_src[rays].astype(np.float64)
+            base = o if single else o[rays]
+            rot = table["rotation"][pid]  # (K, 3, 3) primitive -> mesh
+            if single and s0 is None and not t.per_ray and not np.signbit(o[o == 0]).any():
+                # Every ray starts at the one origin, the same row in the mesh's frame: its
+                # origin in each primitive's frame is made once a primitive, not once a ray.
+                # (A start of 0 adds 0 * d, which turns a -0 of o into +0 or not by d's sign:
+                # only an origin without -0 gives every ray the same row.)
+                lo_o, _ = t.to_local(o + 0.0 * d[:1], d[:1], rays[:1])
+                lo_d = t.to_local(base, d, rays)[1]
+                po = np.einsum("gij,gi->gj", table["rotation"], lo_o - table["translation"]).take(pid, axis=0)
+            else:
+                # A start of 0 still adds 0 * d: that turns a -0 of o into +0, as it always did.
+                lo_o, lo_d = t.to_local(base + (0.0 * d if s0 is None else s0[:, None] * d), d, rays)
+                po = np.einsum("gij,gi->gj", rot, lo_o - table["translation"][pid])
+            pd = np.einsum("gij,gi->gj", rot, lo_d)
             kinds = table["kind"].take(pid)
-            for kind_id in np.unique(kinds):
-                grp = np.flatnonzero(kinds == kind_id)
-                q = pid[grp]
-                rot_q = table["rotation"][q]  # (G, 3, 3) primitive -> mesh
-                po = np.einsum("gij,gi->gj", rot_q, lo_o[grp] - table["translation"][q])
-                pd = np.einsum("gij,gi->gj", rot_q, lo_d[grp])
-                th, nrm = _primitives.intersect(_primitives.KINDS[kind_id], table["size"][q], po, pd)
-                total = s0[grp] + th
-                hit = total < max_range
-                r = rays[grp]
-                best[r[hit]] = total[hit]
-                world_n = np.einsum("gij,gj->gi", rot_q[hit], nrm[hit])
-                over_rays.append(r[hit])
-                over_normals.append(world_n if t.identity else t.normals_to_world(world_n, r[hit])
-                                    if t.per_ray else rows_matmul(world_n, t.rotation.T))
-                recast.append(r[~hit])
+            counts = np.bincount(kinds, minlength=len(_primitives.KINDS))
+            if np.count_nonzero(counts) == 1:
+                order = None
+                th, nrm = _primitives.intersect(_primitives.KINDS[kinds[0]], table["size"][pid], po, pd)
+            else:
+                # The rays by kind, each kind's a slice of this order.
+                order = np.argsort(kinds, kind="stable")
+                th, nrm = np.empty(len(rays)), np.empty((len(rays), 3))
+                ends = np.cumsum(counts)
+                for kind_id in np.flatnonzero(counts):
+                    grp = order[ends[kind_id] - counts[kind_id]:ends[kind_id]]
+                    th[grp], nrm[grp] = _primitives.intersect(_primitives.KINDS[kind_id],
+                                                              table["size"][pid[grp]], po[grp], pd[grp])
+            total = th if s0 is None else s0 + th  # (0 + th is th: th > 0)
+            hit = total < max_range
+            r = rays[hit]
+            best[r] = total[hit]
+            # Every row's normal, then the hits' (a row's einsum does not depend on the others).
+            world_n = np.einsum("gij,gj->gi", rot, nrm)[hit]
+            over_rays.append(r)
+            over_normals.append(world_n if t.identity else t.normals_to_world(world_n, r)
+                                if t.per_ray else rows_matmul(world_n, t.rotation.T))
+            recast.append(rays[~hit])
         recast = np.concatenate(recast) if recast else np.zeros(0, np.intp)
         if len(recast) == 0:
             break
@@ -487,14 +535,13 @@ def _exact_primitives(o, d32, best, src, prim, targets, sources, max_range, thre
         # Beyond the proxy face just hit: float32 hits are good to ~1e-7 of the range.
         b = best[recast].astype(np.float64)
         s_new = b + 1e-4 + 1e-6 * b
-        start.update(zip(recast.tolist(), s_new.tolist()))
         d = d32[recast]
         o2 = (o if single else o[recast]) + s_new[:, None] * d
         b2 = np.maximum(max_range - s_new, 1e-6).astype(np.float32)
         b2, s2, p2 = _nearest(o2, np.ascontiguousarray(d), b2, targets, sources, threads, ray_ids=recast)
         best[recast] = np.where(s2 >= 0, s_new + b2, max_range)
         src[recast], prim[recast] = s2, p2
-        pending = recast
+        pending, began = recast, s_new
     # (Rays still on a proxy after every pass, never seen, keep that proxy hit.)
     override = None
     if over_rays:
@@ -507,15 +554,21 @@ _LABELS = (("instance", np.int32, NO_HIT), ("semantic", np.int16, int(Semantic.U
            ("part", np.int16, NO_PART), ("geom", np.int32, -1), ("material", np.int16, -1))
 
 
+# A float32 normal as one item, for 1-D gathers of whole rows.
+_NORMAL_ROW = np.dtype((np.void, 12))
+
+
 def _label_tables(t: EmbreeMesh, remap: tuple[int, ...]) -> dict[str, np.ndarray]:
     """Per-triangle tables of a mesh built once (the static scene), a no-hit row last: each
     label of _LABELS (F + 1,) in its Hits dtype, the material already taken into the cast's
     names by ``remap``, and "normal" (F + 1, 3) float32 local normals; made once per remap.
 
     One table a field: a gather writes each Hits array straight from its own table, where a
-    packed (F + 1, 5) table cost a second pass to split and narrow its columns.
+    packed (F + 1, 5) table cost a second pass to split and narrow its columns. The normals'
+    table is viewed as (F + 1,) rows of 12 bytes, "normal_rows": numpy's take of a 1-D array
+    beats its take along axis 0 of the (F + 1, 3) one (the same bytes).
     """
-    key = ("tables", remap)
+    key = ("label tables", remap)
     cache = t._normal_cache
     if key not in cache:
         m = t.mesh
@@ -530,6 +583,7 @@ def _label_tables(t: EmbreeMesh, remap: tuple[int, ...]) -> dict[str, np.ndarray
         normals[:f] = t.normals
         normals[f] = np.nan
         tables["normal"] = normals
+        tables["normal_rows"] = normals.view(_NORMAL_ROW)[:, 0]
         cache[key] = tables
     return cache[key]
 
@@ -577,10 +631,16 @@ def _gather(origins, d32, best, src, prim, targets, sources, threads=1, override
     if bulk is not None:
         t = targets[bulk]
         tables = _label_tables(t, tuple(names.index(x) for x in t.mesh.material_names))
-        row = np.where(src == 0, prim, len(t.mesh.faces))
+        # intp rows: take() converts other indices to intp, once per table. Alone, the
+        # scene's misses have triangle -1, which take() reads as the last row: the no-hit row.
+        row = (prim.astype(np.intp) if len(targets) == 1
+               else np.where(src == 0, prim, np.intp(len(t.mesh.faces))))
         for name, _, _ in _LABELS:
             tables[name].take(row, out=out[name])
-        tables["normal"].take(row, axis=0, out=normal)
+        if normal.flags.c_contiguous:
+            tables["normal_rows"].take(row, out=normal.view(_NORMAL_ROW)[:, 0])
+        else:
+            tables["normal"].take(row, axis=0, out=normal)
     else:
         normal[:] = np.nan
         for name, _, none in _LABELS:
@@ -608,10 +668,10 @@ def _gather(origins, d32, best, src, prim, targets, sources, threads=1, override
     rng[:] = np.inf
     np.copyto(rng, best, where=hit)
     # The dot product component by component: the same float32 sums as einsum's (a test
-    # holds them equal), in a third of its time.
-    cos = normal[:, 0] * d32[:, 0]
-    cos += normal[:, 1] * d32[:, 1]
-    cos += normal[:, 2] * d32[:, 2]
+    # holds them equal), in a third of its time; the products in one pass over whole rows.
+    prod = normal * d32
+    cos = prod[:, 0] + prod[:, 1]
+    cos += prod[:, 2]
     # Face the ray: Embree hits both sides, the label of a surface does not depend on it.
     flip = np.flatnonzero(cos > 0)
     normal[flip] = -normal[flip]

@@ -31,6 +31,7 @@ Frames: world is z up (MuJoCo's); the sensor frame is the mount site's (x forwar
 from __future__ import annotations
 
 import contextlib
+import copy
 import os
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -110,21 +111,40 @@ class PerRayDraws:
     the rows ``index``. Calls are numbered; ``shared`` lets several stand-ins (one per sector)
     reuse the same full draws for their own rays. Supports what the effects use: ``spawn``,
     ``random`` and ``standard_normal``.
+
+    ahead : a Future of ``draw_ahead``'s list (one per child), made from a copy of ``rng``:
+        the children ``spawn`` hands out take their draws from it where each matches the call
+        (method and shape), the very numbers they would draw; ``plan`` then gives the calls made
     """
 
-    def __init__(self, rng: np.random.Generator, total: int, index, shared: list | None = None):
+    def __init__(self, rng: np.random.Generator, total: int, index, shared: list | None = None,
+                 ahead=None):
         self.rng, self.total, self.index = rng, int(total), np.asarray(index)
         self.shared = [] if shared is None else shared
         self._private = shared is None  # nobody else reads these draws: no copy to hand out
         self.calls = 0
         self._every = None  # every ray in order (a full sweep's effects): known at the first draw
+        self.ahead = ahead  # the parent's Future (spawn) or this child's drawn list (_draw)
+        self.log = []  # (method, full shape) of each draw made
+        self.children = None  # those spawn made, when it was called once
 
     def _draw(self, method: str, size):
         size = (size,) if np.isscalar(size) else tuple(size)
         if size[0] != len(self.index):
             raise ValueError(f"a draw of shape {size} for {len(self.index)} rays")
+        full_size = (self.total,) + size[1:]
         if self.calls == len(self.shared):
-            self.shared.append(getattr(self.rng, method)((self.total,) + size[1:]))
+            drawn = None
+            if isinstance(self.ahead, list) and self.ahead:
+                # Drawn beforehand from a copy of this generator, in this order: the same numbers
+                # where the call matches; else from here on everything is drawn here, as before.
+                m, shape, values, after = self.ahead.pop(0)
+                if (m, shape) == (method, full_size):
+                    drawn, self.rng = values, after
+                else:
+                    self.ahead = None
+            self.shared.append(getattr(self.rng, method)(full_size) if drawn is None else drawn)
+        self.log.append((method, full_size))
         full = self.shared[self.calls]
         self.calls += 1
         if self._every is None:
@@ -140,7 +160,35 @@ class PerRayDraws:
         return self._draw("standard_normal", size)
 
     def spawn(self, n: int) -> list["PerRayDraws"]:
-        return [PerRayDraws(child, self.total, self.index) for child in self.rng.spawn(n)]
+        ahead = self.ahead.result() if self.ahead is not None and self.children is None else None
+        if ahead is not None and len(ahead) != n:
+            ahead = None
+        kids = [PerRayDraws(child, self.total, self.index, ahead=None if ahead is None else list(ahead[i]))
+                for i, child in enumerate(self.rng.spawn(n))]
+        self.children = kids if self.children is None else []  # a second spawn: no plan
+        return kids
+
+    def plan(self) -> list | None:
+        """The calls of this stand-in's children, one list of (method, full shape) a child, as
+        ``draw_ahead`` takes them; None unless it drew nothing itself and spawned once."""
+        if self.calls or not self.children:
+            return None
+        return [list(c.log) for c in self.children]
+
+
+def draw_ahead(rng: np.random.Generator, plan: list) -> list:
+    """The draws of ``rng.spawn(len(plan))``'s children, each child's calls in ``plan`` order,
+    made from a copy of ``rng`` (itself untouched): per child, [(method, shape, values, the
+    child's generator after that draw)], for PerRayDraws' ``ahead``. numpy's generators
+    release the GIL while they fill an array, so this runs beside other work in a thread."""
+    out = []
+    for child, calls in zip(copy.deepcopy(rng).spawn(len(plan)), plan):
+        made = []
+        for method, shape in calls:
+            values = getattr(child, method)(shape)
+            made.append((method, shape, values, copy.deepcopy(child)))
+        out.append(made)
+    return out
 
 
 # ----------------------------------------------------------------------------- results
@@ -284,6 +332,7 @@ class Capture:
         self._axes = None  # (key, (R, 3) world beam axes) of a still sensor
         self._sweep_rays = None  # (key, (R, S, 3) world sub-ray directions) of a still sensor
         self._vis_sample = None
+        self._draw_plan = None  # the last sweep's effects draws (PerRayDraws.plan), made ahead next
         # Seconds spent per stage, summed over frames (the generator reports the shares).
         self.timing = {"posing": 0.0, "building": 0.0, "casting": 0.0, "effects": 0.0}
         self.builds = 0  # person meshes built into Embree scenes, over all frames
@@ -378,7 +427,8 @@ class Capture:
                                    else sorted(set(truth_actors) | set(visibility_actors)))
         sub_rng, clutter_rng, effect_rng = rng.spawn(3)
         states = self._step_scene(sweep, sensor_pose, roi_only)
-        cast = self._cast_sweep(sweep, bodies, states, sub_rng, roi_only, roi_actors, visibility_actors)
+        cast = self._cast_sweep(sweep, bodies, states, sub_rng, roi_only, roi_actors, visibility_actors,
+                                effect_rng)
         tic = time.perf_counter()
         combined = [self._combine(cast.pieces)] if cast.pieces or not cast.cached else []
         if cast.cached:
@@ -386,7 +436,7 @@ class Capture:
             for b in combined:
                 b.terms = self._terms(sweep, b)
         beams = self._still_beams[1].merged(np.concatenate(cast.cached), combined) if cast.cached else combined[0]
-        scan = self._measure(sweep, beams, effect_rng, cast.rays_cast, states.stamp_pose)
+        scan = self._measure(sweep, beams, effect_rng, cast.rays_cast, states.stamp_pose, cast.draws_ahead)
         scan.people = self._truth(bodies.pose_w[:, sweep.n_sec], bodies.trans_w[:, sweep.n_sec],
                                   *states.stamp_pose, bodies.verts_stamp, bodies.joints[:, sweep.n_sec], truth)
         for k, (share, parts) in cast.seen.items():
@@ -466,13 +516,15 @@ class Capture:
                             stamp_pose=poses[n_sec], still=still)
 
     def _cast_sweep(self, sweep: "_Sweep", bodies: "_Bodies", states: "_SceneStates", sub_rng,
-                    roi_only: bool, roi_actors, visibility_actors) -> "_SweepHits":
+                    roi_only: bool, roi_actors, visibility_actors, effect_rng=None) -> "_SweepHits":
         """Step 4: every sector's rays cast against the scene, its movers and the people.
 
         Per sector: the rays that point at each person (their box seen from the sensor,
         widened by the beam's half-divergence) and time slices of those rays; then the people
         posed at every slice's time of the sweep (one skinning batch), and one cast per slice.
-        Each actor's visible share is measured at the sector holding most of its rays.
+        Each actor's visible share is measured at the sector holding most of its rays. With a
+        builder thread, it also makes the effects' draws from ``effect_rng`` (``draw_ahead``,
+        as the last sweep's effects asked for them) once the builds are queued.
         """
         n_sec = sweep.n_sec
         # Random draws are made for every ray of the sweep and taken at the rays cast, so a ray's
@@ -500,6 +552,10 @@ class Capture:
         overlap = len(casts) > 1 and any(g[2] for g in casts)
         with ThreadPoolExecutor(max_workers=1) if overlap else contextlib.nullcontext() as pool:
             self._pose_sweep(plans, sweep, bodies, out, pool)
+            if pool is not None and effect_rng is not None and self._draw_plan is not None:
+                # 131k normals and as many uniforms a sweep: numpy fills them without the GIL,
+                # so the thread draws them beside the casts, behind the builds they wait for.
+                out.draws_ahead = pool.submit(draw_ahead, effect_rng, self._draw_plan)
             for s in sweep.order:
                 if s == n_sec:
                     tic = time.perf_counter()
@@ -907,14 +963,18 @@ class Capture:
         return _Beams(cast_idx, rng_c[:, 0], rng_c[:, 0], None, np.zeros(len(cast_idx), bool),
                       {k: v[:, 0] for k, v in joined.items()})
 
-    def _measure(self, sweep: "_Sweep", beams: "_Beams", effect_rng, rays_cast: int, stamp_pose) -> Scan:
+    def _measure(self, sweep: "_Sweep", beams: "_Beams", effect_rng, rays_cast: int, stamp_pose,
+                 ahead=None) -> Scan:
         """Step 5b: noise, detection and intensity on every beam's return; the kept ones become
-        the Scan's points, reported along the beam's direction in the sensor frame."""
+        the Scan's points, reported along the beam's direction in the sensor frame.
+        ahead : a Future of ``draw_ahead(effect_rng, ...)``, the draws made beforehand, or None"""
         pattern = sweep.pattern
         hit = np.isfinite(beams.range)
         terms = beams.terms if beams.terms is not None else self._terms(sweep, beams)
-        eff = fx.draw_point_effects(np.where(hit, beams.range, np.inf), terms, self.effects,
-                                    PerRayDraws(effect_rng, pattern.n_rays, beams.rays), sensor=self.sensor)
+        draws = PerRayDraws(effect_rng, pattern.n_rays, beams.rays, ahead=ahead)
+        eff = fx.draw_point_effects(np.where(hit, beams.range, np.inf), terms, self.effects, draws,
+                                    sensor=self.sensor)
+        self._draw_plan = draws.plan()  # what the next sweep's thread draws ahead
         keep_c = np.flatnonzero(eff.keep & hit)  # one index for a dozen gathers, not a mask each
         keep = beams.rays.take(keep_c)  # indices into the pattern's rays
         # take, not [], for the 120k rows a sweep keeps: the same elements, and the (R, 3)
@@ -1212,6 +1272,7 @@ class _SweepHits:
     seen: dict = field(default_factory=dict)  # actor -> (visible share, (24,) per part)
     built: dict = field(default_factory=dict)  # (actor, scene time) -> (vertices, Future of EmbreeMesh)
     rays_cast: int = 0
+    draws_ahead: Future | None = None  # the effects' draws made in the builder thread (draw_ahead)
 
 
 @dataclass

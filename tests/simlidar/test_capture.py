@@ -506,6 +506,40 @@ def test_per_ray_draws_are_the_rays_rows_of_one_full_draw():
         PerRayDraws(np.random.default_rng(7), 50, np.arange(5)).random(6)
 
 
+def test_draws_made_ahead_are_the_draws_made_in_place():
+    """PerRayDraws with ``ahead`` (draw_ahead's draws, made from a copy of its generator in a
+    thread): every child's draws, and those after them, are the numbers drawn in place, bit for
+    bit, whether the plan matches the calls, stops short of them or differs from them; the
+    generator handed to draw_ahead is left as it was, and ``plan`` gives the calls made."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from simlidar.capture import PerRayDraws, draw_ahead
+
+    def draws(ahead, rays):
+        top = PerRayDraws(np.random.default_rng(11), 40, rays, ahead=ahead)
+        noise, drop = top.spawn(2)
+        out = [noise.standard_normal(len(rays)), drop.random(len(rays)), drop.random((len(rays), 2)),
+               noise.random(len(rays))]
+        return out, top.plan()
+
+    rays = np.arange(40)
+    want, plan = draws(None, rays)
+    assert plan == [[("standard_normal", (40,)), ("random", (40,))], [("random", (40,)), ("random", (40, 2))]]
+    short = [plan[0][:1], plan[1][:1]]
+    wrong = [[("random", (40,))] + plan[0][1:], plan[1]]  # the first call of the first child differs
+    rng = np.random.default_rng(11)
+    state = rng.bit_generator.state
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        for p in (plan, short, wrong, plan[:1]):  # plan[:1]: one child where two are spawned
+            for r in (rays, np.arange(5, 25)):
+                got, again = draws(pool.submit(draw_ahead, rng, p), r)
+                assert again == plan
+                for g, w in zip(got, want):
+                    w = w if len(r) == 40 else w[5:25]
+                    assert g.dtype == w.dtype and np.array_equal(g, w)
+    assert rng.bit_generator.state == state
+
+
 def test_a_sweep_skins_each_distinct_pose_once(body, street):
     """Capture._pose_sweep skins a person posed bit for bit the same in two places (a slice
     across a sector's edge, the stamp at a slice's time) once: no two rows of a batch share an

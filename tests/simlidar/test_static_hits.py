@@ -34,7 +34,7 @@ def test_cached_casts_equal_full_casts(street):
     """Rays of a sweep against the street's static scene (poles and trees are exact
     primitives), the car rigidly posed, the car moving per ray and a stand-in person: each
     cast through the cache equals cast() of the same rays, the first time and when reused,
-    and a row whose direction changed is cast again."""
+    and a row whose direction changed is cast again (one component one ulp off too)."""
     street.step_to(5.3)
     r, o = street.sensor_pose("lidar_tripod")
     d = get_sensor("ouster-os1-64", "512x10").pattern(0).directions.astype(np.float64) @ r.T
@@ -58,6 +58,14 @@ def test_cached_casts_equal_full_casts(street):
     turned = d.copy()
     turned[:100] = d[100:200]
     assert_same_hits(cache.cast(np.arange(n), turned, car), cast(o, turned, 120.0, static, car))
+    # One component of a row one ulp off is a changed direction too: x, y, z in turn.
+    nudged = turned.copy()
+    for axis in range(3):
+        rows = slice(10 * axis, 10 * axis + 10)
+        nudged[rows, axis] = np.nextafter(nudged[rows, axis], np.inf)
+    before = cache.reused
+    assert_same_hits(cache.cast(np.arange(n), nudged, car), cast(o, nudged, 120.0, static, car))
+    assert cache.reused - before == n - 30
 
 
 def _effects(preset):

@@ -435,7 +435,8 @@ class Capture:
             # The kept beams carry their effects' terms: this sweep's beams join them with theirs.
             for b in combined:
                 b.terms = self._terms(sweep, b)
-        beams = self._still_beams[1].merged(np.concatenate(cast.cached), combined) if cast.cached else combined[0]
+        beams = (self._still_beams[1].merged(np.concatenate(cast.cached), combined, cast.store_ahead) if cast.cached
+                 else combined[0])
         scan = self._measure(sweep, beams, effect_rng, cast.rays_cast, states.stamp_pose, cast.draws_ahead)
         scan.people = self._truth(bodies.pose_w[:, sweep.n_sec], bodies.trans_w[:, sweep.n_sec],
                                   *states.stamp_pose, bodies.verts_stamp, bodies.joints[:, sweep.n_sec], truth)
@@ -524,7 +525,8 @@ class Capture:
         posed at every slice's time of the sweep (one skinning batch), and one cast per slice.
         Each actor's visible share is measured at the sector holding most of its rays. With a
         builder thread, it also makes the effects' draws from ``effect_rng`` (``draw_ahead``,
-        as the last sweep's effects asked for them) once the builds are queued.
+        as the last sweep's effects asked for them) and the copy of the kept beams that the
+        merge starts from (``_BeamCache.copied``) once the builds are queued.
         """
         n_sec = sweep.n_sec
         # Random draws are made for every ray of the sweep and taken at the rays cast, so a ray's
@@ -556,6 +558,9 @@ class Capture:
                 # 131k normals and as many uniforms a sweep: numpy fills them without the GIL,
                 # so the thread draws them beside the casts, behind the builds they wait for.
                 out.draws_ahead = pool.submit(draw_ahead, effect_rng, self._draw_plan)
+            if pool is not None and self._still_beams is not None and not roi_only:
+                # And the copy of the kept beams a full sweep's merge starts from.
+                out.store_ahead = pool.submit(self._still_beams[1].copied)
             for s in sweep.order:
                 if s == n_sec:
                     tic = time.perf_counter()
@@ -1273,6 +1278,7 @@ class _SweepHits:
     built: dict = field(default_factory=dict)  # (actor, scene time) -> (vertices, Future of EmbreeMesh)
     rays_cast: int = 0
     draws_ahead: Future | None = None  # the effects' draws made in the builder thread (draw_ahead)
+    store_ahead: Future | None = None  # the kept beams' copy made there (_BeamCache.copied)
 
 
 @dataclass
@@ -1296,6 +1302,7 @@ class _BeamCache:
         self.known = np.zeros(n_rays, bool)
         self.fields: dict | None = None
         self.served = 0  # beams handed back, over all sweeps
+        self.version = 0  # puts so far: a copy of the fields made at one holds while it does
 
     def put(self, beams: "_Beams") -> None:
         flat = _beam_fields(beams)
@@ -1306,20 +1313,35 @@ class _BeamCache:
             if v is not None:
                 self.fields[k][beams.rays] = v
         self.known[beams.rays] = True
+        self.version += 1  # after the writes: a copy made meanwhile is dropped (merged)
+
+    def copied(self) -> tuple | None:
+        """(this store, its version, a copy of every field) for ``merged`` to start a full
+        sweep from, made ahead in a thread (15 copies of 131k rows, 0.6 ms, without the GIL);
+        None while the store is empty."""
+        version = self.version
+        if self.fields is None:
+            return None
+        return self, version, {k: None if v is None else v.copy() for k, v in self.fields.items()}
 
     def get(self, rays) -> "_Beams":
         rays = np.asarray(rays, np.intp)
         self.served += len(rays)
         return _beams_of(rays, {k: None if v is None else v[rays] for k, v in self.fields.items()})
 
-    def merged(self, kept, combined: list) -> "_Beams":
+    def merged(self, kept, combined: list, ahead=None) -> "_Beams":
         """One _Beams in ray order: the kept beams of rays ``kept`` (K,) and those ``combined``
         this sweep (a list of _Beams). A full sweep (every ray once) starts from a copy of the
-        store and writes the combined ones over it, sparing a sort and a gather a field."""
+        store and writes the combined ones over it, sparing a sort and a gather a field.
+        ahead : a Future of ``copied()``, used where it is this store's at its present version"""
         if len(kept) + sum(len(b.rays) for b in combined) != len(self.known):
             return _merge_beams(combined + [self.get(kept)])
         self.served += len(kept)
-        flat = {k: None if v is None else v.copy() for k, v in self.fields.items()}
+        made = ahead.result() if ahead is not None else None
+        if made is not None and made[0] is self and made[1] == self.version:
+            flat = made[2]  # no put since: the store's fields as they are now
+        else:
+            flat = {k: None if v is None else v.copy() for k, v in self.fields.items()}
         for b in combined:
             for k, v in _beam_fields(b).items():
                 if v is not None:

@@ -540,6 +540,51 @@ def test_draws_made_ahead_are_the_draws_made_in_place():
     assert rng.bit_generator.state == state
 
 
+def test_a_merge_from_a_copy_made_ahead_is_the_merge_from_the_store():
+    """_BeamCache.merged from ``copied()`` (made in the builder thread) gives what it gives from
+    its own copy, field for field; a copy made before a put, or another store's, is not used;
+    and the store is left as it was."""
+    from concurrent.futures import Future
+
+    from simlidar.capture import _BeamCache, _beam_fields, _Beams
+
+    rng = np.random.default_rng(3)
+
+    def beams(rays):
+        n = len(rays)
+        ids = {"incidence": rng.random(n, np.float32), "instance": rng.integers(0, 9, n).astype(np.int32)}
+        return _Beams(np.asarray(rays), rng.random(n), rng.random(n), None, rng.random(n) < 0.5, ids)
+
+    def done(value):
+        f = Future()
+        f.set_result(value)
+        return f
+
+    def fields(b):
+        return {k: v for k, v in _beam_fields(b).items() if v is not None}
+
+    store, other = _BeamCache(20), _BeamCache(20)
+    store.put(beams(np.arange(20)))
+    other.put(beams(np.arange(20)))
+    kept, fresh = np.arange(0, 20, 2), beams(np.arange(1, 20, 2))
+    want = fields(store.merged(kept, [fresh]))
+    before = {k: v.copy() for k, v in store.fields.items() if v is not None}
+    for ahead, used in ((store.copied(), True), (other.copied(), False), (None, False)):
+        made = done(ahead)
+        got = store.merged(kept, [fresh], made)
+        assert fields(got).keys() == want.keys()
+        assert all(np.array_equal(fields(got)[k], want[k]) for k in want)
+        assert (ahead is not None and fields(got)["range"] is ahead[2]["range"]) == used
+    stale = store.copied()
+    store.put(beams(np.arange(20)))  # the store changes after the copy: the copy is dropped
+    assert stale[1] != store.version
+    want = fields(store.merged(kept, [fresh]))
+    got = fields(store.merged(kept, [fresh], done(stale)))
+    assert all(np.array_equal(got[k], want[k]) for k in want)
+    assert not all(np.array_equal(before[k], store.fields[k]) for k in before)  # (the put changed it)
+    assert _BeamCache(5).copied() is None
+
+
 def test_a_sweep_skins_each_distinct_pose_once(body, street):
     """Capture._pose_sweep skins a person posed bit for bit the same in two places (a slice
     across a sector's edge, the stamp at a slice's time) once: no two rows of a batch share an

@@ -323,7 +323,7 @@ class Capture:
         self._tri_material = np.where(np.isin(self._tri_part, SKIN_PARTS), 0, 1).astype(np.int16)
         self._selector_cache = (None, None, None)
         self._sector_selectors = (None, None)  # (key, [(rays (K,), RoiSelector) a sector])
-        self._firing_memo = {}  # id(rays) -> (rays, offsets, their distinct offsets, sub-ray slots)
+        self._firing_memo = {}  # id(rays) -> (rays, offsets, n_sub, distinct offsets, sub-ray slots, last answer)
         self.visibility_samples = int(visibility_samples)
         self.torch_threads = torch_threads
         self.reuse_static_hits = bool(reuse_static_hits)
@@ -913,18 +913,26 @@ class Capture:
         """The distinct firing times (T,) s of rays (K,) and each sub-ray's (K * S,) among them:
         ``np.unique(t0 + offsets[rays], return_inverse=True)``, sub-rays repeated. The sort
         is of the offsets, once per ray set (a sector's rays are the same array every sweep);
-        adding t0 keeps their order and can only merge neighbours, so a second unique of the
-        T sums gives the same times and slots."""
+        adding t0 keeps their order and can only merge neighbours, so the T sums' unique is
+        where they change (times) and a running count of the changes (slots): what a second
+        unique gives. The last t0's answer is kept (the sweep's movers and each sector ask)."""
         offsets, n_sub = sweep.pattern.time_offset, self.effects.divergence.sub_rays
         memo = self._firing_memo.get(id(rays))  # the memo holds rays: its id is not reused
         if memo is None or memo[0] is not rays or memo[1] is not offsets or memo[2] != n_sub:
             u, inv = np.unique(offsets[rays].astype(np.float64), return_inverse=True)
-            memo = (rays, offsets, n_sub, u, np.repeat(inv, n_sub))
+            memo = (rays, offsets, n_sub, u, np.repeat(inv, n_sub), None)
             if len(self._firing_memo) >= 16:  # a region of interest's ray sets come and go
                 self._firing_memo.clear()
             self._firing_memo[id(rays)] = memo
-        times, merged = np.unique(sweep.t0 + memo[3], return_inverse=True)
-        return times, (memo[4] if len(times) == len(memo[3]) else merged[memo[4]])
+        if memo[5] is not None and memo[5][0] == sweep.t0:
+            return memo[5][1], memo[5][2]
+        x = sweep.t0 + memo[3]  # ascending
+        new = np.ones(len(x), bool)
+        np.not_equal(x[1:], x[:-1], out=new[1:])
+        times = x[new]
+        slots = memo[4] if len(times) == len(x) else (np.cumsum(new) - 1)[memo[4]]
+        self._firing_memo[id(rays)] = memo[:5] + ((sweep.t0, times, slots),)
+        return times, slots
 
     def _combine(self, pieces) -> "_Beams":
         """Step 5a: one return per beam from its sub-rays, over the beams actually cast (a

@@ -348,7 +348,7 @@ def test_movers_are_posed_at_their_returns_firing_time(body, street):
 def test_firing_times_equal_one_unique_of_the_sums(t0):
     """The movers' poses a sweep: the distinct firing times and each sub-ray's slot among them,
     made from the offsets' unique kept across sweeps, equal np.unique of t0 + offsets, also
-    where t0 is so large that neighbouring offsets round to one time."""
+    where t0 is so large that neighbouring offsets round to one time, and when t0 changes."""
     from types import SimpleNamespace
 
     from simlidar.capture import Capture
@@ -356,11 +356,12 @@ def test_firing_times_equal_one_unique_of_the_sums(t0):
     offsets = np.sort(rng.choice(np.arange(2000), 600)).astype(np.float32) * np.float32(5e-5)
     rays = np.sort(rng.choice(len(offsets), 300, replace=False))
     host = SimpleNamespace(_firing_memo={}, effects=SimpleNamespace(divergence=SimpleNamespace(sub_rays=3)))
-    sweep = SimpleNamespace(pattern=SimpleNamespace(time_offset=offsets), t0=t0)
-    want_t, want_slot = np.unique(t0 + offsets[rays].astype(np.float64), return_inverse=True)
-    for _ in range(2):  # made, then taken from the memo
-        times, slot = Capture._firing_times(host, rays, sweep)
-        assert np.array_equal(times, want_t) and np.array_equal(slot, np.repeat(want_slot, 3))
+    for start in (t0, t0 + 0.1, t0):  # a sweep, the next, and back: the last answer not reused
+        sweep = SimpleNamespace(pattern=SimpleNamespace(time_offset=offsets), t0=start)
+        want_t, want_slot = np.unique(start + offsets[rays].astype(np.float64), return_inverse=True)
+        for _ in range(2):  # made, then taken from the memo
+            times, slot = Capture._firing_times(host, rays, sweep)
+            assert np.array_equal(times, want_t) and np.array_equal(slot, np.repeat(want_slot, 3))
     if t0 == 1e12:
         assert len(want_t) < len(np.unique(offsets[rays]))
 

@@ -348,7 +348,7 @@ def test_movers_are_posed_at_their_returns_firing_time(body, street):
 def test_firing_times_equal_one_unique_of_the_sums(t0):
     """The movers' poses a sweep: the distinct firing times and each sub-ray's slot among them,
     made from the offsets' unique kept across sweeps, equal np.unique of t0 + offsets, also
-    where t0 is so large that neighbouring offsets round to one time."""
+    where t0 is so large that neighbouring offsets round to one time, and when t0 changes."""
     from types import SimpleNamespace
 
     from simlidar.capture import Capture
@@ -356,11 +356,12 @@ def test_firing_times_equal_one_unique_of_the_sums(t0):
     offsets = np.sort(rng.choice(np.arange(2000), 600)).astype(np.float32) * np.float32(5e-5)
     rays = np.sort(rng.choice(len(offsets), 300, replace=False))
     host = SimpleNamespace(_firing_memo={}, effects=SimpleNamespace(divergence=SimpleNamespace(sub_rays=3)))
-    sweep = SimpleNamespace(pattern=SimpleNamespace(time_offset=offsets), t0=t0)
-    want_t, want_slot = np.unique(t0 + offsets[rays].astype(np.float64), return_inverse=True)
-    for _ in range(2):  # made, then taken from the memo
-        times, slot = Capture._firing_times(host, rays, sweep)
-        assert np.array_equal(times, want_t) and np.array_equal(slot, np.repeat(want_slot, 3))
+    for start in (t0, t0 + 0.1, t0):  # a sweep, the next, and back: the last answer not reused
+        sweep = SimpleNamespace(pattern=SimpleNamespace(time_offset=offsets), t0=start)
+        want_t, want_slot = np.unique(start + offsets[rays].astype(np.float64), return_inverse=True)
+        for _ in range(2):  # made, then taken from the memo
+            times, slot = Capture._firing_times(host, rays, sweep)
+            assert np.array_equal(times, want_t) and np.array_equal(slot, np.repeat(want_slot, 3))
     if t0 == 1e12:
         assert len(want_t) < len(np.unique(offsets[rays]))
 
@@ -504,6 +505,85 @@ def test_per_ray_draws_are_the_rays_rows_of_one_full_draw():
     assert np.array_equal(b.standard_normal((10, 3)), want[10:20])
     with pytest.raises(ValueError, match="rays"):
         PerRayDraws(np.random.default_rng(7), 50, np.arange(5)).random(6)
+
+
+def test_draws_made_ahead_are_the_draws_made_in_place():
+    """PerRayDraws with ``ahead`` (draw_ahead's draws, made from a copy of its generator in a
+    thread): every child's draws, and those after them, are the numbers drawn in place, bit for
+    bit, whether the plan matches the calls, stops short of them or differs from them; the
+    generator handed to draw_ahead is left as it was, and ``plan`` gives the calls made."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from simlidar.capture import PerRayDraws, draw_ahead
+
+    def draws(ahead, rays):
+        top = PerRayDraws(np.random.default_rng(11), 40, rays, ahead=ahead)
+        noise, drop = top.spawn(2)
+        out = [noise.standard_normal(len(rays)), drop.random(len(rays)), drop.random((len(rays), 2)),
+               noise.random(len(rays))]
+        return out, top.plan()
+
+    rays = np.arange(40)
+    want, plan = draws(None, rays)
+    assert plan == [[("standard_normal", (40,)), ("random", (40,))], [("random", (40,)), ("random", (40, 2))]]
+    short = [plan[0][:1], plan[1][:1]]
+    wrong = [[("random", (40,))] + plan[0][1:], plan[1]]  # the first call of the first child differs
+    rng = np.random.default_rng(11)
+    state = rng.bit_generator.state
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        for p in (plan, short, wrong, plan[:1]):  # plan[:1]: one child where two are spawned
+            for r in (rays, np.arange(5, 25)):
+                got, again = draws(pool.submit(draw_ahead, rng, p), r)
+                assert again == plan
+                for g, w in zip(got, want):
+                    w = w if len(r) == 40 else w[5:25]
+                    assert g.dtype == w.dtype and np.array_equal(g, w)
+    assert rng.bit_generator.state == state
+
+
+def test_a_merge_from_a_copy_made_ahead_is_the_merge_from_the_store():
+    """_BeamCache.merged from ``copied()`` (made in the builder thread) gives what it gives from
+    its own copy, field for field; a copy made before a put, or another store's, is not used;
+    and the store is left as it was."""
+    from concurrent.futures import Future
+
+    from simlidar.capture import _BeamCache, _beam_fields, _Beams
+
+    rng = np.random.default_rng(3)
+
+    def beams(rays):
+        n = len(rays)
+        ids = {"incidence": rng.random(n, np.float32), "instance": rng.integers(0, 9, n).astype(np.int32)}
+        return _Beams(np.asarray(rays), rng.random(n), rng.random(n), None, rng.random(n) < 0.5, ids)
+
+    def done(value):
+        f = Future()
+        f.set_result(value)
+        return f
+
+    def fields(b):
+        return {k: v for k, v in _beam_fields(b).items() if v is not None}
+
+    store, other = _BeamCache(20), _BeamCache(20)
+    store.put(beams(np.arange(20)))
+    other.put(beams(np.arange(20)))
+    kept, fresh = np.arange(0, 20, 2), beams(np.arange(1, 20, 2))
+    want = fields(store.merged(kept, [fresh]))
+    before = {k: v.copy() for k, v in store.fields.items() if v is not None}
+    for ahead, used in ((store.copied(), True), (other.copied(), False), (None, False)):
+        made = done(ahead)
+        got = store.merged(kept, [fresh], made)
+        assert fields(got).keys() == want.keys()
+        assert all(np.array_equal(fields(got)[k], want[k]) for k in want)
+        assert (ahead is not None and fields(got)["range"] is ahead[2]["range"]) == used
+    stale = store.copied()
+    store.put(beams(np.arange(20)))  # the store changes after the copy: the copy is dropped
+    assert stale[1] != store.version
+    want = fields(store.merged(kept, [fresh]))
+    got = fields(store.merged(kept, [fresh], done(stale)))
+    assert all(np.array_equal(got[k], want[k]) for k in want)
+    assert not all(np.array_equal(before[k], store.fields[k]) for k in before)  # (the put changed it)
+    assert _BeamCache(5).copied() is None
 
 
 def test_a_sweep_skins_each_distinct_pose_once(body, street):

@@ -637,7 +637,8 @@ class Capture:
                 continue
             plan = plans[s]
             plan.verts[gi, k] = v
-            plan.meshes[gi, k] = self._person_built(out.built, k, plan.groups[gi][1], v, pool)
+            plan.meshes[gi, k] = fut = self._person_built(out.built, k, plan.groups[gi][1], v, pool)
+            out.users[fut] = out.users.get(fut, 0) + 1
         self._tick("building", tic)
 
     def _plan_sector(self, s: int, sweep: "_Sweep", bodies: "_Bodies", states: "_SceneStates", selector,
@@ -709,6 +710,24 @@ class Capture:
             out.rays_cast += len(rays_g) * n_sub  # the beams kept from earlier sweeps count as cast
             if hits is not None:
                 out.pieces.append(_Piece.of(rays_c, hits, n_sub))
+            people = others = mesh_k = None  # this function's last hold on the group's meshes
+            self._done_with(plan, gi, out)
+
+    @staticmethod
+    def _done_with(plan: "_SectorPlan", gi: int, out: "_SweepHits") -> None:
+        """Let go of group gi's person meshes that no later cast of the sweep uses, so that each
+        Embree scene is freed right after its last cast. The next builds then reuse its memory;
+        a sweep's scenes freed all at once at its end were handed back to the system, and every
+        build of the next sweep faulted its BVH's pages in again (768 page faults, 3 MB: a
+        build took 4-7 ms where one that reuses memory takes 2)."""
+        t_g = plan.groups[gi][1]
+        for k in plan.groups[gi][2]:
+            fut = plan.meshes.pop((gi, k))
+            left = out.users.pop(fut) - 1
+            if left:
+                out.users[fut] = left
+            elif out.built.get((k, t_g), (None, None))[1] is fut:
+                del out.built[(k, t_g)]
 
     def _person_built(self, built: dict, k: int, t: float, verts, pool=None) -> Future:
         """Actor k's mesh at scene time t, vertices (V, 3), built into Embree (in ``pool``, or
@@ -1211,6 +1230,7 @@ class _SweepHits:
     cached: list = field(default_factory=list)  # rays (K,) whose beams are kept (a still sensor's)
     seen: dict = field(default_factory=dict)  # actor -> (visible share, (24,) per part)
     built: dict = field(default_factory=dict)  # (actor, scene time) -> (vertices, Future of EmbreeMesh)
+    users: dict = field(default_factory=dict)  # Future of a person's EmbreeMesh -> casts yet to use it
     rays_cast: int = 0
 
 

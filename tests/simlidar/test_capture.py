@@ -547,6 +547,46 @@ def test_a_sweep_skins_each_distinct_pose_once(body, street):
     assert len(asked) + 3 * len(actors) > sum(len(rows) for rows in skinned)
 
 
+def test_a_sweep_frees_each_person_scene_after_its_last_cast(body, street):
+    """Capture._done_with lets go of a person's Embree scene once the last cast that uses it is
+    done: after each cast, the only person meshes alive are those a later cast of the sweep
+    still uses (and a visibility mesh built on the spot), and none outlives its sweep. (A
+    sweep's scenes freed together at its end made the next sweep's builds fault their memory
+    in again; the output is unchanged: the golden captures.)"""
+    import weakref
+    from simlidar import motions
+    from simlidar.labels import person_instance
+    rng = np.random.default_rng(0)
+    street.step_to(0.0)
+    r, o = street.sensor_pose("lidar_tripod")
+    actors = [Actor(_standing(body, o[:2] + 5.0 * r[:2, 1], velocity=1.5 * r[:2, 0]), 1)] + [
+        Actor(motions.make("walk", rng, fps=30.0, duration=2.0, speed=1.3), person_instance(i + 2), path=p)
+        for i, p in enumerate(street.people_paths)]
+    cap = Capture(street, get_sensor("ouster-os1-64", "512x10"), body, actors, mount="lidar_tripod",
+                  effects=fx.effects_preset("realistic"), start_time=3.0)
+    refs, checks, seen = [], [], weakref.WeakSet()  # a mesh's weak reference; the futures met
+    build, done_with = cap._person_built, cap._done_with
+
+    def recording(built, k, t, verts, pool=None):
+        fut = build(built, k, t, verts, pool)
+        if fut not in seen:  # a shared build is met again: one reference to its mesh
+            seen.add(fut)
+            fut.add_done_callback(lambda f: refs.append(weakref.ref(f.result())))
+        return fut
+
+    def checking(plan, gi, out):
+        done_with(plan, gi, out)
+        alive = sum(ref() is not None for ref in refs)
+        checks.append(alive)
+        assert alive <= len(out.users) + 1
+
+    cap._person_built, cap._done_with = recording, checking
+    for k in range(3):
+        cap.capture(k, np.random.default_rng(k))
+        assert all(ref() is None for ref in refs)
+    assert len(refs) > 10 and max(checks) < len(refs) / 3
+
+
 def test_pose_track_rows_are_their_own_arithmetic():
     """The movers are posed once a sweep at all its firing times (Capture._mover_poses) where
     each sector posed them at its own: a _PoseTrack's pose at a time equals, bit for bit, the

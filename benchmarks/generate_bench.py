@@ -10,7 +10,8 @@ every frame, writing and the final file. That is what a user waits for; the comm
 With ``--baseline DIR`` (a checkout of another tree) the rounds alternate the two trees, A B A
 B ..., and the median ratio of their wall clocks (baseline / this tree) is printed before the
 real-time factor. CPU seconds (user + system, all processes) are printed beside the wall
-clock: on a shared machine they move less with load.
+clock: on a shared machine they move less with load. The command's own frames/s (its summary
+line, after start-up) is printed each round, and with ``--baseline`` its median ratio too.
 
     python benchmarks/generate_bench.py [--rounds 5] [--baseline DIR] [-- EXTRA GENERATOR FLAGS]
     python benchmarks/generate_bench.py -- --full-scans --workers 1 --sequences 1 --frames 30
@@ -47,8 +48,10 @@ def _round(tree: Path, extra: list[str]) -> dict:
         raise SystemExit(f"generate_bench: the command failed in {tree}: {last}")
     frames = int(re.search(r"frames (\d+)", done.stdout).group(1))
     shares = re.search(r"time: (.*)", done.stdout)
+    own = re.search(r"([\d.]+) frames/s", done.stdout)  # the command's own figure, after start-up
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return dict(wall=wall, cpu=cpu, frames=frames, shares=shares.group(1) if shares else "")
+    return dict(wall=wall, cpu=cpu, frames=frames, shares=shares.group(1) if shares else "",
+                own=float(own.group(1)) if own else float("nan"))
 
 
 def main(argv=None) -> int:
@@ -73,7 +76,8 @@ def main(argv=None) -> int:
             res = _round(tree, extra)
             runs[name].append(res)
             print(f"round {r} {name}: {res['frames']} frames in {res['wall']:.2f} s wall, {res['cpu']:.1f} s CPU, "
-                  f"load {os.getloadavg()[0]:.1f}; {res['shares']}", flush=True)
+                  f"load {os.getloadavg()[0]:.1f}; the command's own {res['own']:.1f} frames/s; {res['shares']}",
+                  flush=True)
     frames = runs["this tree"][0]["frames"]
     rate = _frame_rate_of(extra)
     for name, _ in sides:
@@ -82,6 +86,11 @@ def main(argv=None) -> int:
         print(f"{name}: median {w:.2f} s wall ({frames / w:.1f} frames/s, {frames / w / rate:.2f}x real time), "
               f"{c:.1f} s CPU ({1000 * c / frames:.1f} ms of CPU a frame, start-up included)")
     if args.baseline:
+        own = [a["own"] / b["own"] for a, b in zip(runs["this tree"], runs["baseline"])]
+        print(f"the command's own frames/s (after start-up), this tree / baseline (median of {len(own)} "
+              f"alternated pairs): {statistics.median(own):.2f} (pairs {min(own):.2f}-{max(own):.2f}); "
+              f"this tree {statistics.median(x['own'] for x in runs['this tree']):.1f}, "
+              f"baseline {statistics.median(x['own'] for x in runs['baseline']):.1f} frames/s")
         ratios = [b["wall"] / a["wall"] for a, b in zip(runs["this tree"], runs["baseline"])]
         print(f"baseline / this tree, wall clock (median of {len(ratios)} alternated pairs): "
               f"{statistics.median(ratios):.2f} (pairs {min(ratios):.2f}-{max(ratios):.2f})")

@@ -498,8 +498,11 @@ class Capture:
         self._tick("casting", tic)  # where each sector posed its movers before
         casts = [g for p in plans.values() if p is not None for g in p.groups]
         overlap = len(casts) > 1 and any(g[2] for g in casts)
+        # The groups whose people the visible share is measured among: all of them are built.
+        seen_in = {(look[k], plans[look[k]].main) for k in visibility_actors
+                   if look[k] is not None and plans.get(look[k]) is not None}
         with ThreadPoolExecutor(max_workers=1) if overlap else contextlib.nullcontext() as pool:
-            self._pose_sweep(plans, sweep, bodies, out, pool)
+            self._pose_sweep(plans, sweep, bodies, out, pool, states if states.still else None, seen_in)
             for s in sweep.order:
                 if s == n_sec:
                     tic = time.perf_counter()
@@ -593,11 +596,17 @@ class Capture:
             out.update(((k, t), (pose[i], trans[i])) for i, t in enumerate(times[k]))
         return out
 
-    def _pose_sweep(self, plans: dict, sweep: "_Sweep", bodies: "_Bodies", out: "_SweepHits", pool) -> None:
+    def _pose_sweep(self, plans: dict, sweep: "_Sweep", bodies: "_Bodies", out: "_SweepHits", pool,
+                    still: "_SceneStates | None" = None, seen_in=frozenset()) -> None:
         """Every person the sweep's casts need: their vertices in one skinning batch (each
         body's rows are its own arithmetic) into each plan's ``verts``, then their meshes
         handed to ``pool`` to build, in sector order, into its ``meshes``. At a sector's own
-        time the sector's poses are reused, at a slice's the sweep's ``_slice_smpl``."""
+        time the sector's poses are reused, at a slice's the sweep's ``_slice_smpl``.
+
+        still : a still sensor's scene states: each person's mesh is built only for the groups
+        with a beam whose cone meets its box (``plan.reach``, the cone test the cast makes
+        anyway), or whose (sector, group) is in ``seen_in`` (a visible share is measured
+        there, among all of the group's people); elsewhere its ``meshes`` entry is None."""
         tic = time.perf_counter()
         smpl = self._slice_smpl(sweep, plans)
         # The stamp's bodies (truth, visibility) first, in the same batch.
@@ -637,6 +646,11 @@ class Capture:
                 continue
             plan = plans[s]
             plan.verts[gi, k] = v
+            if still is not None:
+                plan.reach[gi, k] = self._cones_near(sweep, still.poses[s], plan.groups[gi][0], [column_bounds(v)])
+                if not plan.reach[gi, k].any() and (s, gi) not in seen_in:
+                    plan.meshes[gi, k] = None  # no ray of the group can hit it: not built
+                    continue
             plan.meshes[gi, k] = fut = self._person_built(out.built, k, plan.groups[gi][1], v, pool)
             out.users[fut] = out.users.get(fut, 0) + 1
         self._tick("building", tic)
@@ -680,16 +694,22 @@ class Capture:
                 o_cast, d_c = self._rays_of(rays_g, sweep, pose, states.ego, draws)
             tic = self._tick("casting", tic)
             verts_s = [verts_all[gi, k] for k in needed]
-            people = [plan.meshes[gi, k].result() for k in needed]  # built meanwhile; waited for here
+            built = [k for k in needed if plan.meshes[gi, k] is not None]  # (a still sensor's: see _pose_sweep)
+            people = [plan.meshes[gi, k].result() for k in built]  # built meanwhile; waited for here
             tic = self._tick("building", tic)
             rays_c, movers_c = rays_g, movers
             if states.still:
                 # A beam whose cone meets no mover's or person's box returns what the static
                 # scene alone gives it, the same every sweep: its combined return is kept
-                # (exact: the cast, the combining and the labels are per beam).
-                axes = self._beam_axes(sweep, pose).take(rays_g, axis=0)  # take: a sector's rows, 3x faster
-                near = cones_near_boxes(pose[1], axes, max(self._divergence()) / 2,
-                                        [t.world_bounds() for t in movers + people], unit=True)
+                # (exact: the cast, the combining and the labels are per beam). A box's flags
+                # are its own (the test runs box by box), so the people's, made when their
+                # builds were decided, join the movers' by or.
+                if plan.reach:
+                    near = self._cones_near(sweep, pose, rays_g, [t.world_bounds() for t in movers])
+                    for k in built:
+                        near |= plan.reach[gi, k]
+                else:
+                    near = self._cones_near(sweep, pose, rays_g, [t.world_bounds() for t in movers + people])
                 if not near.all():
                     out.cached.append(self._static_beams(rays_g[~near], sweep, pose, draws, states))
                     rows = (np.flatnonzero(near)[:, None] * n_sub + np.arange(n_sub)).ravel()
@@ -723,6 +743,8 @@ class Capture:
         t_g = plan.groups[gi][1]
         for k in plan.groups[gi][2]:
             fut = plan.meshes.pop((gi, k))
+            if fut is None:  # not built (see _pose_sweep)
+                continue
             left = out.users.pop(fut) - 1
             if left:
                 out.users[fut] = left
@@ -747,6 +769,12 @@ class Capture:
         built[(k, t)] = (verts, done)
         self.builds += 1
         return done
+
+    def _cones_near(self, sweep: "_Sweep", pose, rays, boxes) -> np.ndarray:
+        """(K,) bool: which of a still sensor's beams rays (K,) have a divergence cone that
+        may meet one of boxes ((2, 3) world AABBs): cones_near_boxes on their world axes."""
+        axes = self._beam_axes(sweep, pose).take(rays, axis=0)  # take: a sector's rows, 3x faster
+        return cones_near_boxes(pose[1], axes, max(self._divergence()) / 2, boxes, unit=True)
 
     def _beam_axes(self, sweep: "_Sweep", pose) -> np.ndarray:
         """(R, 3) float64 unit world axes of a still sensor's beams, made once per pose."""
@@ -1192,7 +1220,8 @@ class _SectorPlan:
     groups: list  # [(rays (K_g,), scene time of its people, actors to build)] a cast
     main: int  # the group whose people are posed nearest the sector's time
     verts: dict = field(default_factory=dict)  # (group, actor) -> (V, 3) world vertices
-    meshes: dict = field(default_factory=dict)  # (group, actor) -> Future of its EmbreeMesh
+    meshes: dict = field(default_factory=dict)  # (group, actor) -> Future of its EmbreeMesh, or None
+    reach: dict = field(default_factory=dict)  # (group, actor) -> (K_g,) bool: beams whose cone meets its box
 
 
 @dataclass

@@ -23,6 +23,7 @@ import ctypes
 import glob
 import os
 import threading
+import weakref
 
 import numpy as np
 
@@ -48,6 +49,26 @@ _ALIGN = 64
 
 _lock = threading.Lock()
 _state: dict = {}
+# Every person's scene reads the one body's faces: their uint32 copy is made once per faces
+# array (Embree only reads it), where each build copied 330 kB (the 27k-triangle body).
+_FACES: dict[int, tuple] = {}
+
+
+def _shared_faces(faces) -> np.ndarray:
+    """(F, 3) uint32 contiguous faces, the same array for every scene built on one faces array
+    (F, 3) int (kept while that array lives); a list or a fresh array is converted each time."""
+    if not isinstance(faces, np.ndarray):
+        return np.ascontiguousarray(faces, dtype=np.uint32)
+    key = id(faces)
+    with _lock:
+        hit = _FACES.get(key)
+        if hit is not None and hit[0]() is faces:
+            return hit[1]
+    u32 = np.ascontiguousarray(faces, dtype=np.uint32)
+    u32.flags.writeable = False
+    with _lock:
+        _FACES[key] = (weakref.ref(faces, lambda _r, k=key: _FACES.pop(k, None)), u32)
+    return u32
 
 
 def _library():
@@ -114,7 +135,7 @@ class DirectScene:
         # Embree reads vertices with 16-byte loads: one spare vertex past the end.
         self._v = np.zeros((nv + 1, 3), np.float32)
         self._v[:nv] = vertices
-        self._f = np.ascontiguousarray(faces, dtype=np.uint32)
+        self._f = _shared_faces(faces)
         self._scene = lib.rtcNewScene(device)
         lib.rtcSetSceneBuildQuality(self._scene, _RTC_BUILD_QUALITY_LOW)
         lib.rtcSetSceneFlags(self._scene, _RTC_SCENE_FLAG_ROBUST)

@@ -53,3 +53,21 @@ def test_the_old_import_path_still_works():
     import simlidar.embree_direct as old
 
     assert old.DirectScene is ed.DirectScene and old.available is ed.available
+
+
+def test_scenes_on_one_faces_array_share_its_uint32_copy(body):
+    """A person's scenes read one uint32 copy of the body's faces (made once per faces array),
+    and hit what a scene on its own copy hits, bit for bit."""
+    faces = np.ascontiguousarray(body.faces, dtype=np.int32)
+    v = body.rest_vertices()
+    a, b = ed.DirectScene(v, faces), ed.DirectScene(v + np.float32(0.01), faces)
+    own = ed.DirectScene(v, faces.copy())
+    assert a._f is b._f and a._f is not own._f and not a._f.flags.writeable
+    assert a._f.dtype == np.uint32 and np.array_equal(a._f, faces)
+    rng = np.random.default_rng(1)
+    o = np.float32([0.1, 0.3, 4.0])
+    aim = v[rng.integers(0, len(v), 3000)]
+    d = ((aim - o) / np.linalg.norm(aim - o, axis=1, keepdims=True)).astype(np.float32)
+    ra, ro = a.run(o, d, np.full(len(d), 50, np.float32)), own.run(o, d, np.full(len(d), 50, np.float32))
+    assert (ra["primID"] >= 0).mean() > 0.5
+    assert ra["tfar"].tobytes() == ro["tfar"].tobytes() and ra["primID"].tobytes() == ro["primID"].tobytes()

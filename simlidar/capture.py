@@ -273,6 +273,7 @@ class Capture:
         faces = self._faces
         self._tri_part = body.part_labels[faces[:, 0]].astype(np.int16)
         self._tri_material = np.where(np.isin(self._tri_part, SKIN_PARTS), 0, 1).astype(np.int16)
+        self._person_templates = {}  # actor -> its labelled Mesh on the rest vertices (_person_mesh)
         self._selector_cache = (None, None, None)
         self._sector_selectors = (None, None)  # (key, [(rays (K,), RoiSelector) a sector])
         self._firing_memo = {}  # id(rays) -> (rays, offsets, their distinct offsets, sub-ray slots)
@@ -332,8 +333,14 @@ class Capture:
         return self._sector_selectors[1][s]
 
     def _person_mesh(self, k: int, vertices) -> Mesh:
-        return Mesh.person(vertices, self._faces, self.actors[k].instance, self._tri_part,
-                           self._tri_material, PERSON_MATERIALS)
+        """Actor k's labelled mesh on vertices (V, 3), world: its labels made and checked once
+        (a template) and re-posed with ``Mesh.with_vertices``."""
+        template = self._person_templates.get(k)
+        if template is None:
+            template = self._person_templates[k] = Mesh.person(
+                np.zeros((self.body.num_vertices, 3)), self._faces, self.actors[k].instance, self._tri_part,
+                self._tri_material, PERSON_MATERIALS)
+        return template.with_vertices(vertices)
 
     # -- frames --------------------------------------------------------------------------
 

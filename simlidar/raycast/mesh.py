@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import threading
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from embreex import mesh_construction as _emc
@@ -100,8 +100,17 @@ class Mesh:
         v = np.asarray(vertices)
         if v.shape != self.vertices.shape:
             raise ValueError(f"vertices must be {self.vertices.shape}, got {v.shape}")
-        return Mesh(v, self.faces, self.instance, self.semantic, self.part, self.geom,
-                    self.material, self.material_names)
+        if self.primitives:
+            return Mesh(v, self.faces, self.instance, self.semantic, self.part, self.geom,
+                        self.material, self.material_names)
+        # The faces and labels were checked and converted when this mesh was made (its
+        # primitive column is all -1 without primitives): only the vertices are new. A person
+        # is re-posed 40-60 times a sweep, and the checks took 0.3 ms of each.
+        out = object.__new__(Mesh)
+        for f in fields(Mesh):
+            object.__setattr__(out, f.name, getattr(self, f.name))
+        object.__setattr__(out, "vertices", np.ascontiguousarray(v, dtype=np.float64))
+        return out
 
     def moved(self, rotation, translation) -> "Mesh":
         """The mesh carried by the rigid map x -> rotation @ x + translation, primitives too."""

@@ -569,3 +569,30 @@ def test_nearest_is_casts_source_and_triangle(primitives, origin):
     assert (want.source >= 1).sum() > 10
     with pytest.raises(ValueError, match="max_range"):
         nearest(o, d, 0.0, lab.static_scene())
+
+
+def test_with_vertices_equals_a_mesh_made_anew():
+    """Mesh.with_vertices reuses the checked faces and labels: every field equals (values and
+    dtypes) those of a Mesh made from scratch on the new vertices; a mesh with primitives still
+    drops them."""
+    from dataclasses import fields
+    from simlidar.primitives import Primitive
+    box = trimesh.creation.box(extents=[1, 1, 1])
+    part = np.arange(len(box.faces), dtype=np.int64) % 5
+    template = Mesh.person(np.zeros_like(box.vertices), box.faces, 7, part, part % 2, ("skin", "clothing"))
+    v = (box.vertices * 0.4 + [1.0, 2.0, 0.5]).astype(np.float32)
+    fast = template.with_vertices(v)
+    fresh = Mesh.person(v, box.faces, 7, part, part % 2, ("skin", "clothing"))
+    for f in fields(Mesh):
+        a, b = getattr(fast, f.name), getattr(fresh, f.name)
+        if isinstance(a, np.ndarray):
+            assert a.dtype == b.dtype and np.array_equal(a, b) and a.flags.c_contiguous, f.name
+        else:
+            assert a == b, f.name
+    assert fast.vertices.dtype == np.float64 and fast.faces is template.faces
+    with pytest.raises(ValueError, match="vertices must be"):
+        template.with_vertices(v[:-1])
+    prim = Mesh(box.vertices, box.faces, 1000, 2, -1, 0, 0, primitive=0,
+                primitives=(Primitive("sphere", np.full(3, 0.5), np.eye(3), np.zeros(3)),))
+    plain = prim.with_vertices(box.vertices + 1.0)
+    assert plain.primitives == () and np.all(plain.primitive == -1)

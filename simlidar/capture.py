@@ -727,7 +727,7 @@ class Capture:
             for k in visibility_actors:
                 if look[k] == s and gi == main:
                     if k in needed:
-                        v_k, mesh_k, others = verts_s[needed.index(k)], people[needed.index(k)], people
+                        v_k, mesh_k, others = verts_s[needed.index(k)], people[built.index(k)], people
                     else:
                         v_k = self._skin([k], *self._smpl_at([k], t_g))[0]
                         mesh_k = self._person_built(out.built, k, t_g, v_k).result()

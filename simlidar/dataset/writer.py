@@ -30,7 +30,9 @@ def _package_version() -> str:
 
 def _cast(name: str, value, tail: tuple, dtype: np.dtype, rows: int | None, where: str
           ) -> np.ndarray:
-    """Check shape (rows, *tail) and convert to dtype without silent wrapping or NaNs."""
+    """Check shape (rows, *tail) and convert to dtype without silent wrapping or NaNs. An
+    array already of dtype is returned as it is, not copied (the writer only reads what it
+    returns: a sweep's fields are joined into new arrays, a crop's frames padded into new ones)."""
     a = np.asarray(value)
     if a.ndim != 1 + len(tail) or a.shape[1:] != tail or (rows is not None and len(a) != rows):
         want = ("T" if rows is None else str(rows),) + tuple(str(d) for d in tail)
@@ -38,7 +40,7 @@ def _cast(name: str, value, tail: tuple, dtype: np.dtype, rows: int | None, wher
     if a.dtype.kind not in "biuf":
         raise DatasetError(f"{where}: {name} has dtype {a.dtype}, expected numbers ({dtype})")
     if dtype.kind == "f":
-        out = a.astype(dtype)
+        out = a.astype(dtype, copy=False)
         if a.dtype.kind == "f" and not np.isfinite(out).all():
             raise DatasetError(f"{where}: {name} holds NaN or inf values, expected finite numbers")
         return out
@@ -51,7 +53,7 @@ def _cast(name: str, value, tail: tuple, dtype: np.dtype, rows: int | None, wher
         if lo < info.min or hi > info.max:
             raise DatasetError(f"{where}: {name} spans [{lo}, {hi}], expected values in "
                                f"[{info.min}, {info.max}] ({dtype})")
-    return a.astype(dtype)
+    return a.astype(dtype, copy=False)
 
 
 class DatasetWriter:

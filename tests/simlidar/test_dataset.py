@@ -546,3 +546,21 @@ def test_a_full_scan_run_reads_back_the_same_with_and_without_deflate_threads(tm
         monkeypatch.setattr(storage, "_DEFLATE_THREADS", threads)
         made.append(write_run(tmp_path / f"t{threads}" / "d.h5", scans=True))
     assert_same_content(*made)
+
+
+def test_cast_hands_back_an_array_of_the_stored_dtype_uncopied_and_still_checks():
+    """writer._cast returns an array already of the stored dtype as it is (a sweep's fields are
+    joined into new arrays after it, so none is copied twice), converts the others, and still
+    refuses NaN and values out of the dtype's range."""
+    from simlidar.dataset.schema import DatasetError as Refused
+    from simlidar.dataset.writer import _cast
+    f32 = np.arange(6, dtype=np.float32).reshape(2, 3)
+    assert _cast("points", f32, (3,), np.dtype(np.float32), 2, "w") is f32
+    f64 = _cast("points", f32.astype(np.float64), (3,), np.dtype(np.float32), 2, "w")
+    assert f64.dtype == np.float32 and np.array_equal(f64, f32)
+    i16 = np.array([1, -1, 3], np.int16)
+    assert _cast("part", i16, (), np.dtype(np.int16), 3, "w") is i16
+    with pytest.raises(Refused, match="NaN"):
+        _cast("points", np.full((1, 3), np.nan, np.float32), (3,), np.dtype(np.float32), 1, "w")
+    with pytest.raises(Refused, match="spans"):
+        _cast("part", np.array([40000], np.int64), (), np.dtype(np.int16), 1, "w")

@@ -654,7 +654,7 @@ class Capture:
             plan = plans[s]
             plan.verts[gi, k] = v
             if still is not None:
-                plan.reach[gi, k] = self._cones_near(sweep, still.poses[s], plan.groups[gi][0], [column_bounds(v)])
+                plan.reach[gi, k] = self._cones_near(sweep, still.poses[s], plan, gi, [column_bounds(v)])
                 if not plan.reach[gi, k].any() and (s, gi) not in seen_in:
                     plan.meshes[gi, k] = None  # no ray of the group can hit it: not built
                     continue
@@ -712,11 +712,11 @@ class Capture:
                 # are its own (the test runs box by box), so the people's, made when their
                 # builds were decided, join the movers' by or.
                 if plan.reach:
-                    near = self._cones_near(sweep, pose, rays_g, [t.world_bounds() for t in movers])
+                    near = self._cones_near(sweep, pose, plan, gi, [t.world_bounds() for t in movers])
                     for k in built:
                         near |= plan.reach[gi, k]
                 else:
-                    near = self._cones_near(sweep, pose, rays_g, [t.world_bounds() for t in movers + people])
+                    near = self._cones_near(sweep, pose, plan, gi, [t.world_bounds() for t in movers + people])
                 if not near.all():
                     out.cached.append(self._static_beams(rays_g[~near], sweep, pose, draws, states))
                     rows = (np.flatnonzero(near)[:, None] * n_sub + np.arange(n_sub)).ravel()
@@ -777,10 +777,14 @@ class Capture:
         self.builds += 1
         return done
 
-    def _cones_near(self, sweep: "_Sweep", pose, rays, boxes) -> np.ndarray:
-        """(K,) bool: which of a still sensor's beams rays (K,) have a divergence cone that
-        may meet one of boxes ((2, 3) world AABBs): cones_near_boxes on their world axes."""
-        axes = self._beam_axes(sweep, pose).take(rays, axis=0)  # take: a sector's rows, 3x faster
+    def _cones_near(self, sweep: "_Sweep", pose, plan: "_SectorPlan", gi: int, boxes) -> np.ndarray:
+        """(K_g,) bool: which of a still sensor's beams of group gi of a sector's plan have a
+        divergence cone that may meet one of boxes ((2, 3) world AABBs): cones_near_boxes on
+        their world axes, taken once a group (its people's tests and its movers' share them)."""
+        axes = plan.axes.get(gi)
+        if axes is None:
+            # take: a sector's rows, 3x faster
+            axes = plan.axes[gi] = self._beam_axes(sweep, pose).take(plan.groups[gi][0], axis=0)
         return cones_near_boxes(pose[1], axes, max(self._divergence()) / 2, boxes, unit=True)
 
     def _beam_axes(self, sweep: "_Sweep", pose) -> np.ndarray:
@@ -1229,6 +1233,7 @@ class _SectorPlan:
     verts: dict = field(default_factory=dict)  # (group, actor) -> (V, 3) world vertices
     meshes: dict = field(default_factory=dict)  # (group, actor) -> Future of its EmbreeMesh, or None
     reach: dict = field(default_factory=dict)  # (group, actor) -> (K_g,) bool: beams whose cone meets its box
+    axes: dict = field(default_factory=dict)  # group -> (K_g, 3) its beams' world axes (a still sensor's)
 
 
 @dataclass

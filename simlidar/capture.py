@@ -273,7 +273,7 @@ class Capture:
         faces = self._faces
         self._tri_part = body.part_labels[faces[:, 0]].astype(np.int16)
         self._tri_material = np.where(np.isin(self._tri_part, SKIN_PARTS), 0, 1).astype(np.int16)
-        self._person_templates = {}  # actor -> its labelled Mesh on the rest vertices (_person_mesh)
+        self._person_templates = {}  # actor -> its labelled Mesh, re-posed by _person_mesh
         self._selector_cache = (None, None, None)
         self._sector_selectors = (None, None)  # (key, [(rays (K,), RoiSelector) a sector])
         self._firing_memo = {}  # id(rays) -> (rays, offsets, their distinct offsets, sub-ray slots)

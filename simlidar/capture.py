@@ -321,6 +321,7 @@ class Capture:
         faces = self._faces
         self._tri_part = body.part_labels[faces[:, 0]].astype(np.int16)
         self._tri_material = np.where(np.isin(self._tri_part, SKIN_PARTS), 0, 1).astype(np.int16)
+        self._person_templates = {}  # actor -> its labelled Mesh, re-posed by _person_mesh
         self._selector_cache = (None, None, None)
         self._sector_selectors = (None, None)  # (key, [(rays (K,), RoiSelector) a sector])
         self._firing_memo = {}  # id(rays) -> (rays, offsets, n_sub, distinct offsets, sub-ray slots, last answer)
@@ -381,8 +382,14 @@ class Capture:
         return self._sector_selectors[1][s]
 
     def _person_mesh(self, k: int, vertices) -> Mesh:
-        return Mesh.person(vertices, self._faces, self.actors[k].instance, self._tri_part,
-                           self._tri_material, PERSON_MATERIALS)
+        """Actor k's labelled mesh on vertices (V, 3), world: its labels made and checked once
+        (a template) and re-posed with ``Mesh.with_vertices``."""
+        template = self._person_templates.get(k)
+        if template is None:
+            template = self._person_templates[k] = Mesh.person(
+                np.zeros((self.body.num_vertices, 3)), self._faces, self.actors[k].instance, self._tri_part,
+                self._tri_material, PERSON_MATERIALS)
+        return template.with_vertices(vertices)
 
     # -- frames --------------------------------------------------------------------------
 
@@ -552,8 +559,11 @@ class Capture:
         self._tick("casting", tic)  # where each sector posed its movers before
         casts = [g for p in plans.values() if p is not None for g in p.groups]
         overlap = len(casts) > 1 and any(g[2] for g in casts)
+        # The groups whose people the visible share is measured among: all of them are built.
+        seen_in = {(look[k], plans[look[k]].main) for k in visibility_actors
+                   if look[k] is not None and plans.get(look[k]) is not None}
         with ThreadPoolExecutor(max_workers=1) if overlap else contextlib.nullcontext() as pool:
-            self._pose_sweep(plans, sweep, bodies, out, pool)
+            self._pose_sweep(plans, sweep, bodies, out, pool, states if states.still else None, seen_in)
             if pool is not None and effect_rng is not None and self._draw_plan is not None:
                 # 131k normals and as many uniforms a sweep: numpy fills them without the GIL,
                 # so the thread draws them beside the casts, behind the builds they wait for.
@@ -654,11 +664,17 @@ class Capture:
             out.update(((k, t), (pose[i], trans[i])) for i, t in enumerate(times[k]))
         return out
 
-    def _pose_sweep(self, plans: dict, sweep: "_Sweep", bodies: "_Bodies", out: "_SweepHits", pool) -> None:
+    def _pose_sweep(self, plans: dict, sweep: "_Sweep", bodies: "_Bodies", out: "_SweepHits", pool,
+                    still: "_SceneStates | None" = None, seen_in=frozenset()) -> None:
         """Every person the sweep's casts need: their vertices in one skinning batch (each
         body's rows are its own arithmetic) into each plan's ``verts``, then their meshes
         handed to ``pool`` to build, in sector order, into its ``meshes``. At a sector's own
-        time the sector's poses are reused, at a slice's the sweep's ``_slice_smpl``."""
+        time the sector's poses are reused, at a slice's the sweep's ``_slice_smpl``.
+
+        still : a still sensor's scene states: each person's mesh is built only for the groups
+        with a beam whose cone meets its box (``plan.reach``, the cone test the cast makes
+        anyway), or whose (sector, group) is in ``seen_in`` (a visible share is measured
+        there, among all of the group's people); elsewhere its ``meshes`` entry is None."""
         tic = time.perf_counter()
         smpl = self._slice_smpl(sweep, plans)
         # The stamp's bodies (truth, visibility) first, in the same batch.
@@ -698,7 +714,13 @@ class Capture:
                 continue
             plan = plans[s]
             plan.verts[gi, k] = v
-            plan.meshes[gi, k] = self._person_built(out.built, k, plan.groups[gi][1], v, pool)
+            if still is not None:
+                plan.reach[gi, k] = self._cones_near(sweep, still.poses[s], plan, gi, [column_bounds(v)])
+                if not plan.reach[gi, k].any() and (s, gi) not in seen_in:
+                    plan.meshes[gi, k] = None  # no ray of the group can hit it: not built
+                    continue
+            plan.meshes[gi, k] = fut = self._person_built(out.built, k, plan.groups[gi][1], v, pool)
+            out.users[fut] = out.users.get(fut, 0) + 1
         self._tick("building", tic)
 
     def _plan_sector(self, s: int, sweep: "_Sweep", bodies: "_Bodies", states: "_SceneStates", selector,
@@ -740,16 +762,22 @@ class Capture:
                 o_cast, d_c = self._rays_of(rays_g, sweep, pose, states.ego, draws)
             tic = self._tick("casting", tic)
             verts_s = [verts_all[gi, k] for k in needed]
-            people = [plan.meshes[gi, k].result() for k in needed]  # built meanwhile; waited for here
+            built = [k for k in needed if plan.meshes[gi, k] is not None]  # (a still sensor's: see _pose_sweep)
+            people = [plan.meshes[gi, k].result() for k in built]  # built meanwhile; waited for here
             tic = self._tick("building", tic)
             rays_c, movers_c = rays_g, movers
             if states.still:
                 # A beam whose cone meets no mover's or person's box returns what the static
                 # scene alone gives it, the same every sweep: its combined return is kept
-                # (exact: the cast, the combining and the labels are per beam).
-                axes = self._beam_axes(sweep, pose).take(rays_g, axis=0)  # take: a sector's rows, 3x faster
-                near = cones_near_boxes(pose[1], axes, max(self._divergence()) / 2,
-                                        [t.world_bounds() for t in movers + people], unit=True)
+                # (exact: the cast, the combining and the labels are per beam). A box's flags
+                # are its own (the test runs box by box), so the people's, made when their
+                # builds were decided, join the movers' by or.
+                if plan.reach:
+                    near = self._cones_near(sweep, pose, plan, gi, [t.world_bounds() for t in movers])
+                    for k in built:
+                        near |= plan.reach[gi, k]
+                else:
+                    near = self._cones_near(sweep, pose, plan, gi, [t.world_bounds() for t in movers + people])
                 if not near.all():
                     out.cached.append(self._static_beams(rays_g[~near], sweep, pose, draws, states))
                     rows = (np.flatnonzero(near)[:, None] * n_sub + np.arange(n_sub)).ravel()
@@ -760,7 +788,7 @@ class Capture:
             for k in visibility_actors:
                 if look[k] == s and gi == main:
                     if k in needed:
-                        v_k, mesh_k, others = verts_s[needed.index(k)], people[needed.index(k)], people
+                        v_k, mesh_k, others = verts_s[needed.index(k)], people[built.index(k)], people
                     else:
                         v_k = self._skin([k], *self._smpl_at([k], t_g))[0]
                         mesh_k = self._person_built(out.built, k, t_g, v_k).result()
@@ -770,6 +798,26 @@ class Capture:
             out.rays_cast += len(rays_g) * n_sub  # the beams kept from earlier sweeps count as cast
             if hits is not None:
                 out.pieces.append(_Piece.of(rays_c, hits, n_sub))
+            people = others = mesh_k = None  # this function's last hold on the group's meshes
+            self._done_with(plan, gi, out)
+
+    @staticmethod
+    def _done_with(plan: "_SectorPlan", gi: int, out: "_SweepHits") -> None:
+        """Let go of group gi's person meshes that no later cast of the sweep uses, so that each
+        Embree scene is freed right after its last cast. The next builds then reuse its memory;
+        a sweep's scenes freed all at once at its end were handed back to the system, and every
+        build of the next sweep faulted its BVH's pages in again (768 page faults, 3 MB: a
+        build took 4-7 ms where one that reuses memory takes 2)."""
+        t_g = plan.groups[gi][1]
+        for k in plan.groups[gi][2]:
+            fut = plan.meshes.pop((gi, k))
+            if fut is None:  # not built (see _pose_sweep)
+                continue
+            left = out.users.pop(fut) - 1
+            if left:
+                out.users[fut] = left
+            elif out.built.get((k, t_g), (None, None))[1] is fut:
+                del out.built[(k, t_g)]
 
     def _person_built(self, built: dict, k: int, t: float, verts, pool=None) -> Future:
         """Actor k's mesh at scene time t, vertices (V, 3), built into Embree (in ``pool``, or
@@ -789,6 +837,16 @@ class Capture:
         built[(k, t)] = (verts, done)
         self.builds += 1
         return done
+
+    def _cones_near(self, sweep: "_Sweep", pose, plan: "_SectorPlan", gi: int, boxes) -> np.ndarray:
+        """(K_g,) bool: which of a still sensor's beams of group gi of a sector's plan have a
+        divergence cone that may meet one of boxes ((2, 3) world AABBs): cones_near_boxes on
+        their world axes, taken once a group (its people's tests and its movers' share them)."""
+        axes = plan.axes.get(gi)
+        if axes is None:
+            # take: a sector's rows, 3x faster
+            axes = plan.axes[gi] = self._beam_axes(sweep, pose).take(plan.groups[gi][0], axis=0)
+        return cones_near_boxes(pose[1], axes, max(self._divergence()) / 2, boxes, unit=True)
 
     def _beam_axes(self, sweep: "_Sweep", pose) -> np.ndarray:
         """(R, 3) float64 unit world axes of a still sensor's beams, made once per pose."""
@@ -1246,7 +1304,9 @@ class _SectorPlan:
     groups: list  # [(rays (K_g,), scene time of its people, actors to build)] a cast
     main: int  # the group whose people are posed nearest the sector's time
     verts: dict = field(default_factory=dict)  # (group, actor) -> (V, 3) world vertices
-    meshes: dict = field(default_factory=dict)  # (group, actor) -> Future of its EmbreeMesh
+    meshes: dict = field(default_factory=dict)  # (group, actor) -> Future of its EmbreeMesh, or None
+    reach: dict = field(default_factory=dict)  # (group, actor) -> (K_g,) bool: beams whose cone meets its box
+    axes: dict = field(default_factory=dict)  # group -> (K_g, 3) its beams' world axes (a still sensor's)
 
 
 @dataclass
@@ -1284,6 +1344,7 @@ class _SweepHits:
     cached: list = field(default_factory=list)  # rays (K,) whose beams are kept (a still sensor's)
     seen: dict = field(default_factory=dict)  # actor -> (visible share, (24,) per part)
     built: dict = field(default_factory=dict)  # (actor, scene time) -> (vertices, Future of EmbreeMesh)
+    users: dict = field(default_factory=dict)  # Future of a person's EmbreeMesh -> casts yet to use it
     rays_cast: int = 0
     draws_ahead: Future | None = None  # the effects' draws made in the builder thread (draw_ahead)
     store_ahead: Future | None = None  # the kept beams' copy made there (_BeamCache.copied)

@@ -265,7 +265,7 @@ class Capture:
         self._static = scene.static_scene()
         # Everyone's shape is fixed for the sequence: shaped once, posed every sector.
         self._shaped = body.shape(self.betas) if self.actors else None
-        self._pelvis_rest = (self._shaped.joints_rest[:, 0].numpy().astype(np.float64) if self.actors
+        self._pelvis_rest = (np.asarray(self._shaped.joints_rest[:, 0], np.float64) if self.actors
                              else np.zeros((0, 3)))
         # int32 and contiguous once, so every person Mesh shares this very array and the
         # ray caster's per-faces conversion cache is hit rather than redone per frame.

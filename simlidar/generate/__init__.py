@@ -554,8 +554,9 @@ _WORKER_GEN = {}
 
 def _init_worker():
     """Pool initializer, run once in each worker process (whose global state it is)."""
-    import torch
-    torch.set_num_threads(1)  # one process per core: torch's own threads would only contend
+    torch = sys.modules.get("torch")  # the simulator needs none: set only if the parent loaded it
+    if torch is not None:
+        torch.set_num_threads(1)  # one process per core: torch's own threads would only contend
 
 
 def _worker_generator(config, threads):

@@ -233,8 +233,8 @@ def test_shaped_bodies_pose_as_forward_does(body, rng):
 
 def test_each_body_of_a_batch_is_its_own_arithmetic(body, rng):
     """The capture skins a whole sweep's people in one batch where it made one a sector: a
-    body's vertices do not depend on the others in its batch, bit for bit (torch's one
-    thread, as the capture runs it)."""
+    body's vertices do not depend on the others in its batch, bit for bit (the numpy route,
+    which the capture takes; torch's one thread around it, as the capture runs it)."""
     import torch
 
     from simlidar.threads import torch_threads
@@ -247,3 +247,104 @@ def test_each_body_of_a_batch_is_its_own_arithmetic(body, rng):
         for rows in ([0], [3], [6], [1, 4], [5, 2, 0]):
             v, _ = body.forward(pose[rows], trans=trans[rows], shaped=shaped.take([who[i] for i in rows]))
             assert np.array_equal(v, v_all[rows]), rows
+
+
+# ----------------------------------------------------------------------------- the numpy route
+
+def test_numpy_route_is_the_torch_route_to_float32_rounding(body):
+    """The numpy route (numpy in) against the torch route (tensors in) over 320 poses and shapes:
+    float32 rounding apart, the same bodies. Measured: 4.8e-7 m at the origin; 1.9e-6 m, one
+    float32 step, with trans up to 30 m."""
+    import torch
+    rng = np.random.default_rng(7)
+    worst = {"origin": 0.0, "far": 0.0}
+    for _ in range(20):
+        pose = rng.normal(0.0, 0.8, (16, NUM_JOINTS, 3)).astype(np.float32)
+        betas = rng.normal(0.0, 1.5, (16, 10)).astype(np.float32)
+        trans = rng.uniform(-30.0, 30.0, (16, 3)).astype(np.float32)
+        for where, t in (("origin", None), ("far", trans)):
+            v, j = body.forward(pose, betas, t)
+            with torch.inference_mode():
+                vt, jt = body.forward(torch.from_numpy(pose), torch.from_numpy(betas),
+                                      None if t is None else torch.from_numpy(t))
+            assert isinstance(v, np.ndarray) and v.dtype == np.float32 and j.dtype == np.float32
+            worst[where] = max(worst[where], float(np.abs(v - vt.numpy()).max()), float(np.abs(j - jt.numpy()).max()))
+            np.testing.assert_array_equal(body.joints(pose, betas, t), j)
+    assert worst["origin"] <= 1e-6, worst  # metres
+    assert worst["far"] <= 4e-6, worst  # two float32 steps at 30 m
+
+
+def test_skinning_steps_equal_smplx_in_float64(rng):
+    """Each step of the numpy route against smplx's own function run in float64: the same
+    arithmetic, so equal to 1e-12."""
+    import torch
+    from smplx.lbs import batch_rigid_transform, batch_rodrigues
+
+    from simlidar import skinning
+    from simlidar.skeleton import PARENTS
+    aa = rng.normal(0.0, 1.0, (6 * NUM_JOINTS, 3))
+    aa[:3] = 0.0  # the identity, through smplx's 1e-8
+    aa[3] = (np.pi - 1e-6, 0.0, 0.0)  # near a half turn
+    rot = skinning.rodrigues(aa)
+    np.testing.assert_allclose(rot, batch_rodrigues(torch.from_numpy(aa)).numpy(), rtol=0, atol=1e-12)
+    rest = rng.normal(0.0, 0.3, (6, NUM_JOINTS, 3))
+    joints, rel = skinning.rigid_chain(rot.reshape(6, NUM_JOINTS, 3, 3), rest, PARENTS)
+    joints_t, rel_t = batch_rigid_transform(torch.from_numpy(rot.reshape(6, NUM_JOINTS, 3, 3)),
+                                            torch.from_numpy(rest), torch.from_numpy(PARENTS), dtype=torch.float64)
+    np.testing.assert_allclose(joints, joints_t.numpy(), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rel, rel_t.numpy()[:, :, :3], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(rel_t.numpy()[:, :, 3], np.broadcast_to([0, 0, 0, 1], (6, NUM_JOINTS, 4)))
+
+
+def test_skinner_equals_the_dense_weighted_sum(body, rng):
+    """The sparse skinning against the plain dense sum over all joints, in float64."""
+    from simlidar import default_body, skinning
+    weights = default_body.load()["weights"].astype(np.float64)  # (V, 24)
+    tf = rng.normal(0.0, 1.0, (3, NUM_JOINTS, 3, 4))
+    v = rng.normal(0.0, 0.5, (3, body.num_vertices, 3)).astype(np.float32)
+    got = skinning.Skinner(weights)(tf, v)
+    blended = np.einsum("vj,bjic->bvic", weights, tf.astype(np.float32).astype(np.float64))  # (B, V, 3, 4)
+    want = np.einsum("bvic,bvc->bvi", blended[..., :3], v) + blended[..., 3]
+    assert got.shape == (3, body.num_vertices, 3) and got.dtype == np.float32
+    np.testing.assert_allclose(got, want, rtol=0, atol=2e-5)
+
+
+def test_long_batches_are_skinned_in_chunks_alike(body, rng):
+    """More bodies than one chunk: each comes out as it does alone, bit for bit."""
+    from simlidar.body import _SKIN_CHUNK
+    n = 2 * _SKIN_CHUNK + 3
+    pose = rng.normal(0.0, 0.3, (n, NUM_JOINTS, 3)).astype(np.float32)
+    betas = rng.normal(0.0, 1.0, (n, 10)).astype(np.float32)
+    v_all, j_all = body.forward(pose, betas)
+    for i in (0, _SKIN_CHUNK - 1, _SKIN_CHUNK, n - 1):
+        v, j = body.forward(pose[i:i + 1], betas[i:i + 1])
+        assert np.array_equal(v[0], v_all[i]) and np.array_equal(j[0], j_all[i]), i
+
+
+def test_shaped_bodies_cross_routes(body, rng):
+    """Bodies shaped once (numpy) pose through either route; the torch route gives tensors."""
+    import torch
+    betas = rng.normal(0.0, 1.0, (2, 10)).astype(np.float32)
+    pose = rng.normal(0.0, 0.3, (2, NUM_JOINTS, 3)).astype(np.float32)
+    shaped = body.shape(betas)
+    assert isinstance(shaped.v_shaped, np.ndarray) and shaped.joints_rest.shape == (2, NUM_JOINTS, 3)
+    v, j = body.forward(pose, betas)
+    vt, jt = body.forward(torch.from_numpy(pose), shaped=shaped)
+    assert isinstance(vt, torch.Tensor)
+    np.testing.assert_allclose(vt.detach().numpy(), v, atol=1e-6)
+    jt2 = body.joints(torch.from_numpy(pose[[1, 0]]), shaped=shaped.take([1, 0], vertices=False))
+    np.testing.assert_allclose(jt2.detach().numpy(), j[[1, 0]], atol=1e-6)
+    back = shaped.torch().numpy()
+    assert np.array_equal(back.v_shaped, shaped.v_shaped) and np.array_equal(back.joints_rest, shaped.joints_rest)
+
+
+def test_the_simulator_runs_without_torch():
+    """A generator's sequence, start to end, imports neither torch nor smplx (1.3 s of every
+    start-up); the scoped thread count leaves an unloaded torch unloaded."""
+    import subprocess
+    code = ("import sys; from simlidar.generate import GenerateConfig, Generator; "
+            "gen = Generator(GenerateConfig(sequences=1, frames=2, points=16)); gen.sequence(0); "
+            "print(sorted(m for m in ('torch', 'smplx') if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip().splitlines()[-1] == "[]"

@@ -41,11 +41,11 @@ CASES = {
 }
 
 GOLDEN = {
-    'lab-clean': 'b108d3c05971f4f236f93357',
-    'street-roof-realistic': '0719545eab8fe5dd5f624a8f',
-    'street-tripod-heavy': '80c9bdbf9ce8074e2fd953e4',
-    'street-tripod-realistic': 'ccb246d573f89602fa263b7c',
-    'street-tripod-roi': 'f6a69907a9e5b406c8f0d075',
+    'lab-clean': '9c34a7c3467f0e20566453ad',
+    'street-roof-realistic': 'a030a757273a0fa171b6b0bc',
+    'street-tripod-heavy': 'cb94bf50118272dfd6bba0f6',
+    'street-tripod-realistic': '7b153c9c7a9b20bd377b2a95',
+    'street-tripod-roi': '417bb497bbbf124d1d97c100',
 }
 
 

@@ -17,6 +17,8 @@ bounds the difference over many poses and shapes.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import scipy.sparse
 
@@ -41,8 +43,9 @@ def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
             + a[..., :, 2, None] * b[..., None, 2, :])
 
 
-def _levels(parents: np.ndarray) -> list[np.ndarray]:
-    """The joints by depth in the tree (root first): each level's parents lie in earlier levels."""
+@functools.lru_cache(maxsize=8)
+def _levels(parents: tuple[int, ...]) -> list[np.ndarray]:
+    """The joints by depth in the tree, below the root: each level's parents lie in earlier levels."""
     depth = np.zeros(len(parents), np.int64)
     for j in range(1, len(parents)):
         depth[j] = depth[parents[j]] + 1
@@ -57,22 +60,27 @@ def rigid_chain(rot_BJ33: np.ndarray, joints_BJ3: np.ndarray, parents: np.ndarra
     parents : (J,) int, -1 for the root (joint 0)
 
     Returns posed joints (B, J, 3) and the skinning transforms (B, J, 3, 4): the rows of each
-    joint's world transform less its rest position (rest vertex -> posed vertex).
+    joint's world transform less its rest position (rest vertex -> posed vertex). Both are
+    views of joint-major arrays (not contiguous).
     """
-    rot = np.asarray(rot_BJ33, np.float64)
-    rest = np.asarray(joints_BJ3, np.float64)
+    parents = np.asarray(parents, np.int64)
+    # Joint-major (J, B, ...) views, so a level's rows gather as contiguous blocks.
+    rot = np.asarray(rot_BJ33, np.float64).transpose(1, 0, 2, 3)
+    rest = np.asarray(joints_BJ3, np.float64).transpose(1, 0, 2)
     rel = rest.copy()
-    rel[:, 1:] -= rest[:, parents[1:]]
-    r_world = np.empty_like(rot)
-    t_world = np.empty_like(rest)
-    r_world[:, 0], t_world[:, 0] = rot[:, 0], rel[:, 0]
+    rel[1:] -= rest[parents[1:]]
+    r_world = np.empty(rot.shape)
+    t_world = np.empty(rest.shape)
+    r_world[0], t_world[0] = rot[0], rel[0]
     # A level at a time: its parents are all posed, so a level is one batched product.
-    for idx in _levels(parents):
+    for idx in _levels(tuple(parents.tolist())):
         par = parents[idx]
-        r_world[:, idx] = _mm(r_world[:, par], rot[:, idx])
-        t_world[:, idx] = _mm(r_world[:, par], rel[:, idx, :, None])[..., 0] + t_world[:, par]
-    shift = t_world - _mm(r_world, rest[..., None])[..., 0]  # (B, J, 3)
-    return t_world, np.concatenate([r_world, shift[..., None]], axis=-1)
+        r_par = r_world[par]
+        r_world[idx] = _mm(r_par, rot[idx])
+        t_world[idx] = _mm(r_par, rel[idx, :, :, None])[..., 0] + t_world[par]
+    shift = t_world - _mm(r_world, rest[..., None])[..., 0]  # (J, B, 3)
+    transforms = np.concatenate([r_world, shift[..., None]], axis=-1)  # (J, B, 3, 4)
+    return t_world.transpose(1, 0, 2), transforms.transpose(1, 0, 2, 3)
 
 
 class Skinner:

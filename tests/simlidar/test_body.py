@@ -340,10 +340,13 @@ def test_shaped_bodies_cross_routes(body, rng):
 
 def test_the_simulator_runs_without_torch():
     """A generator's sequence, start to end, imports neither torch nor smplx (1.3 s of every
-    start-up); the scoped thread count leaves an unloaded torch unloaded."""
+    start-up); the scoped thread count and the workers' initializer leave an unloaded torch
+    unloaded."""
     import subprocess
-    code = ("import sys; from simlidar.generate import GenerateConfig, Generator; "
+    code = ("import sys; from simlidar.generate import GenerateConfig, Generator, _init_worker; "
+            "from simlidar.threads import torch_threads; "
             "gen = Generator(GenerateConfig(sequences=1, frames=2, points=16)); gen.sequence(0); "
+            "_init_worker(); torch_threads(2).__enter__().__exit__(); "
             "print(sorted(m for m in ('torch', 'smplx') if m in sys.modules))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]

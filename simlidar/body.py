@@ -428,8 +428,7 @@ class Body:
                 feat = (rot[rows, 1:] - np.eye(3)).astype(np.float32).reshape(len(v_posed), -1)  # (b, 207)
                 # einsum, not BLAS: a row's sum in a fixed order, whatever the batch and threads
                 v_posed = v_posed + np.einsum("bk,kn->bn", feat, self._posedirs).reshape(len(v_posed), -1, 3)
-            verts[rows] = self._skinner(rel[rows], v_posed)
-        verts += trans_B3[:, None]
+            self._skinner(rel[rows], v_posed, trans_B3[rows], out=verts[rows])
         return verts, joints
 
     def _pose_torch(self, pose, betas, trans, shaped, skin: bool):

@@ -91,9 +91,11 @@ class Skinner:
         self.weights = scipy.sparse.csr_matrix(np.asarray(weights_VJ, np.float32))  # (V, J)
         self.num_vertices, self.num_joints = self.weights.shape
 
-    def __call__(self, transforms_BJ34: np.ndarray, v_posed_BV3: np.ndarray) -> np.ndarray:
-        """transforms (B, J, 3, 4) from ``rigid_chain``, v_posed (B, V, 3) rest-pose vertices ->
-        (B, V, 3) float32 posed vertices."""
+    def __call__(self, transforms_BJ34: np.ndarray, v_posed_BV3: np.ndarray, trans_B3: np.ndarray | None = None,
+                 out: np.ndarray | None = None) -> np.ndarray:
+        """transforms (B, J, 3, 4) from ``rigid_chain``, v_posed (B, V, 3) rest-pose vertices and
+        trans (B, 3) metres (None: none) -> (B, V, 3) float32 posed vertices, written into
+        ``out`` when given. Per vertex: ((T0 x + T1 y) + T2 z) + T3, then + trans, in float32."""
         B, J = transforms_BJ34.shape[:2]
         V = self.num_vertices
         a_J12B = np.ascontiguousarray(np.asarray(transforms_BJ34, np.float32).reshape(B, J, 12).transpose(1, 2, 0))
@@ -103,6 +105,16 @@ class Skinner:
         # than the sums (3.8-6x the whole call at 3-7 bodies, measured; the same bits).
         t_34BV = t.T.reshape(3, 4, B, V)
         p_3BV = np.ascontiguousarray(np.asarray(v_posed_BV3, np.float32).transpose(2, 0, 1))  # (3, B, V)
-        out_3BV = (t_34BV[:, 0] * p_3BV[0] + t_34BV[:, 1] * p_3BV[1] + t_34BV[:, 2] * p_3BV[2]
-                   + t_34BV[:, 3])
-        return np.ascontiguousarray(out_3BV.transpose(1, 2, 0))
+        # In place, in the order written above: two (3, B, V) buffers rather than seven.
+        acc = np.multiply(t_34BV[:, 0], p_3BV[0])
+        term = np.multiply(t_34BV[:, 1], p_3BV[1])
+        acc += term
+        np.multiply(t_34BV[:, 2], p_3BV[2], out=term)
+        acc += term
+        acc += t_34BV[:, 3]
+        if trans_B3 is not None:
+            acc += np.asarray(trans_B3, np.float32).T[:, :, None]
+        if out is None:
+            return np.ascontiguousarray(acc.transpose(1, 2, 0))
+        out[...] = acc.transpose(1, 2, 0)
+        return out

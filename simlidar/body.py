@@ -180,8 +180,8 @@ class ShapedBodies:
 
     v_shaped : (B, V, 3) float32, the template deformed by the betas
     joints_rest : (B, 24, 3) float32, their rest joints
-        numpy arrays when the betas were numpy (the numpy route), torch tensors when they were
-        a tensor; either route accepts either.
+        numpy arrays from ``Body.shape`` (the numpy route's), tensors from ``.torch()``; either
+        route accepts either.
     """
 
     v_shaped: "np.ndarray | torch.Tensor"
@@ -321,7 +321,7 @@ class Body:
 
     @staticmethod
     def _as_batch(pose, betas, trans):
-        """The torch route's batch (tensors in): is_numpy (False), pose (B, 24, 3), betas (B, 10), trans (B, 3)."""
+        """The torch route's batch: pose (B, 24, 3), betas (B, 10), trans (B, 3), float32 tensors."""
         import torch
         pose_t = torch.as_tensor(pose, dtype=torch.float32)
         if pose_t.ndim == 2 and pose_t.shape[1] == NUM_JOINTS * 3:
@@ -339,7 +339,7 @@ class Body:
         for name, t in (("pose", pose_t), ("betas", betas_t), ("trans", trans_t)):
             if not torch.isfinite(t).all():
                 raise ValueError(f"{name} holds NaN or infinite values")
-        return False, pose_t, betas_t, trans_t
+        return pose_t, betas_t, trans_t
 
     def _shaped(self, betas_B10):
         """(B, V, 3) the template deformed by betas; computed once when all rows agree."""
@@ -437,7 +437,7 @@ class Body:
         from smplx.lbs import batch_rigid_transform, batch_rodrigues
 
         t = self._t
-        _, pose_B243, betas_B10, trans_B3 = self._as_batch(pose, None if shaped is not None else betas, trans)
+        pose_B243, betas_B10, trans_B3 = self._as_batch(pose, None if shaped is not None else betas, trans)
         B = pose_B243.shape[0]
         with torch.inference_mode(False):
             if shaped is not None:
@@ -475,7 +475,7 @@ class Body:
         is_numpy = not _is_tensor(pose)
         if is_numpy:
             pose, betas, trans = (torch.from_numpy(np.array(a)) for a in self._as_arrays(pose, betas, trans))
-        _, pose_B243, betas_B10, trans_B3 = self._as_batch(pose, betas, trans)
+        pose_B243, betas_B10, trans_B3 = self._as_batch(pose, betas, trans)
         with torch.inference_mode(is_numpy):
             out = self.smplx_model(betas=betas_B10, global_orient=pose_B243[:, 0],
                                    body_pose=pose_B243[:, 1:].reshape(-1, 69), transl=trans_B3)

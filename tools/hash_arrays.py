@@ -1,55 +1,75 @@
-"""One sha256 over every array of an HDF5 file, to tell two runs' outputs equal bit for bit.
+"""A sha256 of every array in HDF5 files, and one over them all: did a change alter a dataset?
 
-    python tools/hash_arrays.py out/dataset.h5            # the file's hash and its array count
-    python tools/hash_arrays.py -v a.h5 b.h5               # and each array's own hash
+    python tools/hash_arrays.py data/street              # every *.h5 below the folder
+    python tools/hash_arrays.py a.h5 b.h5 --each          # one line per array as well
 
-Each dataset's hash covers its path, dtype, shape and bytes (strings and other object arrays
-by their values); the file's hash is over the datasets' hashes in sorted path order, so it does
-not depend on the order HDF5 stores them in, nor on compression or chunking.
+An array's hash covers its dtype, shape and values (strings and other objects by their repr), not
+how it is stored: chunks, filters and attributes do not count, so a file rewritten with another
+compressor hashes the same. The total hashes each file's name, each array's path and its hash,
+in sorted order.
 """
 from __future__ import annotations
 
 import argparse
 import hashlib
 import sys
-
-import h5py
-import numpy as np
+from pathlib import Path
 
 
-def array_hash(name: str, a: np.ndarray) -> str:
-    """sha256 (hex) of one array: its path ``name``, dtype, shape and contents."""
+def array_hash(a) -> str:
+    """sha256 of an array's dtype, shape and values."""
+    import numpy as np
+    a = np.asarray(a)
+    head = repr((a.dtype.str, a.shape)).encode()
     body = repr(a.tolist()).encode() if a.dtype == object else np.ascontiguousarray(a).tobytes()
-    return hashlib.sha256(name.encode() + str(a.dtype).encode() + str(a.shape).encode() + body).hexdigest()
+    return hashlib.sha256(head + body).hexdigest()
 
 
-def file_hashes(path) -> tuple[str, dict]:
-    """(the file's sha256, {dataset path: its sha256}) of an HDF5 file."""
+def file_hashes(path: Path) -> dict[str, str]:
+    """{array path: hash} of every dataset in one HDF5 file."""
+    import h5py
     names = []
-    with h5py.File(path, "r") as f:
-        f.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
-        each = {n: array_hash(n, np.asarray(f[n][()])) for n in sorted(names)}
-    total = hashlib.sha256()
-    for h in each.values():
-        total.update(h.encode())
-    return total.hexdigest(), each
+    with h5py.File(path, "r") as h:
+        h.visititems(lambda name, obj: names.append(name) if isinstance(obj, h5py.Dataset) else None)
+        return {name: array_hash(h[name][()]) for name in sorted(names)}
+
+
+def hash_files(paths: list[Path]) -> tuple[str, list[tuple[str, str, str]]]:
+    """The total over the files and (file name, array path, hash) rows."""
+    total, rows = hashlib.sha256(), []
+    for f in paths:
+        for name, digest in file_hashes(f).items():
+            total.update(f"{f.name}:{name}:{digest}".encode())
+            rows.append((f.name, name, digest))
+    return total.hexdigest(), rows
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("files", nargs="+", help="HDF5 files")
-    ap.add_argument("-v", "--verbose", action="store_true", help="each array's hash too")
+    ap.add_argument("paths", nargs="+", type=Path, help="HDF5 files, or folders searched for *.h5")
+    ap.add_argument("--each", action="store_true", help="print every array's hash too")
     args = ap.parse_args(argv)
-    for path in args.files:
-        try:
-            total, each = file_hashes(path)
-        except OSError as e:
-            print(f"hash_arrays: {path}: cannot read it as HDF5 ({e})", file=sys.stderr)
+    files = []
+    for p in args.paths:
+        if p.is_dir():
+            files += sorted(p.rglob("*.h5"))
+        elif p.is_file():
+            files.append(p)
+        else:
+            print(f"hash_arrays: {p} is neither a file nor a folder", file=sys.stderr)
             return 2
-        if args.verbose:
-            for name, h in each.items():
-                print(f"  {h[:16]} {name}")
-        print(f"{total} {len(each)} arrays {path}")
+    if not files:
+        print(f"hash_arrays: no .h5 files under {', '.join(map(str, args.paths))}", file=sys.stderr)
+        return 2
+    try:
+        total, rows = hash_files(files)
+    except OSError as e:
+        print(f"hash_arrays: cannot read a file as HDF5 ({e})", file=sys.stderr)
+        return 2
+    if args.each:
+        for name, path, digest in rows:
+            print(f"{name} {path} {digest[:16]}")
+    print(f"{len(rows)} arrays in {len(files)} files, all: {total}")
     return 0
 
 

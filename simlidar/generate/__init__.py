@@ -556,8 +556,9 @@ def _init_worker(parent_pid=None):
     """Pool initializer, run once in each worker process (whose global state it is)."""
     from simlidar.generate.signals import worker_signals
     worker_signals(parent_pid)
-    import torch
-    torch.set_num_threads(1)  # one process per core: torch's own threads would only contend
+    torch = sys.modules.get("torch")  # the simulator needs none: set only if the parent loaded it
+    if torch is not None:
+        torch.set_num_threads(1)  # one process per core: torch's own threads would only contend
 
 
 def _worker_generator(config, threads):

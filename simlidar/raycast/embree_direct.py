@@ -23,6 +23,7 @@ import ctypes
 import glob
 import os
 import threading
+import types
 import weakref
 
 import numpy as np
@@ -46,6 +47,9 @@ _W = {name: i * _LANES for i, name in enumerate(
      "Ng_x", "Ng_y", "Ng_z", "u", "v", "primID", "geomID", "instID", "instPrimID"))}
 _PACKET_WORDS = 21 * _LANES  # 1344 bytes, a multiple of the struct's 64-byte alignment
 _ALIGN = 64
+
+# The calls that let other threads run Python while Embree works.
+_RELEASE_GIL = frozenset({"rtcCommitScene", "rtcIntersect16", "rtcReleaseScene"})
 
 _lock = threading.Lock()
 _state: dict = {}
@@ -102,9 +106,18 @@ def _library():
                 "rtcGetDeviceError": (ctypes.c_int, [vp]),
                 "rtcIntersect16": (None, [vp, vp, vp, vp]),
             }
+            # ctypes lets go of the GIL around every call of a CDLL and takes it back after,
+            # which a thread may have to wait for while the other runs Python: a build's dozen
+            # calls took 2-12 ms of wall for 0.5-2 ms of CPU beside the casts (sweep4). Only
+            # the calls that work (the BVH build, a packet's traversal) let it go; the
+            # set-up calls of a few microseconds keep it (a PyDLL of the same library).
+            held = ctypes.PyDLL(paths[0])
+            calls = types.SimpleNamespace()
             for name, (res, args) in sig.items():
-                fn = getattr(lib, name)
+                fn = getattr(lib if name in _RELEASE_GIL else held, name)
                 fn.restype, fn.argtypes = res, args
+                setattr(calls, name, fn)
+            lib = calls
             # One builder thread: the frame's own threads already use the cores, and Embree's
             # thread pool would only compete with them.
             device = lib.rtcNewDevice(b"threads=1")

@@ -71,3 +71,17 @@ def test_scenes_on_one_faces_array_share_its_uint32_copy(body):
     ra, ro = a.run(o, d, np.full(len(d), 50, np.float32)), own.run(o, d, np.full(len(d), 50, np.float32))
     assert (ra["primID"] >= 0).mean() > 0.5
     assert ra["tfar"].tobytes() == ro["tfar"].tobytes() and ra["primID"].tobytes() == ro["primID"].tobytes()
+
+
+def test_only_the_build_and_the_traversal_let_go_of_the_gil():
+    """The set-up calls keep the GIL (a PyDLL's), so a thread does not wait to take it back
+    after each microsecond call; the BVH build and the packets' traversal let it go."""
+    import ctypes
+    if not ed.available():
+        pytest.skip("Embree cannot be called directly here")
+    calls, _ = ed._library()
+    names = [n for n in vars(calls)]
+    assert {"rtcCommitScene", "rtcIntersect16", "rtcNewScene", "rtcSetSharedGeometryBuffer"} <= set(names)
+    for name in names:
+        holds = bool(getattr(calls, name)._flags_ & ctypes._FUNCFLAG_PYTHONAPI)
+        assert holds == (name not in ed._RELEASE_GIL), name

@@ -28,6 +28,22 @@ def _standing(body, xy, frames=20, fps=20.0, velocity=(0.0, 0.0), yaw=0.0):
     trans[:, 2] = lowest
     return Motion(pose=pose, trans=trans, betas=np.zeros(10), fps=fps, name="stand")
 
+def _walking_street(body, street):
+    """A realistic OS1-64 capture of the street: a subject standing 5 m off the tripod, moving
+    at 1.5 m/s, and the scene's pedestrians on their paths; returns (capture, actors)."""
+    from simlidar import motions
+    from simlidar.labels import person_instance
+    rng = np.random.default_rng(0)
+    street.step_to(0.0)
+    r, o = street.sensor_pose("lidar_tripod")
+    actors = [Actor(_standing(body, o[:2] + 5.0 * r[:2, 1], velocity=1.5 * r[:2, 0]), 1)] + [
+        Actor(motions.make("walk", rng, fps=30.0, duration=2.0, speed=1.3), person_instance(i + 2), path=p)
+        for i, p in enumerate(street.people_paths)]
+    cap = Capture(street, get_sensor("ouster-os1-64", "512x10"), body, actors, mount="lidar_tripod",
+                  effects=fx.effects_preset("realistic"), start_time=3.0)
+    return cap, actors
+
+
 
 @pytest.fixture(scope="module")
 def street():
@@ -591,16 +607,7 @@ def test_a_sweep_skins_each_distinct_pose_once(body, street):
     across a sector's edge, the stamp at a slice's time) once: no two rows of a batch share an
     actor, a pose and a trans, and a walking subject's sliced sweep asks for such repeats.
     (The output is unchanged: the golden captures.)"""
-    from simlidar import motions
-    from simlidar.labels import person_instance
-    rng = np.random.default_rng(0)
-    street.step_to(0.0)
-    r, o = street.sensor_pose("lidar_tripod")
-    actors = [Actor(_standing(body, o[:2] + 5.0 * r[:2, 1], velocity=1.5 * r[:2, 0]), 1)] + [
-        Actor(motions.make("walk", rng, fps=30.0, duration=2.0, speed=1.3), person_instance(i + 2), path=p)
-        for i, p in enumerate(street.people_paths)]
-    cap = Capture(street, get_sensor("ouster-os1-64", "512x10"), body, actors, mount="lidar_tripod",
-                  effects=fx.effects_preset("realistic"), start_time=3.0)
+    cap, actors = _walking_street(body, street)
     asked, skinned = [], []
     skin = cap._skin
 
@@ -634,16 +641,7 @@ def test_a_sweep_frees_each_person_scene_after_its_last_cast(body, street):
     sweep's scenes freed together at its end made the next sweep's builds fault their memory
     in again; the output is unchanged: the golden captures.)"""
     import weakref
-    from simlidar import motions
-    from simlidar.labels import person_instance
-    rng = np.random.default_rng(0)
-    street.step_to(0.0)
-    r, o = street.sensor_pose("lidar_tripod")
-    actors = [Actor(_standing(body, o[:2] + 5.0 * r[:2, 1], velocity=1.5 * r[:2, 0]), 1)] + [
-        Actor(motions.make("walk", rng, fps=30.0, duration=2.0, speed=1.3), person_instance(i + 2), path=p)
-        for i, p in enumerate(street.people_paths)]
-    cap = Capture(street, get_sensor("ouster-os1-64", "512x10"), body, actors, mount="lidar_tripod",
-                  effects=fx.effects_preset("realistic"), start_time=3.0)
+    cap, actors = _walking_street(body, street)
     refs, checks, seen = [], [], weakref.WeakSet()  # a mesh's weak reference; the futures met
     build, done_with = cap._person_built, cap._done_with
 

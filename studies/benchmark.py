@@ -48,7 +48,6 @@ import json
 import os
 import pathlib
 import statistics
-import subprocess
 import sys
 import threading
 import time
@@ -60,7 +59,7 @@ if str(ROOT) not in sys.path:  # run as a script from anywhere: the repository's
     sys.path.insert(0, str(ROOT))
 
 from simlidar.atomic import atomic_path  # noqa: E402
-from studies.common import MALLOC_ENV, versions  # noqa: E402
+from studies.common import MALLOC_ENV, run_child, stopped_line, stopping_children, versions  # noqa: E402
 
 SCENES = ("street", "crowd")
 SPLITS = ("train", "val", "test")
@@ -179,7 +178,7 @@ def _env(threads: int) -> dict:
 
 def _call(argv: list[str], threads: int, log) -> None:
     log("  $ " + " ".join(argv[2:] if argv[0] == sys.executable else argv))
-    r = subprocess.run(argv, env=_env(threads), cwd=str(ROOT), capture_output=True, text=True)
+    r = run_child(argv, env=_env(threads), cwd=str(ROOT))
     if r.returncode != 0:
         tail = (r.stderr or r.stdout).strip().splitlines()[-1:] or ["(no output)"]
         raise RuntimeError(f"{argv[2] if len(argv) > 2 else argv[0]} failed (exit {r.returncode}): {tail[0]}")
@@ -202,7 +201,7 @@ def make_data(p: Profile, work: pathlib.Path, threads: int, log, jobs: int = 1) 
                          str(p.sequences[split]), "--frames", str(p.frames), "--noise", "realistic", "--points",
                          str(p.points), "--seed", str(seed), "--out", str(path.parent), "--quiet"]
                         + (["--resume"] if path.parent.exists() else []))
-    with ThreadPoolExecutor(max(1, jobs)) as pool:
+    with ThreadPoolExecutor(max(1, jobs)) as pool, stopping_children():
         for f in [pool.submit(_call, argv, threads, log) for argv in todo]:
             f.result()
 
@@ -502,6 +501,17 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """The command; Ctrl-C or SIGTERM stops the runs under way (each training saves its place)
+    and exits 130 or 143 in one line: the same command continues."""
+    from simlidar.generate.signals import sigterm_as_interrupt
+    try:
+        with sigterm_as_interrupt():
+            return _main(argv)
+    except KeyboardInterrupt as e:
+        return stopped_line(e, "finished runs are kept, a stopped training resumes")
+
+
+def _main(argv=None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     try:
@@ -554,7 +564,7 @@ def main(argv=None) -> int:
             print(f"  {r.name}: {status}", flush=True)
             write_results(prof, everything, work, out, command)  # the tables so far, after every run
 
-    with ThreadPoolExecutor(args.jobs) as pool:
+    with ThreadPoolExecutor(args.jobs) as pool, stopping_children():
         for f in [pool.submit(one, i, r) for i, r in enumerate(runs)]:
             f.result()
     if failed:

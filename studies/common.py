@@ -45,8 +45,10 @@ import io
 import json
 import os
 import platform
+import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -389,11 +391,73 @@ def code_hash() -> str:
     return h.hexdigest()[:16]
 
 
+class _Children:
+    """The command lines a study runs right now (``run_child``), so that a stop reaches them.
+
+    Ctrl-C reaches a study's children through the process group, but SIGTERM (a batch
+    scheduler's stop) reaches the study alone: its trainings and generators went on as orphans.
+    """
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.live: set[subprocess.Popen] = set()
+        self.stopping = False
+
+
+_CHILDREN = _Children()
+# How long a stopped child may take to save its place (a training finishes its step).
+STOP_GRACE_S = 120.0
+
+
+def run_child(argv: list[str], **popen) -> subprocess.CompletedProcess:
+    """``subprocess.run(argv, capture_output=True, text=True, **popen)`` that ``stopping_children``
+    can stop; refuses (KeyboardInterrupt) to start one while the study is stopping."""
+    with _CHILDREN.lock:
+        if _CHILDREN.stopping:
+            raise KeyboardInterrupt
+        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
+        _CHILDREN.live.add(proc)
+    try:
+        out, err = proc.communicate()
+    finally:
+        with _CHILDREN.lock:
+            _CHILDREN.live.discard(proc)
+    return subprocess.CompletedProcess(argv, proc.returncode, out, err)
+
+
+@contextlib.contextmanager
+def stopping_children(grace_s: float | None = None):
+    """On a KeyboardInterrupt (Ctrl-C, or SIGTERM under ``sigterm_as_interrupt``) leaving this
+    scope, SIGTERM every live ``run_child`` process and wait for it (trainings save ``last.pt``,
+    generators keep their parts), killing what outlives the grace; then re-raise. Put it
+    inside a thread pool's ``with``, whose exit waits for the threads that wait for children."""
+    with _CHILDREN.lock:
+        _CHILDREN.stopping = False  # a new scope (a study called again in one process) starts afresh
+    try:
+        yield
+    except KeyboardInterrupt:
+        # Stays set: the pool's queued tasks, which run once this scope is left, start nothing.
+        with _CHILDREN.lock:
+            _CHILDREN.stopping = True
+            live = list(_CHILDREN.live)
+        for proc in live:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + (STOP_GRACE_S if grace_s is None else grace_s)
+        for proc in live:
+            try:
+                proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        raise
+
+
 def run_command(cmd: list[str], failure: str, progress: str, log=print) -> None:
     """Run a bmlicap command line on one thread; log its last line starting with ``progress``, or
     raise RuntimeError("<failure>: <its last line>") when it fails."""
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", **MALLOC_ENV)
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    proc = run_child(cmd, env=env)
     if proc.returncode != 0:
         tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or ["(no output)"]
         raise RuntimeError(f"{failure}: {tail[0]}")
@@ -950,22 +1014,32 @@ def main(parser: argparse.ArgumentParser, run: Callable, argv=None, train_ahead:
     runs twice: a first pass makes every level's data while the models train in the background,
     then the real pass scores them (the data, runs and cells all cached: nothing is made twice).
     """
+    from simlidar.generate.signals import sigterm_as_interrupt
+
     args = parser.parse_args(argv)
     try:
-        if train_ahead and not args.ckpt and not args.data_only:
-            try:
-                run(argparse.Namespace(**vars(args), train_ahead=True))
-            except DataOnly:
-                pass
-        run(args)
+        with sigterm_as_interrupt(), stopping_children():
+            if train_ahead and not args.ckpt and not args.data_only:
+                try:
+                    run(argparse.Namespace(**vars(args), train_ahead=True))
+                except DataOnly:
+                    pass
+            run(args)
     except DataOnly:
         print("--data-only: every level's data is in the cache", flush=True)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("interrupted: run the same command again to continue (finished cells are kept)", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        return stopped_line(e)
     return 0
+
+
+def stopped_line(interrupt: KeyboardInterrupt, kept: str = "finished cells are kept") -> int:
+    """Print a stopped study's one line; its exit status (130 Ctrl-C, 143 SIGTERM)."""
+    from simlidar.generate.signals import Terminated
+    how = "terminated (SIGTERM)" if isinstance(interrupt, Terminated) else "interrupted"
+    print(f"{how}: run the same command again to continue ({kept})", file=sys.stderr)
+    return 128 + (signal.SIGTERM if isinstance(interrupt, Terminated) else signal.SIGINT)
 
 

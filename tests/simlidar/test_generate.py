@@ -12,6 +12,7 @@ import pytest
 
 from simlidar.dataset import LIDARCAP_KEYS, open_dataset
 from simlidar.generate import main
+from procs import alive, children
 
 REPO = Path(__file__).resolve().parents[2]
 SMALL = ["--sequences", "2", "--frames", "4", "--quiet", "--motions", "walk,idle", "--points", "128"]
@@ -116,26 +117,6 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(tmp_path):
     assert not parts.exists()
 
 
-def _children(pid):
-    """Live processes whose parent is pid (Linux /proc)."""
-    kids = []
-    for d in Path("/proc").iterdir():
-        try:
-            state, ppid = (d / "stat").read_text().rsplit(")", 1)[1].split()[:2] if d.name.isdigit() else ("X", -1)
-        except OSError:
-            continue
-        if int(ppid) == pid and state not in "ZX":
-            kids.append(int(d.name))
-    return kids
-
-
-def _alive(pid):
-    try:
-        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] not in "ZX"
-    except OSError:
-        return False
-
-
 @pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the workers' parent-death signal is Linux's")
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL, signal.SIGINT])
@@ -151,7 +132,7 @@ def test_a_stopped_run_leaves_no_worker_and_prints_no_traceback(tmp_path, sig):
     deadline = time.time() + 240
     while time.time() < deadline and not (parts.exists() and any(parts.glob("seq-*.h5"))):
         time.sleep(0.05)
-    workers = _children(proc.pid)
+    workers = children(proc.pid)
     assert len(workers) >= 2, "the run should be making sequences in its two workers"
     if sig == signal.SIGINT:
         os.killpg(proc.pid, sig)
@@ -159,9 +140,9 @@ def test_a_stopped_run_leaves_no_worker_and_prints_no_traceback(tmp_path, sig):
         os.kill(proc.pid, sig)
     _, err = proc.communicate(timeout=120)  # returns once every holder of the pipes is gone
     deadline = time.time() + 10
-    while time.time() < deadline and any(_alive(w) for w in workers):
+    while time.time() < deadline and any(alive(w) for w in workers):
         time.sleep(0.05)
-    assert not any(_alive(w) for w in workers), "a worker outlived its parent"
+    assert not any(alive(w) for w in workers), "a worker outlived its parent"
     assert "Traceback" not in err, err
     if sig == signal.SIGTERM:
         assert proc.returncode == 128 + 15

@@ -40,17 +40,24 @@ def _wait_for(path: Path, seconds=30.0):
     assert path.exists()
 
 
-def test_an_interrupt_stops_the_live_children_and_starts_no_new_one(tmp_path):
+def _interrupted(tmp_path, grace_s, ignore_term=False):
+    """A child run in a thread, interrupted once it is ready: (its CompletedProcess, whether it
+    saw SIGTERM, the seconds the stop took)."""
     ready, got_term = tmp_path / "ready", tmp_path / "term"
-    thread, done = _run_in_thread(_child(ready, got_term))
+    thread, done = _run_in_thread(_child(ready, got_term, ignore_term))
     t0 = time.monotonic()
     with pytest.raises(KeyboardInterrupt):
-        with common.stopping_children(grace_s=30):
+        with common.stopping_children(grace_s=grace_s):
             _wait_for(ready)
             raise KeyboardInterrupt
     thread.join(30)
-    assert got_term.exists() and done[0].returncode == 143
-    assert time.monotonic() - t0 < 20  # not the child's 60 s
+    return done[0], got_term.exists(), time.monotonic() - t0
+
+
+def test_an_interrupt_stops_the_live_children_and_starts_no_new_one(tmp_path):
+    finished, saw_term, seconds = _interrupted(tmp_path, grace_s=30)
+    assert saw_term and finished.returncode == 143
+    assert seconds < 20  # not the child's 60 s
     with pytest.raises(KeyboardInterrupt):  # the pool's queued work starts nothing after a stop
         common.run_child([sys.executable, "-c", "pass"])
     with common.stopping_children():  # a new scope starts afresh
@@ -58,16 +65,9 @@ def test_an_interrupt_stops_the_live_children_and_starts_no_new_one(tmp_path):
 
 
 def test_a_child_that_ignores_sigterm_is_killed_after_the_grace(tmp_path):
-    ready, got_term = tmp_path / "ready", tmp_path / "term"
-    thread, done = _run_in_thread(_child(ready, got_term, ignore_term=True))
-    t0 = time.monotonic()
-    with pytest.raises(KeyboardInterrupt):
-        with common.stopping_children(grace_s=0.5):
-            _wait_for(ready)
-            raise KeyboardInterrupt
-    thread.join(30)
-    assert done[0].returncode == -signal.SIGKILL and not got_term.exists()
-    assert time.monotonic() - t0 < 20
+    finished, saw_term, seconds = _interrupted(tmp_path, grace_s=0.5, ignore_term=True)
+    assert finished.returncode == -signal.SIGKILL and not saw_term
+    assert seconds < 20
 
 
 @pytest.mark.slow

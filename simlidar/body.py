@@ -358,6 +358,21 @@ class Body:
         v = v.reshape(len(rows), -1, 3)
         return np.broadcast_to(v, (b,) + v.shape[1:]) if len(rows) < b else v
 
+    def _rest(self, shaped, betas_B10, B: int, as_torch: bool):
+        """Either route's rest bodies: v_shaped (B, V, 3) and joints_rest (B, 24, 3), from
+        ``shaped`` (checked to hold B bodies) or else from betas (one regression when all B rows
+        share a shape, ``_shaped``'s zero-stride batch)."""
+        if shaped is not None:
+            shaped = shaped.torch() if as_torch else shaped.numpy()
+            if shaped.v_shaped.shape[0] != B:
+                raise ValueError(f"shaped holds {shaped.v_shaped.shape[0]} bodies, pose {B}")
+            return shaped.v_shaped, shaped.joints_rest
+        v_shaped = self._shaped(betas_B10)
+        if B > 1 and (v_shaped.stride(0) if as_torch else v_shaped.strides[0]) == 0:
+            one = self._regress(v_shaped[:1])
+            return v_shaped, one.expand(B, -1, -1) if as_torch else np.broadcast_to(one, (B, NUM_JOINTS, 3))
+        return v_shaped, self._regress(v_shaped)
+
     def _regress(self, v_BV3):
         # v[b, idx[j,k]] * w[j,k] -> J[b, j]
         if _is_tensor(v_BV3):
@@ -406,15 +421,7 @@ class Body:
             return self._pose_torch(pose, betas, trans, shaped, skin)
         pose_B243, betas_B10, trans_B3 = self._as_arrays(pose, None if shaped is not None else betas, trans)
         B = pose_B243.shape[0]
-        if shaped is not None:
-            shaped = shaped.numpy()
-            if shaped.v_shaped.shape[0] != B:
-                raise ValueError(f"shaped holds {shaped.v_shaped.shape[0]} bodies, pose {B}")
-            v_shaped, joints_rest = shaped.v_shaped, shaped.joints_rest
-        else:
-            v_shaped = self._shaped(betas_B10)  # (B, V, 3)
-            joints_rest = (np.broadcast_to(self._regress(v_shaped[:1]), (B, NUM_JOINTS, 3))
-                           if B > 1 and v_shaped.strides[0] == 0 else self._regress(v_shaped))  # (B, 24, 3)
+        v_shaped, joints_rest = self._rest(shaped, betas_B10, B, as_torch=False)
         rot = skinning.rodrigues(pose_B243.reshape(-1, 3)).reshape(B, NUM_JOINTS, 3, 3)  # float64
         joints, rel = skinning.rigid_chain(rot, joints_rest, PARENTS)  # (B, 24, 3), (B, 24, 3, 4)
         joints = (joints + trans_B3[:, None]).astype(np.float32)
@@ -440,17 +447,7 @@ class Body:
         pose_B243, betas_B10, trans_B3 = self._as_batch(pose, None if shaped is not None else betas, trans)
         B = pose_B243.shape[0]
         with torch.inference_mode(False):
-            if shaped is not None:
-                shaped = shaped.torch()
-                if shaped.v_shaped.shape[0] != B:
-                    raise ValueError(f"shaped holds {shaped.v_shaped.shape[0]} bodies, pose {B}")
-                v_shaped, joints_rest = shaped.v_shaped, shaped.joints_rest
-            else:
-                v_shaped = self._shaped(betas_B10)  # (B, V, 3)
-                if B > 1 and v_shaped.stride(0) == 0:
-                    joints_rest = self._regress(v_shaped[:1]).expand(B, -1, -1)
-                else:
-                    joints_rest = self._regress(v_shaped)  # (B, 24, 3)
+            v_shaped, joints_rest = self._rest(shaped, betas_B10, B, as_torch=True)
             rot = batch_rodrigues(pose_B243.reshape(-1, 3)).view(B, NUM_JOINTS, 3, 3)
             joints, rel = batch_rigid_transform(rot, joints_rest.contiguous(), t.parents)
             joints = joints + trans_B3[:, None]
